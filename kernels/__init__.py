@@ -1,0 +1,23 @@
+"""Warp kernels of mhwarp (installed as ``mhwarp.kernels``).
+
+Warp code only: one module per concern. Every equation of ``docs/MODEL.md`` lives in
+exactly one ``@wp.func`` of :mod:`mhwarp.kernels.laws`; the other modules are kernel
+factories, cached on a hashable options tuple, that specialise the kernels to a scene at
+compile time through ``wp.static``.
+"""
+
+# Layout of the int32 status array shared by all kernels of a simulation.
+STATUS_REBUILD = 0        # 1 when some disk moved more than half the skin since the last build
+STATUS_MAX_COUNT = 1      # largest neighbour count seen at the last build (> capacity: overflow)
+STATUS_BAD_STEP = 2       # first step at which a non-finite state was seen (INT_MAX if none)
+STATUS_BAD_INDEX = 3      # lowest disk index non-finite at that step
+STATUS_REBUILDS = 4       # number of neighbour-list builds
+STATUS_STEP = 5           # completed steps
+STATUS_SIZE = 6
+
+# Bond break modes (bond_state().break_mode).
+BREAK_NONE = 0
+BREAK_TENSION = 1
+BREAK_COMPRESSION = 2
+BREAK_SHEAR = 3
+BREAK_ROLLING = 4

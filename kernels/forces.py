@@ -1,0 +1,134 @@
+"""Per-disk force gather: unbonded contacts (Eq. 3), walls, and the forces of intact bonds.
+
+One thread per disk walks its neighbour row; each pair is evaluated from both sides with
+the same operands in the same (a < b) order, so the two rows hold bitwise-equal histories
+and the forces are exactly opposite without atomics. Terms a scene lacks (walls, wall
+friction, bonds, damping) are compiled out.
+"""
+
+import functools
+
+import warp as wp
+
+from . import STATUS_MAX_COUNT
+from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate,
+                   viscous_normal_force)
+
+
+@functools.cache
+def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds: bool,
+                         viscous: bool, local: bool):
+    vec = wp.types.vector(2, dtype)
+
+    @wp.kernel(module="unique")
+    def particle_forces(
+        status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
+        position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+        angular_velocity: wp.array(dtype=dtype), radius: wp.array(dtype=dtype),
+        mass: wp.array(dtype=dtype),
+        normal_stiffness: dtype, shear_stiffness: dtype, friction: dtype,
+        damping_ratio: dtype, local_damping_alpha: dtype,
+        index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
+        shear: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
+        wall_count: int, wall_normal: wp.array(dtype=vec), wall_position: wp.array(dtype=dtype),
+        wall_stiffness: wp.array(dtype=dtype), wall_friction_coef: wp.array(dtype=dtype),
+        wall_shear: wp.array(dtype=dtype), wall_particle_force: wp.array(dtype=dtype),
+        bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
+        bond_a: wp.array(dtype=wp.int32), bond_intact: wp.array(dtype=wp.int32),
+        bond_force: wp.array(dtype=vec), bond_shear_force: wp.array(dtype=dtype),
+        bond_moment: wp.array(dtype=dtype),
+        force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
+    ):
+        i = wp.tid()
+        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+            return
+        zero = dtype(0.0)
+        f = vec(zero, zero)
+        tq = zero
+        xi = position[i]
+        vi = velocity[i]
+        wi = angular_velocity[i]
+        ri = radius[i]
+        n_neighbors = count[i]
+        for k in range(n_neighbors):
+            slot = i * capacity + k
+            j = index[slot]
+            if wp.static(has_bonds):
+                b = slot_bond[slot]
+                if b >= 0:
+                    if bond_intact[b] != 0:
+                        continue
+            a = wp.min(i, j)
+            b = wp.max(i, j)
+            xab = position[b] - position[a]
+            d = wp.length(xab)
+            ra = radius[a]
+            rb = radius[b]
+            overlap = ra + rb - d
+            if overlap <= zero:
+                shear[slot] = zero  # contact lost: no tangential history
+                continue
+            n = xab / d
+            t = perp(n)
+            va = velocity[a]
+            vb = velocity[b]
+            fn = linear_normal_force(normal_stiffness, overlap)
+            if wp.static(viscous):
+                reduced_mass = mass[a] * mass[b] / (mass[a] + mass[b])
+                fn = wp.max(fn + viscous_normal_force(damping_ratio, normal_stiffness, reduced_mass,
+                                                      wp.dot(vb - va, n)), zero)
+            slip = tangential_slip_rate(va, vb, angular_velocity[a], angular_velocity[b], ra, rb, t)
+            fs = coulomb_cap(shear[slot] - shear_stiffness * slip * dt, friction, fn)
+            shear[slot] = fs
+            force_on_b = fn * n + fs * t
+            if i == b:
+                f = f + force_on_b
+                tq = tq - rb * fs
+            else:
+                f = f - force_on_b
+                tq = tq - ra * fs
+
+        if wp.static(has_walls):
+            for w in range(wall_count):
+                nw = wall_normal[w]
+                overlap = ri - (wp.dot(nw, xi) - wall_position[w])
+                wslot = i * wall_count + w
+                if overlap > zero:
+                    fn = linear_normal_force(wall_stiffness[w], overlap)
+                    f = f + fn * nw
+                    if wp.static(wall_friction):
+                        tw = perp(nw)
+                        # The wall moves along its normal only: slip is the disk's own.
+                        slip = wp.dot(vi, tw) - ri * wi
+                        fs = coulomb_cap(wall_shear[wslot] - shear_stiffness * slip * dt,
+                                         wall_friction_coef[w], fn)
+                        wall_shear[wslot] = fs
+                        f = f + fs * tw
+                        tq = tq - ri * fs
+                    wall_particle_force[wslot] = fn
+                else:
+                    wall_particle_force[wslot] = zero
+                    if wp.static(wall_friction):
+                        wall_shear[wslot] = zero
+
+        if wp.static(has_bonds):
+            for e in range(bond_offset[i], bond_offset[i + 1]):
+                b = bond_id[e]
+                if bond_intact[b] != 0:
+                    fs = bond_shear_force[b]
+                    m = bond_moment[b]
+                    if bond_a[b] == i:
+                        f = f - bond_force[b]
+                        tq = tq - ri * fs + m
+                    else:
+                        f = f + bond_force[b]
+                        tq = tq - ri * fs - m
+
+        if wp.static(local):
+            f = vec(local_damping(f[0], vi[0], local_damping_alpha),
+                    local_damping(f[1], vi[1], local_damping_alpha))
+            tq = local_damping(tq, wi, local_damping_alpha)
+        force[i] = f
+        torque[i] = tq
+
+    return particle_forces

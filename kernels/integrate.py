@@ -1,0 +1,72 @@
+"""Velocity-Verlet integration of translation and rotation.
+
+A step is ``kick_drift`` (half kick with F(t), drift to t+dt), forces at t+dt, then
+``kick`` (second half kick). ``kick_drift`` also raises the rebuild flag when a disk has
+moved more than half the skin since the last build; ``kick`` records the first non-finite
+state (step and lowest disk index) for the host to report.
+"""
+
+import functools
+
+import warp as wp
+
+from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_MAX_COUNT, STATUS_REBUILD, STATUS_STEP
+
+
+@functools.cache
+def make_integrator(dtype, has_gravity: bool):
+    vec = wp.types.vector(2, dtype)
+
+    @wp.kernel(module="unique")
+    def kick_drift(status: wp.array(dtype=wp.int32), capacity: int, dt: dtype, gravity: vec,
+                   half_skin: dtype,
+                   inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
+                   force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
+                   position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+                   angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
+                   position_at_build: wp.array(dtype=vec)):
+        i = wp.tid()
+        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+            return
+        half = dtype(0.5) * dt
+        acceleration = force[i] * inverse_mass[i]
+        if wp.static(has_gravity):
+            acceleration = acceleration + gravity
+        v = velocity[i] + half * acceleration
+        w = angular_velocity[i] + half * torque[i] * inverse_inertia[i]
+        x = position[i] + dt * v
+        velocity[i] = v
+        angular_velocity[i] = w
+        position[i] = x
+        angle[i] = angle[i] + dt * w
+        if wp.length(x - position_at_build[i]) > half_skin:
+            status[wp.static(STATUS_REBUILD)] = 1
+
+    @wp.kernel(module="unique")
+    def kick(status: wp.array(dtype=wp.int32), capacity: int, dt: dtype, gravity: vec,
+             inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
+             force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
+             position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+             angular_velocity: wp.array(dtype=dtype)):
+        i = wp.tid()
+        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+            return
+        half = dtype(0.5) * dt
+        acceleration = force[i] * inverse_mass[i]
+        if wp.static(has_gravity):
+            acceleration = acceleration + gravity
+        v = velocity[i] + half * acceleration
+        w = angular_velocity[i] + half * torque[i] * inverse_inertia[i]
+        velocity[i] = v
+        angular_velocity[i] = w
+        x = position[i]
+        finite = wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(v[0]) and wp.isfinite(v[1])
+        finite = finite and wp.isfinite(w) and wp.isfinite(force[i][0]) and wp.isfinite(force[i][1])
+        if not finite:
+            step = status[wp.static(STATUS_STEP)] + 1
+            # earlier steps win; within the step, the lowest index
+            if status[wp.static(STATUS_BAD_STEP)] >= step:
+                wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
+                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
+
+    return kick_drift, kick

@@ -1,0 +1,17 @@
+"""mhwarp: 2D DEM of sand cemented by methane hydrate, on NVIDIA Warp (CPU and CUDA).
+
+SI units throughout, 2D quantities per metre of thickness; normal forces compression
+positive. See README.md and docs in the repository.
+"""
+
+from .bonds import CEMENT, Bonds, Calibration, beta_for_saturation, bond_properties, envelope
+from .errors import NonFiniteStateError, SceneError, StabilityError
+from .hydrate import HydrateState
+from .scene import LinearContact, Scene, Walls
+from .simulation import Simulation, critical_time_step
+
+__version__ = "0.1.0"
+
+__all__ = ["Scene", "LinearContact", "Walls", "Simulation", "critical_time_step", "Bonds",
+           "Calibration", "CEMENT", "HydrateState", "beta_for_saturation", "bond_properties",
+           "envelope", "SceneError", "StabilityError", "NonFiniteStateError", "__version__"]

@@ -1,0 +1,27 @@
+"""Exceptions that name what is wrong and how to fix it."""
+
+
+class SceneError(ValueError):
+    """A scene field is missing, of the wrong type or unit, or physically impossible."""
+
+    def __init__(self, field: str, problem: str, fix: str):
+        self.field = field
+        super().__init__(f"scene field '{field}': {problem}. Fix: {fix}")
+
+
+class StabilityError(ValueError):
+    """The time step is above the stability limit of the scene."""
+
+
+class NonFiniteStateError(FloatingPointError):
+    """The state became non-finite (NaN or infinity) during a run."""
+
+    def __init__(self, step: int, disk: int, time: float):
+        self.step = step
+        self.disk = disk
+        self.time = time
+        super().__init__(
+            f"non-finite state at step {step} (t = {time:.6g} s), first at disk {disk}: the run "
+            f"stopped there. Usual causes: dt too close to the critical step, initial overlaps "
+            f"far larger than the radii, or non-finite input. Outputs written before this step "
+            f"are intact.")

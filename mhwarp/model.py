@@ -1,0 +1,183 @@
+"""Device data of a simulation: the static :class:`Model` and the time-varying :class:`State`,
+structure-of-arrays ``wp.array``s on one device. Only what the scene has is allocated:
+without walls or bonds their arrays have length zero and their kernels are compiled out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_REBUILD, STATUS_SIZE
+
+INT_MAX = int(np.iinfo(np.int32).max)
+
+
+def warp_types(precision: str):
+    """(scalar dtype, 2-vector dtype) of a precision name."""
+    dtype = wp.float64 if precision == "float64" else wp.float32
+    return dtype, wp.types.vector(2, dtype)
+
+
+class Model:
+    """Static data of a scene on a device.
+
+    Disks (shape (particle_count,)): ``radius`` [m], ``mass`` [kg/m], ``inverse_mass``
+    [m/kg], ``inverse_inertia`` [1/(kg m)].
+    Walls (shape (wall_count,)): ``wall_normal`` (inward unit vectors), ``wall_stiffness``
+    [N/m], ``wall_friction``, ``wall_mode`` (0 speed, 1 servo), ``wall_target_stress`` [Pa],
+    ``wall_length_walls`` (vec2i, the opposite pair giving the length, or -1),
+    ``wall_fixed_length`` [m].
+    Bonds (shape (bond_count,)): ``bond_a < bond_b`` disk indices, ``bond_rest_length`` [m],
+    stiffnesses [N/m; N m/rad per m], strengths [N/m], envelope coefficients and exponents;
+    ``bond_offset`` (particle_count + 1,) and ``bond_id``/``bond_partner`` (2 bond_count,):
+    the bonds of each disk (CSR).
+    """
+
+    def __init__(self, scene, device):
+        self.device = device
+        self.dtype, self.vec = warp_types(scene.precision)
+        dtype, vec = self.dtype, self.vec
+        self.particle_count = scene.count
+
+        def array(values, dt=dtype):
+            return wp.array(np.asarray(values), dtype=dt, device=device)
+
+        self.radius = array(scene.radius)
+        self.mass = array(scene.mass)
+        self.inverse_mass = array(1.0 / scene.mass)
+        self.inverse_inertia = array(1.0 / scene.inertia)
+
+        walls = scene.walls
+        self.wall_count = 0 if walls is None else walls.count
+        if walls is None:
+            self.wall_normal = wp.zeros(0, dtype=vec, device=device)
+            self.wall_stiffness = wp.zeros(0, dtype=dtype, device=device)
+            self.wall_friction = wp.zeros(0, dtype=dtype, device=device)
+            self.wall_mode = wp.zeros(0, dtype=wp.int32, device=device)
+            self.wall_target_stress = wp.zeros(0, dtype=dtype, device=device)
+            self.wall_length_walls = wp.zeros(0, dtype=wp.vec2i, device=device)
+            self.wall_fixed_length = wp.zeros(0, dtype=dtype, device=device)
+            self.servo_relaxation = 0.5
+            self.servo_max_speed = 1.0
+        else:
+            self.wall_normal = array(walls.normal, vec)
+            self.wall_stiffness = array(walls.stiffness)
+            self.wall_friction = array(walls.friction)
+            self.wall_mode = array(walls.mode, wp.int32)
+            self.wall_target_stress = array(walls.target_stress)
+            self.wall_length_walls = array(walls.length_walls.astype(np.int32), wp.vec2i)
+            self.wall_fixed_length = array(walls.fixed_length)
+            self.servo_relaxation = walls.servo_relaxation
+            self.servo_max_speed = walls.servo_max_speed
+        self.has_wall_friction = bool(walls is not None and np.any(walls.friction > 0.0))
+
+        bonds = scene.bonds
+        pairs = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds.pairs
+        self.bond_count = len(pairs)
+        if self.bond_count and pairs.max() >= scene.count:
+            raise ValueError(f"Bonds.pairs names disk {pairs.max()}, but the scene has {scene.count} disks")
+        self.bond_pairs = pairs
+        if self.bond_count:
+            props = bonds.properties(scene.radius)
+            rest = np.linalg.norm(scene.position[pairs[:, 1]] - scene.position[pairs[:, 0]], axis=1)
+        else:
+            props = None
+            rest = np.zeros(0)
+        self.bond_properties = props
+        self.bond_a = array(pairs[:, 0].astype(np.int32), wp.int32)
+        self.bond_b = array(pairs[:, 1].astype(np.int32), wp.int32)
+        self.bond_rest_length = array(rest)
+        for name in ("normal_stiffness", "shear_stiffness", "rolling_stiffness", "tensile_strength",
+                     "compressive_strength", "shear_coefficient", "shear_exponent",
+                     "rolling_coefficient", "rolling_exponent"):
+            values = np.zeros(0) if props is None else getattr(props, name)
+            setattr(self, "bond_" + name, array(values))
+        # CSR adjacency: for each disk, its bonds in ascending partner order
+        ends = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        partners = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        ids = np.concatenate([np.arange(self.bond_count)] * 2)
+        order = np.lexsort((partners, ends))
+        offsets = np.zeros(scene.count + 1, dtype=np.int32)
+        np.add.at(offsets, ends + 1, 1)
+        self.bond_offset = array(np.cumsum(offsets).astype(np.int32) if self.bond_count
+                                 else np.zeros(0, np.int32), wp.int32)
+        self.bond_id = array(ids[order].astype(np.int32), wp.int32)
+        self.bond_partner = array(partners[order].astype(np.int32), wp.int32)
+
+    def state(self, scene, capacity: int) -> "State":
+        return State(self, scene, capacity)
+
+
+class State:
+    """Time-varying data.
+
+    Disks: ``position`` (N,) vec2 [m], ``velocity`` [m/s], ``angle`` [rad],
+    ``angular_velocity`` [rad/s], ``force`` [N/m] and ``torque`` [N m/m] (total, damping
+    included), ``position_at_build`` [m].
+    Neighbour list (rows of ``capacity``): ``neighbor_index``, ``neighbor_count``,
+    ``neighbor_shear`` (tangential force history [N/m]), ``neighbor_bond`` (bond id or -1),
+    and the ``previous_*`` copies the next build carries history from.
+    Walls: ``wall_position`` (n . x on the wall [m]), ``wall_velocity`` (along the normal
+    [m/s]), ``wall_force`` (total normal force from the disks [N/m]), ``wall_contacts``,
+    ``wall_shear`` (N*W tangential histories), ``wall_particle_force`` (N*W).
+    Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
+    ``bond_moment`` [N m/m], ``bond_force`` (on disk b, vec2), ``bond_break_step``,
+    ``bond_break_time`` [s], ``bond_break_position`` [m], ``bond_break_mode``.
+    ``status``: int32 flags and counters (layout in mhwarp.kernels).
+    """
+
+    def __init__(self, model: Model, scene, capacity: int):
+        device, dtype, vec = model.device, model.dtype, model.vec
+        n, w, b = model.particle_count, model.wall_count, model.bond_count
+
+        def array(values, dt=dtype):
+            return wp.array(np.asarray(values), dtype=dt, device=device)
+
+        self.position = array(scene.position, vec)
+        self.velocity = array(scene.velocity, vec)
+        self.angle = array(scene.angle)
+        self.angular_velocity = array(scene.angular_velocity)
+        self.force = wp.zeros(n, dtype=vec, device=device)
+        self.torque = wp.zeros(n, dtype=dtype, device=device)
+        self.position_at_build = wp.zeros(n, dtype=vec, device=device)
+        self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=device)
+        self.previous_count = wp.zeros(n, dtype=wp.int32, device=device)
+        self.allocate_neighbors(model, capacity)
+
+        walls = scene.walls
+        self.wall_position = array(np.zeros(0) if walls is None else walls.position)
+        self.wall_velocity = array(np.zeros(0) if walls is None else walls.velocity)
+        self.wall_force = wp.zeros(w, dtype=dtype, device=device)
+        self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
+        self.wall_shear = wp.zeros(n * w if model.has_wall_friction else 0, dtype=dtype, device=device)
+        self.wall_particle_force = wp.zeros(n * w, dtype=dtype, device=device)
+        self.wall_chunks = max(1, min(256, n))
+        self.wall_partial_force = wp.zeros(w * self.wall_chunks, dtype=dtype, device=device)
+        self.wall_partial_contacts = wp.zeros(w * self.wall_chunks, dtype=wp.int32, device=device)
+
+        self.bond_intact = array(np.ones(b, dtype=np.int32), wp.int32)
+        self.bond_normal_force = wp.zeros(b, dtype=dtype, device=device)
+        self.bond_shear_force = wp.zeros(b, dtype=dtype, device=device)
+        self.bond_moment = wp.zeros(b, dtype=dtype, device=device)
+        self.bond_force = wp.zeros(b, dtype=vec, device=device)
+        self.bond_break_step = array(-np.ones(b, dtype=np.int32), wp.int32)
+        self.bond_break_time = array(np.full(b, np.nan))
+        self.bond_break_position = array(np.full((b, 2), np.nan), vec)
+        self.bond_break_mode = wp.zeros(b, dtype=wp.int32, device=device)
+
+        status = np.zeros(STATUS_SIZE, dtype=np.int32)
+        status[STATUS_REBUILD] = 1
+        status[STATUS_BAD_STEP] = INT_MAX
+        status[STATUS_BAD_INDEX] = INT_MAX
+        self.status = wp.array(status, dtype=wp.int32, device=device)
+
+    def allocate_neighbors(self, model: Model, capacity: int):
+        device, dtype = model.device, model.dtype
+        size = model.particle_count * capacity
+        self.capacity = capacity
+        self.neighbor_index = wp.zeros(size, dtype=wp.int32, device=device)
+        self.neighbor_shear = wp.zeros(size, dtype=dtype, device=device)
+        self.neighbor_bond = wp.zeros(size if model.bond_count else 0, dtype=wp.int32, device=device)
+        self.previous_index = wp.zeros(size, dtype=wp.int32, device=device)
+        self.previous_shear = wp.zeros(size, dtype=dtype, device=device)

@@ -1,0 +1,199 @@
+"""Scene description: disks, contact law, walls, bonds, damping (host-side, numpy).
+
+All quantities SI and 2D (per metre of out-of-plane thickness): positions and radii [m],
+density [kg/m^3], masses [kg/m], stiffnesses [N/m per m of length, i.e. N/m as in
+PFC2D], stresses [Pa]. Every field is validated when set; errors name the field and the fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SceneError
+
+PRECISIONS = ("float32", "float64")
+
+
+def _finite_array(name, value, shape_tail, dtype=np.float64):
+    try:
+        array = np.array(value, dtype=dtype)
+    except (TypeError, ValueError) as error:
+        raise SceneError(name, f"cannot be read as numbers ({error})", "give an array of numbers") from None
+    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
+        expected = "(N" + "".join(f", {s}" for s in shape_tail) + ")"
+        raise SceneError(name, f"has shape {array.shape}, expected {expected}", f"give an array of shape {expected}")
+    if not np.all(np.isfinite(array)):
+        bad = int(np.argwhere(~np.isfinite(array.reshape(len(array), -1)).any(axis=1))[0, 0])
+        raise SceneError(name, f"entry {bad} is not finite", "give finite values")
+    return array
+
+
+def _positive(name, value, unit, allow_zero=False):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(name, f"{value!r} is not a number", f"give a number in {unit}") from None
+    if not np.isfinite(value) or value < 0.0 or (value == 0.0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise SceneError(name, f"{value:g} {unit} is not {bound}", f"give a value {bound} in {unit}")
+    return value
+
+
+@dataclass(frozen=True)
+class LinearContact:
+    """Unbonded contact law (Eq. 3): normal spring K'_n [N/m], incremental shear spring
+    K'_s [N/m] capped by Coulomb friction mu; optional viscous normal damping given as a
+    damping ratio zeta of the pair's normal oscillator (0: off). Paper values by default."""
+
+    normal_stiffness: float = 3.0e8
+    shear_stiffness: float = 2.0e8
+    friction: float = 0.5
+    damping_ratio: float = 0.0
+
+    def __post_init__(self):
+        _positive("contact.normal_stiffness", self.normal_stiffness, "N/m")
+        _positive("contact.shear_stiffness", self.shear_stiffness, "N/m", allow_zero=True)
+        _positive("contact.friction", self.friction, "(dimensionless)", allow_zero=True)
+        _positive("contact.damping_ratio", self.damping_ratio, "(dimensionless)", allow_zero=True)
+
+
+class Walls:
+    """Rigid walls, each the line ``{x : n . x = position}`` with inward unit normal n.
+
+    A disk of radius r touching wall w feels ``stiffness[w] * (r - (n . x - position))``
+    along n and, with ``friction[w] > 0``, an incremental tangential spring of the contact's
+    shear stiffness capped at ``friction[w] * F_n``. Each wall is either driven at a
+    speed along its normal [m/s] or servo-controlled toward a target stress [Pa] over its
+    length, the gap between two opposite walls (``length_walls``) or a fixed length [m].
+    """
+
+    def __init__(self, normal, position, stiffness=3.0e8, friction=0.0):
+        normal = _finite_array("walls.normal", normal, (2,))
+        lengths = np.linalg.norm(normal, axis=1)
+        if np.any(lengths == 0.0):
+            raise SceneError("walls.normal", "a normal is zero", "give unit inward normals")
+        self.normal = normal / lengths[:, None]
+        count = len(self.normal)
+        self.position = _finite_array("walls.position", np.broadcast_to(np.asarray(position, float), (count,)), ())
+        self.stiffness = np.array([_positive("walls.stiffness", s, "N/m")
+                                   for s in np.broadcast_to(np.asarray(stiffness, float), (count,))])
+        self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
+                                  for f in np.broadcast_to(np.asarray(friction, float), (count,))])
+        self.velocity = np.zeros(count)
+        self.mode = np.zeros(count, dtype=np.int32)
+        self.target_stress = np.zeros(count)
+        self.length_walls = -np.ones((count, 2), dtype=np.int32)
+        self.fixed_length = np.ones(count)
+        self.servo_relaxation = 0.5
+        self.servo_max_speed = 1.0
+
+    @property
+    def count(self) -> int:
+        return len(self.normal)
+
+    @classmethod
+    def box(cls, xmin, xmax, ymin, ymax, stiffness=3.0e8, friction=0.0) -> "Walls":
+        """Four walls: 0 left, 1 right, 2 bottom, 3 top, lengths from the opposite pair."""
+        if not (xmax > xmin and ymax > ymin):
+            raise SceneError("walls.box", f"x [{xmin}, {xmax}], y [{ymin}, {ymax}] is empty",
+                             "give xmin < xmax and ymin < ymax [m]")
+        walls = cls(normal=[[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]],
+                    position=[xmin, -xmax, ymin, -ymax], stiffness=stiffness, friction=friction)
+        walls.length_walls[:] = [[2, 3], [2, 3], [0, 1], [0, 1]]
+        return walls
+
+    def set_velocity(self, wall, speed):
+        """Drive ``wall`` at ``speed`` [m/s] along its inward normal."""
+        self.mode[wall] = 0
+        self.velocity[wall] = float(speed)
+
+    def set_servo(self, wall, stress, relaxation=None, max_speed=None):
+        """Servo ``wall`` toward the compressive ``stress`` [Pa] (PFC-style gain)."""
+        self.mode[wall] = 1
+        self.target_stress[wall] = _positive("walls.target_stress", stress, "Pa", allow_zero=True)
+        if relaxation is not None:
+            if not 0.0 < relaxation <= 1.0:
+                raise SceneError("walls.servo_relaxation", f"{relaxation} is outside (0, 1]",
+                                 "give a fraction of the stress error closed per step, e.g. 0.5")
+            self.servo_relaxation = float(relaxation)
+        if max_speed is not None:
+            self.servo_max_speed = _positive("walls.servo_max_speed", max_speed, "m/s")
+
+    def box_bounds(self):
+        """(xmin, xmax, ymin, ymax) of a box made by :meth:`box`."""
+        p = self.position
+        return p[0], -p[1], p[2], -p[3]
+
+
+class Scene:
+    """Disks and the laws between them.
+
+    position: (N, 2) [m]; radius: (N,) [m]; density: grain density [kg/m^3] (scalar or
+    (N,)); velocity (N, 2) [m/s]; angular_velocity (N,) [rad/s]; angle (N,) [rad];
+    precision: 'float32' (default) or 'float64'; gravity: (2,) [m/s^2];
+    local_damping: Cundall's alpha (0: off, 0.7 PFC's quasi-static default).
+    Attributes set after construction: ``contact`` (LinearContact), ``walls`` (Walls or
+    None), ``bonds`` (mhwarp.Bonds or None).
+    """
+
+    def __init__(self, position, radius, density=2650.0, velocity=None, angular_velocity=None,
+                 angle=None, precision="float32", gravity=(0.0, 0.0), local_damping=0.0):
+        self.position = _finite_array("position", position, (2,))
+        count = len(self.position)
+        if count == 0:
+            raise SceneError("position", "holds no disk", "give at least one disk")
+        self.radius = _finite_array("radius", radius, ())
+        if len(self.radius) != count:
+            raise SceneError("radius", f"has {len(self.radius)} entries for {count} disks",
+                             "give one radius [m] per disk")
+        if np.any(self.radius <= 0.0):
+            bad = int(np.argmax(self.radius <= 0.0))
+            raise SceneError("radius", f"disk {bad} has radius {self.radius[bad]:g} m <= 0",
+                             "give positive radii in metres")
+        density = np.broadcast_to(np.asarray(density, dtype=np.float64), (count,)).copy()
+        if not np.all(np.isfinite(density)) or np.any(density <= 0.0):
+            raise SceneError("density", "a density is not positive", "give the grain density in kg/m^3, e.g. 2650")
+        self.density = density
+        self.velocity = np.zeros((count, 2)) if velocity is None else _finite_array("velocity", velocity, (2,))
+        self.angular_velocity = (np.zeros(count) if angular_velocity is None
+                                 else _finite_array("angular_velocity", angular_velocity, ()))
+        self.angle = np.zeros(count) if angle is None else _finite_array("angle", angle, ())
+        for name in ("velocity", "angular_velocity", "angle"):
+            if len(getattr(self, name)) != count:
+                raise SceneError(name, f"has {len(getattr(self, name))} entries for {count} disks",
+                                 "give one entry per disk")
+        if precision not in PRECISIONS:
+            raise SceneError("precision", f"{precision!r} is not one of {PRECISIONS}", "use 'float32' or 'float64'")
+        self.precision = precision
+        self.gravity = _finite_array("gravity", [gravity], (2,))[0]
+        if not 0.0 <= float(local_damping) < 1.0:
+            raise SceneError("local_damping", f"{local_damping} is outside [0, 1)",
+                             "give Cundall's alpha, 0 (off) to 0.7 (PFC's quasi-static default)")
+        self.local_damping = float(local_damping)
+        self.contact = LinearContact()
+        self.walls: Walls | None = None
+        self.bonds = None
+
+    @property
+    def count(self) -> int:
+        return len(self.radius)
+
+    @property
+    def mass(self):
+        """Disk masses rho pi R^2 [kg/m]."""
+        return self.density * np.pi * self.radius**2
+
+    @property
+    def inertia(self):
+        """Disk moments of inertia m R^2 / 2 [kg m]."""
+        return 0.5 * self.mass * self.radius**2
+
+    def box_area(self):
+        """Area of the wall box [m^2]."""
+        if self.walls is None or self.walls.count != 4:
+            raise SceneError("walls", "no wall box to take the specimen area from",
+                             "give area= explicitly or set scene.walls = Walls.box(...)")
+        xmin, xmax, ymin, ymax = self.walls.box_bounds()
+        return (xmax - xmin) * (ymax - ymin)

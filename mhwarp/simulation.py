@@ -1,0 +1,381 @@
+"""The time loop: a flat run of small kernel launches per step, each compiled only for the
+terms the scene has, captured once as a CUDA graph on GPUs (neighbour-list rebuilds are a
+conditional node decided on the device), and checked by the host once per chunk of steps
+for list overflow and non-finite state.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from types import SimpleNamespace
+
+import numpy as np
+import warp as wp
+
+from .errors import NonFiniteStateError, StabilityError
+from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_MAX_COUNT, STATUS_REBUILD,
+                      STATUS_REBUILDS, STATUS_STEP)
+from .kernels.bonds import make_bond_kernels
+from .kernels.broadphase import make_broadphase
+from .kernels.forces import make_particle_forces
+from .kernels.integrate import make_integrator
+from .kernels.walls import make_wall_kernels
+from .model import INT_MAX, Model
+
+
+
+def critical_time_step(scene):
+    """Critical step of the stiffest spring on the lightest disk, and what sets it.
+
+    Translation: ``2 sqrt(m_min / k_max)`` over the contact, wall and bond normal and shear
+    springs; rotation: ``2 sqrt(I_min / K_m,max)`` over the bond rolling springs. This is
+    the single-spring bound of MODEL.md; a disk with several contacts is stiffer, so runs
+    use a fraction of it (0.1 by default).
+    Returns (dt_crit [s], description).
+    """
+    mass = scene.mass
+    springs = {"contact normal_stiffness": scene.contact.normal_stiffness,
+               "contact shear_stiffness": scene.contact.shear_stiffness}
+    if scene.walls is not None:
+        springs["wall stiffness"] = float(np.max(scene.walls.stiffness))
+    rotational = {}
+    if scene.bonds is not None and len(scene.bonds.pairs):
+        props = scene.bonds.properties(scene.radius)
+        springs["bond normal_stiffness"] = float(np.max(props.normal_stiffness))
+        springs["bond shear_stiffness"] = float(np.max(props.shear_stiffness))
+        rotational["bond rolling_stiffness"] = float(np.max(props.rolling_stiffness))
+    name, k_max = max(springs.items(), key=lambda item: item[1])
+    lightest = int(np.argmin(mass))
+    dt = 2.0 * math.sqrt(mass[lightest] / k_max)
+    what = f"{name} = {k_max:.4g} N/m on disk {lightest} of mass {mass[lightest]:.4g} kg/m"
+    if rotational:
+        rname, k_rot = max(rotational.items(), key=lambda item: item[1])
+        inertia = scene.inertia
+        dt_rot = 2.0 * math.sqrt(float(np.min(inertia)) / k_rot)
+        if dt_rot < dt:
+            dt = dt_rot
+            what = f"{rname} = {k_rot:.4g} N m/rad on inertia {np.min(inertia):.4g} kg m"
+    return dt, what
+
+
+class Simulation:
+    """Run a scene on a device.
+
+    dt: time step [s] (default 0.1 of the critical step); device: 'cpu' or 'cuda:0';
+    skin: neighbour-list skin [m] (default 0.25 mean radius); rebuild: 'skin' (rebuild
+    when a disk moved more than skin/2) or 'always'; allow_unstable: accept dt above the
+    critical step; graph_steps: steps per CUDA graph replay and per host check;
+    neighbor_capacity: initial slots per disk (grows on overflow, nothing is dropped).
+    """
+
+    def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
+                 graph_steps=50, neighbor_capacity=12, use_graph=True):
+        self.scene = scene
+        self.device = wp.get_device(device)
+        self.critical_dt, self.critical_dt_reason = critical_time_step(scene)
+        if dt is None:
+            dt = 0.1 * self.critical_dt
+        dt = float(dt)
+        if not dt > 0.0 or not math.isfinite(dt):
+            raise StabilityError(f"dt = {dt} s must be a positive number")
+        if dt > self.critical_dt and not allow_unstable:
+            raise StabilityError(
+                f"dt = {dt:.4g} s is {dt / self.critical_dt:.3g} times the critical step "
+                f"{self.critical_dt:.4g} s (2 sqrt(m/k) with {self.critical_dt_reason}); use "
+                f"dt <= {self.critical_dt:.4g} s (about {0.1 * self.critical_dt:.3g} s is safe with "
+                f"many contacts), or pass allow_unstable=True to run anyway")
+        self.dt = dt
+        if rebuild not in ("skin", "always"):
+            raise ValueError(f"rebuild = {rebuild!r}: use 'skin' or 'always'")
+        self.rebuild_policy = rebuild
+        self.skin = float(0.25 * np.mean(scene.radius) if skin is None else skin)
+        if not self.skin > 0.0:
+            raise ValueError(f"skin = {self.skin} m must be positive")
+        self.graph_steps = int(graph_steps)
+
+        self.model = Model(scene, self.device)
+        self.state_data = self.model.state(scene, int(neighbor_capacity))
+        m, s = self.model, self.state_data
+        dtype = m.dtype
+        self._dtype = dtype
+        self._gravity = m.vec(*scene.gravity)
+        self._has_gravity = bool(np.any(scene.gravity != 0.0))
+        (self._k_points, self._k_begin, self._k_save, self._k_build,
+         self._k_grow) = make_broadphase(dtype, m.bond_count > 0)
+        self._k_forces = make_particle_forces(
+            dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
+            scene.contact.damping_ratio > 0.0, scene.local_damping > 0.0)
+        self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
+        self._k_wall_partials, self._k_end_step = make_wall_kernels(dtype)
+        self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
+
+        n = m.particle_count
+        self._points = wp.zeros(n, dtype=wp.vec3, device=self.device)
+        dim = int(min(4096, max(16, 2 ** math.ceil(math.log2(math.sqrt(n) + 1)))))
+        self._grid = wp.HashGrid(dim, dim, 1, device=self.device)
+        self._grid.reserve(n)
+        self._cell = float(2.0 * np.max(scene.radius) + self.skin)
+        self._graph = None
+        self._use_graph = bool(use_graph and self.device.is_cuda)
+        self.step_count = 0
+        self._prime()
+
+    # -- launches ---------------------------------------------------------------------------
+    def _launch(self, kernel, dim, inputs):
+        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+
+    def _rebuild(self):
+        m, s = self.model, self.state_data
+        n = m.particle_count
+        self._launch(self._k_begin, 1, [s.status, s.capacity])
+        self._launch(self._k_save, n, [s.status, s.capacity, s.neighbor_index, s.neighbor_count,
+                                       s.neighbor_shear, s.previous_index, s.previous_count, s.previous_shear])
+        self._launch(self._k_points, n, [s.position, self._points])
+        self._grid.build(self._points, self._cell)
+        self._build_list()
+
+    def _build_list(self):
+        m, s = self.model, self.state_data
+        self._launch(self._k_build, m.particle_count, [
+            self._grid.id, s.status, s.capacity, self._points, s.position, m.radius,
+            self._dtype(self.skin), self._cell * (1.0 + 1e-5), s.previous_index, s.previous_count,
+            s.previous_shear, m.bond_offset, m.bond_partner, m.bond_id, s.neighbor_index,
+            s.neighbor_count, s.neighbor_shear, s.neighbor_bond, s.position_at_build])
+
+    def _forces(self, dt):
+        m, s = self.model, self.state_data
+        dtype = self._dtype
+        c = self.scene.contact
+        if m.bond_count:
+            self._launch(self._k_bonds, m.bond_count, [
+                s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius,
+                m.bond_a, m.bond_b, m.bond_rest_length, m.bond_normal_stiffness, m.bond_shear_stiffness,
+                m.bond_rolling_stiffness, m.bond_tensile_strength, m.bond_compressive_strength,
+                m.bond_shear_coefficient, m.bond_shear_exponent, m.bond_rolling_coefficient,
+                m.bond_rolling_exponent, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
+                s.bond_moment, s.bond_force, s.bond_break_step, s.bond_break_time,
+                s.bond_break_position, s.bond_break_mode])
+        self._launch(self._k_forces, m.particle_count, [
+            s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
+            dtype(c.normal_stiffness), dtype(c.shear_stiffness), dtype(c.friction), dtype(c.damping_ratio),
+            dtype(self.scene.local_damping), s.neighbor_index, s.neighbor_count, s.neighbor_shear,
+            s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
+            m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
+            s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.force, s.torque])
+        if m.wall_count:
+            self._launch(self._k_wall_partials, (m.wall_count, s.wall_chunks), [
+                s.status, s.capacity, m.particle_count, m.wall_count, s.wall_chunks,
+                s.wall_particle_force, s.wall_partial_force, s.wall_partial_contacts])
+
+    def _finish_step(self):
+        m, s = self.model, self.state_data
+        dtype = self._dtype
+        self._forces(self.dt)
+        self._launch(self._k_kick, m.particle_count, [
+            s.status, s.capacity, dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
+            s.force, s.torque, s.position, s.velocity, s.angular_velocity])
+        self._launch(self._k_end_step, 1, [
+            s.status, s.capacity, dtype(self.dt), m.wall_count, s.wall_chunks, s.wall_partial_force,
+            s.wall_partial_contacts, m.wall_mode, m.wall_target_stress, m.wall_length_walls,
+            m.wall_fixed_length, m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed),
+            s.wall_force, s.wall_contacts, s.wall_position, s.wall_velocity])
+
+    def _step(self):
+        m, s = self.model, self.state_data
+        dtype = self._dtype
+        half_skin = -1.0 if self.rebuild_policy == "always" else 0.5 * self.skin
+        self._launch(self._k_kick_drift, m.particle_count, [
+            s.status, s.capacity, dtype(self.dt), self._gravity, dtype(half_skin), m.inverse_mass,
+            m.inverse_inertia, s.force, s.torque, s.position, s.velocity, s.angle, s.angular_velocity,
+            s.position_at_build])
+        wp.capture_if(s.status, on_true=self._rebuild)
+        self._finish_step()
+
+    # -- host control -----------------------------------------------------------------------
+    def _status(self):
+        return self.state_data.status.numpy()
+
+    def _grow(self, needed):
+        """Grow the neighbour rows to fit ``needed`` and restore the list saved before the
+        build that overflowed."""
+        m, s = self.model, self.state_data
+        old_capacity = s.capacity
+        old_index, old_shear = s.previous_index, s.previous_shear
+        capacity = int(needed + max(4, needed // 4))
+        s.allocate_neighbors(m, capacity)
+        self._launch(self._k_grow, (m.particle_count, old_capacity),
+                     [old_capacity, capacity, old_index, old_shear, s.previous_index, s.previous_shear])
+        status = s.status.numpy()
+        status[STATUS_MAX_COUNT] = 0
+        s.status.assign(status)
+        self._graph = None
+
+    def _build_until_fits(self):
+        """Rebuild from the saved list, growing the rows until every neighbour fits."""
+        while True:
+            status = self._status()
+            if status[STATUS_MAX_COUNT] <= self.state_data.capacity:
+                return
+            self._grow(int(status[STATUS_MAX_COUNT]))
+            self._build_list()
+
+    def _prime(self):
+        """Build the list and evaluate forces at the current state (no history increment)."""
+        status = self._status()
+        status[STATUS_REBUILD] = 1
+        self.state_data.status.assign(status)
+        self._rebuild()
+        self._build_until_fits()
+        self._forces(0.0)
+
+    def _capture(self):
+        with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
+            for _ in range(self.graph_steps):
+                self._step()
+        self._graph = capture.graph
+
+    def run(self, steps, progress=None):
+        """Advance ``steps`` steps. ``progress``: None (a bar on stderr for long runs),
+        True or False."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"steps = {steps} must be >= 0")
+        show = progress if progress is not None else steps >= 20 * self.graph_steps and sys.stderr.isatty()
+        target = self.step_count + steps
+        started = _time.perf_counter()
+        while self.step_count < target:
+            chunk = min(target - self.step_count, self.graph_steps)
+            if self._use_graph and chunk == self.graph_steps:
+                if self._graph is None:
+                    self._capture()
+                wp.capture_launch(self._graph)
+            else:
+                for _ in range(chunk):
+                    self._step()
+            status = self._status()
+            if status[STATUS_MAX_COUNT] > self.state_data.capacity:
+                # the step that overflowed was stopped after its drift: finish it
+                self._build_until_fits()
+                self._finish_step()
+                status = self._status()
+            self.step_count = int(status[STATUS_STEP])
+            if status[STATUS_BAD_STEP] != INT_MAX:
+                raise NonFiniteStateError(int(status[STATUS_BAD_STEP]), int(status[STATUS_BAD_INDEX]),
+                                          status[STATUS_BAD_STEP] * self.dt)
+            if show:
+                done = steps - (target - self.step_count)
+                rate = done / max(_time.perf_counter() - started, 1e-9)
+                sys.stderr.write(f"\r  step {done}/{steps}  {rate:,.0f} steps/s")
+                if self.step_count >= target:
+                    sys.stderr.write("\n")
+        return self
+
+    # -- inspection -------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return self.step_count * self.dt
+
+    @property
+    def rebuild_count(self) -> int:
+        return int(self._status()[STATUS_REBUILDS])
+
+    @property
+    def neighbor_capacity(self) -> int:
+        return self.state_data.capacity
+
+    def state(self):
+        """Numpy copies of the disk state: position (N,2) [m], velocity (N,2) [m/s], angle (N,)
+        [rad], angular_velocity (N,) [rad/s], force (N,2) [N/m], torque (N,) [N m/m]."""
+        s = self.state_data
+        return SimpleNamespace(position=s.position.numpy().astype(np.float64),
+                               velocity=s.velocity.numpy().astype(np.float64),
+                               angle=s.angle.numpy().astype(np.float64),
+                               angular_velocity=s.angular_velocity.numpy().astype(np.float64),
+                               force=s.force.numpy().astype(np.float64),
+                               torque=s.torque.numpy().astype(np.float64))
+
+    def set_state(self, position=None, velocity=None, angular_velocity=None):
+        """Overwrite part of the disk state (numpy arrays), then rebuild and re-evaluate forces."""
+        s, m = self.state_data, self.model
+        for name, value in (("position", position), ("velocity", velocity),
+                            ("angular_velocity", angular_velocity)):
+            if value is not None:
+                getattr(s, name).assign(wp.array(np.asarray(value), dtype=getattr(s, name).dtype,
+                                                 device=self.device))
+        self._prime()
+
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy [J/m] (float64 on the host)."""
+        st = self.state()
+        mass, inertia = self.scene.mass, self.scene.inertia
+        return float(0.5 * np.sum(mass * np.sum(st.velocity**2, axis=1)) + 0.5 * np.sum(inertia * st.angular_velocity**2))
+
+    def rebuild_neighbors(self):
+        """Rebuild the neighbour list now (tangential histories carried over)."""
+        status = self._status()
+        status[STATUS_REBUILD] = 1
+        self.state_data.status.assign(status)
+        self._rebuild()
+        self._build_until_fits()
+
+    def neighbor_pairs(self):
+        """Set of pairs (i < j) in the current neighbour list."""
+        s = self.state_data
+        index = s.neighbor_index.numpy().reshape(-1, s.capacity)
+        count = s.neighbor_count.numpy()
+        pairs = set()
+        for i in range(len(count)):
+            for j in index[i, :count[i]]:
+                pairs.add((min(i, int(j)), max(i, int(j))))
+        return pairs
+
+    def neighbor_rows(self):
+        """(index (N, capacity), count (N,), shear (N, capacity)) of the list, numpy."""
+        s = self.state_data
+        return (s.neighbor_index.numpy().reshape(-1, s.capacity), s.neighbor_count.numpy(),
+                s.neighbor_shear.numpy().reshape(-1, s.capacity).astype(np.float64))
+
+    def contact_state(self):
+        """Touching unbonded pairs: pairs (P,2) i<j, normal_force (P,) [N/m], shear_force (P,)
+        [N/m] (force on j along perp(n), n from i to j)."""
+        index, count, shear = self.neighbor_rows()
+        x = self.state().position
+        r = self.scene.radius
+        pairs, fn, fs = [], [], []
+        for i in range(len(count)):
+            for k in range(count[i]):
+                j = int(index[i, k])
+                if j > i:
+                    overlap = r[i] + r[j] - np.linalg.norm(x[j] - x[i])
+                    if overlap > 0:
+                        pairs.append((i, j))
+                        fn.append(self.scene.contact.normal_stiffness * overlap)
+                        fs.append(shear[i, k])
+        return SimpleNamespace(pairs=np.array(pairs, dtype=np.int64).reshape(-1, 2),
+                               normal_force=np.array(fn), shear_force=np.array(fs))
+
+    def wall_state(self):
+        """Walls: position (n . x [m]), velocity [m/s], force (normal force from the disks
+        [N/m]), contacts (count)."""
+        s = self.state_data
+        return SimpleNamespace(position=s.wall_position.numpy().astype(np.float64),
+                               velocity=s.wall_velocity.numpy().astype(np.float64),
+                               force=s.wall_force.numpy().astype(np.float64),
+                               contacts=s.wall_contacts.numpy())
+
+    def bond_state(self):
+        """Bonds (numpy): pairs, intact (bool), break_step (-1 if intact), break_time [s],
+        break_position (B,2) [m], break_mode (0 none, 1 tension, 2 compression, 3 shear,
+        4 rolling), normal_force [N/m], shear_force [N/m], moment [N m/m]."""
+        s = self.state_data
+        return SimpleNamespace(
+            pairs=self.model.bond_pairs.copy(), intact=s.bond_intact.numpy().astype(bool),
+            break_step=s.bond_break_step.numpy(), break_time=s.bond_break_time.numpy().astype(np.float64),
+            break_position=s.bond_break_position.numpy().astype(np.float64),
+            break_mode=s.bond_break_mode.numpy(),
+            normal_force=s.bond_normal_force.numpy().astype(np.float64),
+            shear_force=s.bond_shear_force.numpy().astype(np.float64),
+            moment=s.bond_moment.numpy().astype(np.float64))

@@ -1,0 +1,122 @@
+"""Engine mechanics: the public API, neighbour list against brute force, capacity growth,
+determinism, stability refusal, non-finite reporting, CPU/CUDA agreement."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import mhwarp
+from conftest import random_disks
+
+
+def brute_force_pairs(position, radius, cutoff_extra):
+    d = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=2)
+    i, j = np.nonzero(np.triu(d < radius[:, None] + radius[None, :] + cutoff_extra, k=1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def gas_scene(rng, count=300, box=0.2, precision="float32", speed=2.0):
+    position, radius = random_disks(rng, count, box, 0.002, 0.006)  # radius ratio 3
+    scene = mhwarp.Scene(position=position, radius=radius, precision=precision,
+                         velocity=rng.normal(0.0, speed, size=(count, 2)),
+                         angular_velocity=rng.normal(0.0, 50.0, size=count))
+    scene.walls = mhwarp.Walls.box(0.0, box, 0.0, box)
+    return scene
+
+
+def test_readme_snippet(device):
+    scene = mhwarp.Scene(position=np.array([[-0.01, 0.0], [0.0, 0.0025]]),
+                         radius=np.array([0.00375, 0.003]), density=2650.0,
+                         velocity=np.array([[1.0, 0.0], [0.0, 0.0]]),
+                         angular_velocity=np.array([0.0, 0.0]), precision="float64")
+    scene.contact = mhwarp.LinearContact(normal_stiffness=3.0e8, shear_stiffness=2.0e8, friction=0.5)
+    sim = mhwarp.Simulation(scene, dt=1.0e-8, device=device)
+    sim.run(steps=1000)
+    state = sim.state()
+    assert state.position.shape == (2, 2) and state.velocity.shape == (2, 2)
+    assert state.angular_velocity.shape == (2,)
+    # 1000 steps of 10 ns at 1 m/s: free flight of 10 um, no contact yet (gap 2.85 mm)
+    np.testing.assert_allclose(state.position[0], [-0.01 + 1e-5, 0.0], rtol=0, atol=1e-15)
+    assert sim.time == pytest.approx(1e-5)
+
+
+def test_neighbor_list_matches_brute_force(device, rng):
+    scene = gas_scene(rng)
+    # capacity 2 forces the list to grow several times
+    sim = mhwarp.Simulation(scene, device=device, neighbor_capacity=2)
+    assert sim.neighbor_capacity > 2
+    assert sim.neighbor_pairs() == brute_force_pairs(scene.position, scene.radius, sim.skin)
+    builds = sim.rebuild_count
+    for _ in range(6):
+        sim.run(400)
+        x = sim.state().position
+        # every touching pair is listed (the skin guarantee between rebuilds)
+        assert brute_force_pairs(x, scene.radius, 0.0) <= sim.neighbor_pairs()
+        sim.rebuild_neighbors()
+        assert sim.neighbor_pairs() == brute_force_pairs(x, scene.radius, sim.skin)
+    assert sim.rebuild_count - builds > 12, "the motion should have triggered rebuilds"
+
+
+def test_rows_sorted_and_symmetric(device, rng):
+    sim = mhwarp.Simulation(gas_scene(rng), device=device)
+    sim.run(500)
+    index, count, shear = sim.neighbor_rows()
+    lookup = {}
+    for i in range(len(count)):
+        row = index[i, :count[i]]
+        assert np.all(np.diff(row) > 0)
+        for k, j in enumerate(row):
+            lookup[(i, int(j))] = shear[i, k]
+    for (i, j), value in lookup.items():
+        assert lookup[(j, i)] == value  # both rows hold bitwise the same history
+
+
+def test_bitwise_deterministic(device, rng):
+    scene = gas_scene(rng, count=200)
+    results = []
+    for _ in range(2):
+        sim = mhwarp.Simulation(scene, device=device)
+        sim.run(1500)
+        st = sim.state()
+        results.append((st.position, st.velocity, st.angular_velocity, sim.wall_state().force))
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)
+
+
+def test_dt_above_critical_is_refused():
+    scene = mhwarp.Scene(position=[[0.0, 0.0], [0.01, 0.0]], radius=[0.005, 0.005])
+    dt_crit, _ = mhwarp.critical_time_step(scene)
+    m = 2650.0 * np.pi * 0.005**2
+    assert dt_crit == pytest.approx(2.0 * np.sqrt(m / 3.0e8), rel=1e-12)
+    with pytest.raises(mhwarp.StabilityError, match="critical step"):
+        mhwarp.Simulation(scene, dt=1.5 * dt_crit)
+    sim = mhwarp.Simulation(scene, dt=1.5 * dt_crit, allow_unstable=True)
+    assert sim.dt == pytest.approx(1.5 * dt_crit)
+
+
+def test_injected_nan_is_reported(device, rng):
+    sim = mhwarp.Simulation(gas_scene(rng, count=50), device=device)
+    sim.run(120)
+    velocity = sim.state().velocity
+    velocity[37] = [np.nan, 0.0]
+    velocity[41] = [np.inf, 0.0]
+    sim.set_state(velocity=velocity)
+    with pytest.raises(mhwarp.NonFiniteStateError, match="step 121") as error:
+        sim.run(200)
+    assert error.value.disk == 37 and error.value.step == 121
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_cpu_and_cuda_agree(precision, rng):
+    wp.init()
+    if not wp.is_cuda_available():
+        pytest.skip("no CUDA device")
+    scene = gas_scene(rng, count=200, precision=precision)
+    states = []
+    for device in ("cpu", "cuda:0"):
+        sim = mhwarp.Simulation(scene, device=device)
+        sim.run(300)
+        states.append(sim.state())
+    eps = np.finfo(np.float32 if precision == "float32" else np.float64).eps
+    # a few hundred steps of a dense gas amplify rounding differences (FMA) modestly
+    np.testing.assert_allclose(states[0].position, states[1].position, rtol=0, atol=1e4 * eps * 0.2)
