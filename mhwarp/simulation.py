@@ -313,6 +313,22 @@ class Simulation:
         mass, inertia = self.scene.mass, self.scene.inertia
         return float(0.5 * np.sum(mass * np.sum(st.velocity**2, axis=1)) + 0.5 * np.sum(inertia * st.angular_velocity**2))
 
+    def potential_energy(self) -> float:
+        """Elastic energy [J/m] in unbonded contacts (1/2 K'_n u_n^2 + 1/2 F_s^2 / K'_s) and
+        walls (1/2 k u^2), float64 on the host. Bonds: see bond_energy()."""
+        c = self.scene.contact
+        contacts = self.contact_state()
+        energy = 0.5 * np.sum(contacts.normal_force**2) / c.normal_stiffness
+        if c.shear_stiffness > 0:
+            energy += 0.5 * np.sum(contacts.shear_force**2) / c.shear_stiffness
+        walls = self.scene.walls
+        if walls is not None:
+            x = self.state().position
+            gap = x @ walls.normal.T - self.wall_state().position[None, :]
+            overlap = np.maximum(self.scene.radius[:, None] - gap, 0.0)
+            energy += 0.5 * np.sum(walls.stiffness[None, :] * overlap**2)
+        return float(energy)
+
     def rebuild_neighbors(self):
         """Rebuild the neighbour list now (tangential histories carried over)."""
         status = self._status()
