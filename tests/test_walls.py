@@ -1,0 +1,47 @@
+"""Walls: reported forces against a host recomputation, driven and servo-controlled motion."""
+
+import numpy as np
+
+import mhwarp
+from conftest import random_disks
+
+
+def host_wall_forces(sim, scene):
+    x = sim.state().position
+    walls = sim.wall_state()
+    gap = x @ scene.walls.normal.T - walls.position[None, :]
+    overlap = np.maximum(scene.radius[:, None] - gap, 0.0)
+    return (scene.walls.stiffness[None, :] * overlap).sum(axis=0), (overlap > 0).sum(axis=0)
+
+
+def test_servo_walls_reach_target_stress(device):
+    rng = np.random.default_rng(3)
+    box = 0.1
+    position, radius = random_disks(rng, 100, box, 0.003, 0.0045)
+    scene = mhwarp.Scene(position=position, radius=radius, local_damping=0.7)
+    scene.walls = mhwarp.Walls.box(0.0, box, 0.0, box)
+    target = 1.0e5
+    for w in range(4):
+        scene.walls.set_servo(w, target, max_speed=0.5)
+    sim = mhwarp.Simulation(scene, device=device)
+    sim.run(40000)  # converged: stress within 0.1 % and kinetic energy ~1e-4 J/m here
+    walls = sim.wall_state()
+    length = np.array([-(walls.position[2] + walls.position[3])] * 2 + [-(walls.position[0] + walls.position[1])] * 2)
+    stress = walls.force / length
+    np.testing.assert_allclose(stress, target, rtol=0.005)
+    force, contacts = host_wall_forces(sim, scene)
+    np.testing.assert_allclose(walls.force, force, rtol=1e-4)
+    assert np.array_equal(walls.contacts, contacts)
+    assert np.all(walls.contacts > 3)
+    assert length[0] < box  # the specimen was compressed
+
+
+def test_driven_wall_moves_at_its_speed(device):
+    scene = mhwarp.Scene(position=[[0.05, 0.05]], radius=[0.004], precision="float64")
+    scene.walls = mhwarp.Walls.box(0.0, 0.1, 0.0, 0.1)
+    scene.walls.set_velocity(3, 0.2)  # top wall moves down at 0.2 m/s
+    sim = mhwarp.Simulation(scene, dt=1e-6, device=device)
+    sim.run(1000)
+    walls = sim.wall_state()
+    np.testing.assert_allclose(-walls.position[3], 0.1 - 0.2 * 1e-3, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(walls.position[:3], [0.0, -0.1, 0.0], atol=0)
