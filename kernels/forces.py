@@ -3,7 +3,7 @@
 One thread per disk walks its neighbour row; each pair is evaluated from both sides with
 the same operands in the same (a < b) order, so the two rows hold bitwise-equal histories
 and the forces are exactly opposite without atomics. Terms a scene lacks (walls, wall
-friction, bonds, damping) are compiled out.
+friction, bonds, damping, external loads) are compiled out.
 """
 
 import functools
@@ -17,7 +17,7 @@ from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangen
 
 @functools.cache
 def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds: bool,
-                         viscous: bool, local: bool):
+                         viscous: bool, local: bool, external: bool):
     vec = wp.types.vector(2, dtype)
 
     @wp.kernel(module="unique")
@@ -37,6 +37,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         bond_a: wp.array(dtype=wp.int32), bond_intact: wp.array(dtype=wp.int32),
         bond_force: wp.array(dtype=vec), bond_shear_force: wp.array(dtype=dtype),
         bond_moment: wp.array(dtype=dtype),
+        external_force: wp.array(dtype=vec), external_torque: wp.array(dtype=dtype),
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
     ):
         i = wp.tid()
@@ -123,6 +124,10 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
                     else:
                         f = f + bond_force[b]
                         tq = tq - ri * fs - m
+
+        if wp.static(external):
+            f = f + external_force[i]
+            tq = tq + external_torque[i]
 
         if wp.static(local):
             f = vec(local_damping(f[0], vi[0], local_damping_alpha),

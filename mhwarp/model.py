@@ -114,7 +114,8 @@ class State:
 
     Disks: ``position`` (N,) vec2 [m], ``velocity`` [m/s], ``angle`` [rad],
     ``angular_velocity`` [rad/s], ``force`` [N/m] and ``torque`` [N m/m] (total, damping
-    included), ``position_at_build`` [m].
+    included), ``position_at_build`` [m], ``external_force`` [N/m] and ``external_torque``
+    [N m/m] (only when the scene has external loads).
     Neighbour list (rows of ``capacity``): ``neighbor_index``, ``neighbor_count``,
     ``neighbor_shear`` (tangential force history [N/m]), ``neighbor_bond`` (bond id or -1),
     and the ``previous_*`` copies the next build carries history from.
@@ -141,6 +142,9 @@ class State:
         self.force = wp.zeros(n, dtype=vec, device=device)
         self.torque = wp.zeros(n, dtype=dtype, device=device)
         self.position_at_build = wp.zeros(n, dtype=vec, device=device)
+        loaded = scene.has_external_load
+        self.external_force = array(scene.external_force if loaded else np.zeros((0, 2)), vec)
+        self.external_torque = array(scene.external_torque if loaded else np.zeros(0))
         self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=device)
         self.previous_count = wp.zeros(n, dtype=wp.int32, device=device)
         self.allocate_neighbors(model, capacity)

@@ -133,13 +133,16 @@ class Scene:
     position: (N, 2) [m]; radius: (N,) [m]; density: grain density [kg/m^3] (scalar or
     (N,)); velocity (N, 2) [m/s]; angular_velocity (N,) [rad/s]; angle (N,) [rad];
     precision: 'float32' (default) or 'float64'; gravity: (2,) [m/s^2];
-    local_damping: Cundall's alpha (0: off, 0.7 PFC's quasi-static default).
+    local_damping: Cundall's alpha (0: off, 0.7 PFC's quasi-static default);
+    external_force (N, 2) [N/m] and external_torque (N,) [N m/m]: constant loads on the
+    disks (changeable during a run with Simulation.set_external_load).
     Attributes set after construction: ``contact`` (LinearContact), ``walls`` (Walls or
     None), ``bonds`` (mhwarp.Bonds or None).
     """
 
     def __init__(self, position, radius, density=2650.0, velocity=None, angular_velocity=None,
-                 angle=None, precision="float32", gravity=(0.0, 0.0), local_damping=0.0):
+                 angle=None, precision="float32", gravity=(0.0, 0.0), local_damping=0.0,
+                 external_force=None, external_torque=None):
         self.position = _finite_array("position", position, (2,))
         count = len(self.position)
         if count == 0:
@@ -172,6 +175,15 @@ class Scene:
             raise SceneError("local_damping", f"{local_damping} is outside [0, 1)",
                              "give Cundall's alpha, 0 (off) to 0.7 (PFC's quasi-static default)")
         self.local_damping = float(local_damping)
+        self.has_external_load = external_force is not None or external_torque is not None
+        self.external_force = (np.zeros((count, 2)) if external_force is None
+                               else _finite_array("external_force", external_force, (2,)))
+        self.external_torque = (np.zeros(count) if external_torque is None
+                                else _finite_array("external_torque", external_torque, ()))
+        for name in ("external_force", "external_torque"):
+            if len(getattr(self, name)) != count:
+                raise SceneError(name, f"has {len(getattr(self, name))} entries for {count} disks",
+                                 "give one entry per disk")
         self.contact = LinearContact()
         self.walls: Walls | None = None
         self.bonds = None

@@ -106,7 +106,12 @@ class Simulation:
          self._k_grow) = make_broadphase(dtype, m.bond_count > 0)
         self._k_forces = make_particle_forces(
             dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
-            scene.contact.damping_ratio > 0.0, scene.local_damping > 0.0)
+            scene.contact.damping_ratio > 0.0, scene.local_damping > 0.0, scene.has_external_load)
+        self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
+                         "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0,
+                         "viscous_damping": scene.contact.damping_ratio > 0.0,
+                         "local_damping": scene.local_damping > 0.0, "gravity": self._has_gravity,
+                         "external_load": scene.has_external_load}
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
         self._k_wall_partials, self._k_end_step = make_wall_kernels(dtype)
         self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
@@ -163,7 +168,8 @@ class Simulation:
             dtype(self.scene.local_damping), s.neighbor_index, s.neighbor_count, s.neighbor_shear,
             s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
-            s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.force, s.torque])
+            s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.external_force,
+            s.external_torque, s.force, s.torque])
         if m.wall_count:
             self._launch(self._k_wall_partials, (m.wall_count, s.wall_chunks), [
                 s.status, s.capacity, m.particle_count, m.wall_count, s.wall_chunks,
@@ -307,6 +313,18 @@ class Simulation:
                                                  device=self.device))
         self._prime()
 
+    def set_external_load(self, force=None, torque=None):
+        """Change the constant external loads: force (N, 2) [N/m], torque (N,) [N m/m]. The
+        scene must have been built with an external load (Scene(external_force=...))."""
+        s = self.state_data
+        if not self.features["external_load"]:
+            raise ValueError("this scene has no external load compiled in: give "
+                             "Scene(external_force=..., external_torque=...) (zeros are fine)")
+        if force is not None:
+            s.external_force.assign(wp.array(np.asarray(force), dtype=self.model.vec, device=self.device))
+        if torque is not None:
+            s.external_torque.assign(wp.array(np.asarray(torque), dtype=self._dtype, device=self.device))
+
     def kinetic_energy(self) -> float:
         """Translational plus rotational kinetic energy [J/m] (float64 on the host)."""
         st = self.state()
@@ -328,6 +346,15 @@ class Simulation:
             overlap = np.maximum(self.scene.radius[:, None] - gap, 0.0)
             energy += 0.5 * np.sum(walls.stiffness[None, :] * overlap**2)
         return float(energy)
+
+    def bond_energy(self) -> float:
+        """Elastic energy [J/m] of the intact bonds: 1/2 (F_n^2/K_n + F_s^2/K_s + M^2/K_m)."""
+        if not self.model.bond_count:
+            return 0.0
+        b, p = self.bond_state(), self.model.bond_properties
+        e = (b.normal_force**2 / p.normal_stiffness + b.shear_force**2 / p.shear_stiffness
+             + b.moment**2 / p.rolling_stiffness)
+        return float(0.5 * np.sum(e[b.intact]))
 
     def rebuild_neighbors(self):
         """Rebuild the neighbour list now (tangential histories carried over)."""

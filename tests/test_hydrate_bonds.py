@@ -1,0 +1,96 @@
+"""Hydrate properties, bond width from saturation, bond properties and the envelope
+(Python side), against numbers worked out here from the formulas of MODEL.md."""
+
+import numpy as np
+import pytest
+
+import mhwarp
+from mhwarp.bonds import (CEMENT, Bonds, beta_for_saturation, bond_area_factor, bond_properties,
+                          bonding_saturation, envelope)
+from mhwarp.hydrate import HydrateRangeWarning, HydrateState
+
+PA = 0.1e6
+
+
+def test_paper_hydrate_state():
+    h = HydrateState(pore_pressure=8.0e6, temperature=5.0, density=900.0)
+    pc, t, rho = 80.0, 5.0, 0.9
+    e = PA * (3 * pc + 4950.50 * rho - 1.98 * t - 1821.78)
+    qc = PA * (0.81 * pc - 2.08 * t + 184.16 * rho - 134.65)
+    p_eff = 0.55 * pc + 1.15 * t - 100.09 * rho + 74.39
+    qt = PA * (0.81 * p_eff - 2.08 * t + 184.16 * rho - 134.65)
+    assert h.young_modulus == pytest.approx(e, rel=1e-14)
+    assert h.compressive_strength == pytest.approx(qc, rel=1e-14)
+    assert h.tensile_strength == pytest.approx(qt, rel=1e-14)
+    # the worked example of MODEL.md
+    assert h.young_modulus == pytest.approx(286.377e6, rel=1e-6)
+    assert h.compressive_strength == pytest.approx(8.5494e6, rel=1e-5)
+    assert h.tensile_strength == pytest.approx(4.82818e6, rel=1e-6)
+
+
+def test_impossible_hydrate_is_an_error_and_extrapolation_warns():
+    with pytest.raises(ValueError, match="compressive_strength = .* <= 0"), pytest.warns(HydrateRangeWarning):
+        HydrateState(pore_pressure=8.0e6, temperature=5.0, density=350.0)
+    with pytest.warns(HydrateRangeWarning, match="temperature"):
+        HydrateState(pore_pressure=8.0e6, temperature=15.0, density=900.0)
+
+
+def test_worked_example_bond():
+    h = HydrateState(8.0e6, 5.0, 900.0)
+    p = bond_properties(0.00375, 0.00375, 1.0, h)
+    expected = dict(width=3.75e-3, thickness=0.32541e-3, normal_stiffness=3.3002e9,
+                    shear_stiffness=2.2001e9, rolling_stiffness=3867.4, tensile_strength=18.106e3,
+                    compressive_strength=32.060e3)
+    for name, value in expected.items():
+        assert getattr(p, name)[0] == pytest.approx(value, rel=5e-5), name
+    rsb, rrb = envelope(0.0, p)
+    assert rsb[0] == pytest.approx(12.996e3, rel=1e-4)
+    assert rrb[0] == pytest.approx(91.515, rel=1e-4)
+    # K_n = E beta^2 / g(beta) is independent of size with the default thickness
+    q = bond_properties(0.002, 0.006, 1.0, h)
+    assert q.normal_stiffness[0] == pytest.approx(h.young_modulus / bond_area_factor(1.0), rel=1e-12)
+    # ell = Rbar option and a given thickness
+    r = bond_properties(0.00375, 0.00375, 0.5, h, thickness=1e-4, rolling_length="common_radius")
+    assert r.normal_stiffness[0] == pytest.approx(0.5 * 0.00375 * h.young_modulus / 1e-4)
+    assert r.rolling_coefficient[0] == pytest.approx(CEMENT.rolling_factor * CEMENT.rolling_slope * 0.00375)
+
+
+def test_envelope_vanishes_at_the_strength_limits():
+    p = bond_properties(0.003, 0.004, 0.8, HydrateState())
+    rt, rc = p.tensile_strength[0], p.compressive_strength[0]
+    fn = np.linspace(-rt, rc, 201)
+    rsb, rrb = envelope(fn, p)
+    assert rsb[0] == 0.0 and rsb[-1] == 0.0 and rrb[0] == 0.0 and rrb[-1] == 0.0
+    assert np.all(rsb[1:-1] > 0.0) and np.all(rrb[1:-1] > 0.0)
+    # outside the limits there is no strength at all
+    assert np.all(np.concatenate(envelope(np.array([-2 * rt, 2 * rc]), p)) == 0.0)
+
+
+def test_beta_round_trip_and_unreachable_saturation():
+    rng = np.random.default_rng(1)
+    rbar = rng.uniform(0.003, 0.0045, size=5000)
+    area, e = 0.4 * 0.8, 0.21
+    for saturation in (0.05, 0.15, 0.24, 0.41):
+        beta = beta_for_saturation(saturation, rbar, area, e)
+        assert 0.0 < beta < 2.0
+        assert bonding_saturation(beta, rbar, area, e) == pytest.approx(saturation, rel=1e-9)
+    assert beta_for_saturation(0.0, rbar, area, e) == 0.0
+    maximum = bonding_saturation(2.0, rbar, area, e)
+    with pytest.raises(ValueError, match="beta > 2") as error:
+        beta_for_saturation(min(0.99, 1.5 * maximum), rbar[:200], area, e)
+    assert "largest reachable" in str(error.value)
+
+
+def test_bonds_at_contacts():
+    # a row of touching disks plus one far away
+    x = np.array([[0.0, 0.0], [0.008, 0.0], [0.016, 0.0], [0.1, 0.1]])
+    scene = mhwarp.Scene(position=x, radius=[0.004, 0.004, 0.004, 0.004])
+    bonds = Bonds.at_contacts(scene, beta=1.0)
+    assert bonds.pairs.tolist() == [[0, 1], [1, 2]]
+    scene.walls = mhwarp.Walls.box(-0.01, 0.12, -0.01, 0.12)
+    bonds = Bonds.at_contacts(scene, saturation=0.001)
+    solid = 4 * np.pi * 0.004**2
+    area = 0.13 * 0.13
+    assert bonding_saturation(bonds.beta, [0.004, 0.004], area, (area - solid) / solid) == pytest.approx(0.001)
+    with pytest.raises(ValueError, match="itself"):
+        Bonds(pairs=[(1, 1)], beta=1.0)
