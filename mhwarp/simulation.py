@@ -119,6 +119,7 @@ class Simulation:
         n = m.particle_count
         self._points = wp.zeros(n, dtype=wp.vec3, device=self.device)
         dim = int(min(4096, max(16, 2 ** math.ceil(math.log2(math.sqrt(n) + 1)))))
+        self.grid_dim = dim
         self._grid = wp.HashGrid(dim, dim, 1, device=self.device)
         self._grid.reserve(n)
         self._cell = float(2.0 * np.max(scene.radius) + self.skin)

@@ -1,9 +1,10 @@
 """Engine mechanics: the public API, neighbour list against brute force, capacity growth,
 determinism, stability refusal, non-finite reporting, CPU/CUDA agreement."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-import warp as wp
 
 import mhwarp
 from conftest import random_disks
@@ -107,16 +108,21 @@ def test_injected_nan_is_reported(device, rng):
 
 
 @pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_cpu_and_cuda_agree(precision, rng):
-    wp.init()
-    if not wp.is_cuda_available():
-        pytest.skip("no CUDA device")
-    scene = gas_scene(rng, count=200, precision=precision)
-    states = []
-    for device in ("cpu", "cuda:0"):
-        sim = mhwarp.Simulation(scene, device=device)
-        sim.run(300)
-        states.append(sim.state())
+@pytest.mark.parametrize("name", ["gas", "lattice"])
+def test_devices_agree_with_cpu_reference(device, name, precision):
+    """CPU and CUDA agree: each device reproduces the stored CPU run (tests/make_reference.py)
+    within what one rounding error of the input grows to over the same run."""
+    from reference_scenes import REFERENCE_STEPS, reference_scene
+    ref = np.load(Path(__file__).parent / "data" / f"reference_{name}_{precision}.npz")
     eps = np.finfo(np.float32 if precision == "float32" else np.float64).eps
-    # a few hundred steps of a dense gas amplify rounding differences (FMA) modestly
-    np.testing.assert_allclose(states[0].position, states[1].position, rtol=0, atol=1e4 * eps * 0.2)
+    runs = []
+    for perturbation in (0.0, eps):
+        sim = mhwarp.Simulation(reference_scene(name, precision, perturbation), device=device)
+        sim.run(REFERENCE_STEPS)
+        runs.append(sim)
+    x, x_perturbed = runs[0].state().position, runs[1].state().position
+    growth = np.max(np.abs(x_perturbed - x))  # one rounding error after the run
+    difference = np.max(np.abs(x - ref["position"]))
+    scale = np.max(np.abs(ref["position"]))
+    assert difference <= 10 * growth + 100 * eps * scale, (difference, growth)
+    assert np.array_equal(runs[0].bond_state().intact, ref["intact"])

@@ -1,0 +1,85 @@
+"""Shared pieces of the benchmarks: a dense polydisperse packing of any size, the naive
+baseline step, timing, and the results writer."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+import mhwarp
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def dense_packing(count, seed=0, precision="float32", radius_min=0.003, radius_max=0.0045):
+    """``count`` disks (diameters 6-9 mm by default) on a triangular lattice of pitch
+    2 r_max with radii drawn uniformly: a dense, jammed-like packing (about one in three
+    neighbours touching) in a wall box, with small random velocities."""
+    rng = np.random.default_rng(seed)
+    pitch = 2.0 * radius_max * 0.995
+    columns = int(np.ceil(np.sqrt(count * 2 / np.sqrt(3))))
+    k = np.arange(count)
+    row, col = k // columns, k % columns
+    x = (col + 0.5 * (row % 2)) * pitch + radius_max
+    y = row * pitch * np.sqrt(3) / 2 + radius_max
+    position = np.stack([x, y], axis=1)
+    radius = rng.uniform(radius_min, radius_max, size=count)
+    scene = mhwarp.Scene(position=position, radius=radius, precision=precision,
+                         velocity=rng.normal(0.0, 0.05, size=(count, 2)))
+    scene.walls = mhwarp.Walls.box(0.0, x.max() + radius_max, 0.0, y.max() + radius_max)
+    return scene
+
+
+def synchronize(device):
+    wp.synchronize_device(device)
+
+
+def time_steps(run, steps, device, repeats=3):
+    """Median wall time [s] of ``run(steps)`` over ``repeats``, synchronized."""
+    times = []
+    for _ in range(repeats):
+        synchronize(device)
+        start = time.perf_counter()
+        run(steps)
+        synchronize(device)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def device_name(device):
+    d = wp.get_device(device)
+    return d.name if d.is_cuda else f"CPU ({os.cpu_count()} cores visible, Warp CPU kernels single-threaded)"
+
+
+def commit():
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return os.environ.get("MHWARP_COMMIT", "unknown")
+
+
+def write_results(name, rows, columns, meta, out_dir=None):
+    """Write ``name``.json and ``name``.md (a table naming card, date and commit)."""
+    out = Path(out_dir or RESULTS)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = dict(meta, date=datetime.date.today().isoformat(), commit=commit())
+    (out / f"{name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    lines = [f"# {meta.get('title', name)}", "",
+             f"Device: {meta['device']}; date {meta['date']}; commit {meta['commit']}.", ""]
+    if meta.get("note"):
+        lines += [meta["note"], ""]
+    lines.append("| " + " | ".join(header for header, _, _ in columns) + " |")
+    lines.append("|" + "---|" * len(columns))
+    for row in rows:
+        lines.append("| " + " | ".join(fmt.format(row[key]) if row.get(key) is not None else "-"
+                                      for _, key, fmt in columns) + " |")
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    return out / f"{name}.md"

@@ -1,0 +1,75 @@
+"""Core benchmark: particle-steps per second of mhwarp on a dense 2D packing against the
+naive baseline (grid query every step, no history), in the same process.
+
+    python benchmarks/throughput.py --device cpu --sizes 6000 24000
+    python benchmarks/throughput.py --device cuda:0 --sizes 6000 100000 1000000 4000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import NaiveStepper  # noqa: E402
+from common import dense_packing, device_name, time_steps, write_results  # noqa: E402
+
+import mhwarp  # noqa: E402
+
+
+def measure(count, device, precision, steps, baseline=True):
+    scene = dense_packing(count, precision=precision)
+    sim = mhwarp.Simulation(scene, device=device)
+    sim.run(2 * sim.graph_steps)  # warm-up: compile, capture
+    builds = sim.rebuild_count
+    seconds = time_steps(sim.run, steps, device)
+    row = {"particles": count, "precision": precision, "steps": steps,
+           "seconds": seconds, "particle_steps_per_s": count * steps / seconds,
+           "rebuilds_per_100_steps": 100.0 * (sim.rebuild_count - builds) / (3 * steps),
+           "neighbor_capacity": sim.neighbor_capacity}
+    if wp.get_device(device).is_cuda:
+        row["device_bytes_per_disk"] = None
+    if baseline:
+        naive = NaiveStepper(sim)
+        naive.run(2 * sim.graph_steps)
+        naive_seconds = time_steps(naive.run, steps, device)
+        row["baseline_particle_steps_per_s"] = count * steps / naive_seconds
+        row["speedup"] = naive_seconds / seconds
+    return row
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[6000, 24000])
+    parser.add_argument("--precision", nargs="+", default=["float32"])
+    parser.add_argument("--steps", type=int, default=None, help="timed steps per size (default by size)")
+    parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
+    parser.add_argument("--name", default=None)
+    args = parser.parse_args(argv)
+    wp.config.log_level = wp.LOG_WARNING
+    rows = []
+    for precision in args.precision:
+        for count in args.sizes:
+            steps = args.steps or (200 if wp.get_device(args.device).is_cuda else max(50, int(3e6 // count) // 50 * 50))
+            row = measure(count, args.device, precision, steps)
+            rows.append(row)
+            print(f"N={count:>10,} {precision}: {row['particle_steps_per_s']:.3e} particle-steps/s "
+                  f"(baseline {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})", flush=True)
+    kind = "cuda" if wp.get_device(args.device).is_cuda else "cpu"
+    columns = [("N", "particles", "{:,}"), ("precision", "precision", "{}"),
+               ("particle-steps/s", "particle_steps_per_s", "{:.3e}"),
+               ("naive baseline", "baseline_particle_steps_per_s", "{:.3e}"),
+               ("speed-up", "speedup", "{:.2f}"), ("rebuilds /100 steps", "rebuilds_per_100_steps", "{:.1f}"),
+               ("slots/disk", "neighbor_capacity", "{}")]
+    path = write_results(args.name or f"throughput-{kind}", rows, columns,
+                         {"title": "Core throughput: dense packing, unbonded", "device": device_name(args.device)},
+                         args.out)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
