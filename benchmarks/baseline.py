@@ -3,7 +3,6 @@ it for all candidates of every disk, with no neighbour list and no tangential hi
 (frictionless normal springs), then the same velocity-Verlet kernels as mhwarp.
 Benchmark-only code: the package never uses it."""
 
-from __future__ import annotations
 
 import functools
 
@@ -15,6 +14,12 @@ from mhwarp.kernels.integrate import make_integrator
 @functools.cache
 def make_naive_forces(dtype):
     vec = wp.types.vector(2, dtype)
+
+    @wp.kernel(module="unique")
+    def positions_to_points(position: wp.array(dtype=vec), points: wp.array(dtype=wp.vec3)):
+        i = wp.tid()
+        p = position[i]
+        points[i] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(0.0))
 
     @wp.kernel(module="unique")
     def naive_forces(grid: wp.uint64, points: wp.array(dtype=wp.vec3), query_radius: float,
@@ -41,7 +46,7 @@ def make_naive_forces(dtype):
         force[i] = f
         torque[i] = dtype(0.0)
 
-    return naive_forces
+    return positions_to_points, naive_forces
 
 
 class NaiveStepper:
@@ -60,13 +65,13 @@ class NaiveStepper:
         self.torque = wp.zeros_like(s.torque)
         self.at_build = wp.clone(s.position)
         self.status = wp.zeros_like(s.status)
+        self.rebuild_flag = wp.zeros_like(s.rebuild_flag)
         self.points = wp.zeros(m.particle_count, dtype=wp.vec3, device=self.device)
         self.grid = wp.HashGrid(sim.grid_dim, sim.grid_dim, 1, device=self.device)
         self.grid.reserve(m.particle_count)
         self.cell = float(2.0 * sim.scene.radius.max())
-        self.k_forces = make_naive_forces(self.dtype)
+        self.k_points, self.k_forces = make_naive_forces(self.dtype)
         self.k_kick_drift, self.k_kick = make_integrator(self.dtype, False)
-        self.k_points = sim._k_points
         self.graph = None
 
     def _forces(self):
@@ -82,12 +87,12 @@ class NaiveStepper:
         m, dt, dtype = self.sim.model, self.sim.dt, self.dtype
         zero = m.vec(0.0, 0.0)
         wp.launch(self.k_kick_drift, m.particle_count, [
-            self.status, 1 << 30, dtype(dt), zero, dtype(1e30), m.inverse_mass, m.inverse_inertia,
+            self.status, self.rebuild_flag, dtype(dt), zero, dtype(1e30), m.inverse_mass, m.inverse_inertia,
             self.force, self.torque, self.position, self.velocity, self.angle, self.angular_velocity,
             self.at_build], device=self.device)
         self._forces()
         wp.launch(self.k_kick, m.particle_count, [
-            self.status, 1 << 30, dtype(dt), zero, m.inverse_mass, m.inverse_inertia, self.force,
+            self.status, dtype(dt), zero, m.inverse_mass, m.inverse_inertia, self.force,
             self.torque, self.position, self.velocity, self.angular_velocity], device=self.device)
 
     def run(self, steps):

@@ -6,14 +6,16 @@ factories, cached on a hashable options tuple, that specialise the kernels to a 
 compile time through ``wp.static``.
 """
 
-# Layout of the int32 status array shared by all kernels of a simulation.
-STATUS_REBUILD = 0        # 1 when some disk moved more than half the skin since the last build
-STATUS_MAX_COUNT = 1      # largest neighbour count seen at the last build (> capacity: overflow)
+# Layout of the int32 status array shared by all kernels of a simulation. (The rebuild
+# flag is a separate one-element array: it is the condition of a CUDA graph branch.)
+STATUS_OVERFLOW = 0       # 1 once a cell or a neighbour row overflowed: every kernel stops
+STATUS_MAX_COUNT = 1      # largest neighbour count seen at the last build
 STATUS_BAD_STEP = 2       # first step at which a non-finite state was seen (INT_MAX if none)
 STATUS_BAD_INDEX = 3      # lowest disk index non-finite at that step
 STATUS_REBUILDS = 4       # number of neighbour-list builds
 STATUS_STEP = 5           # completed steps
-STATUS_SIZE = 6
+STATUS_CELL_MAX = 6       # largest cell occupancy seen at the last build
+STATUS_SIZE = 7
 
 # Bond break modes (bond_state().break_mode).
 BREAK_NONE = 0

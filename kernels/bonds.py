@@ -12,7 +12,7 @@ import functools
 
 import warp as wp
 
-from . import BREAK_NONE, STATUS_MAX_COUNT, STATUS_STEP
+from . import BREAK_NONE, STATUS_OVERFLOW, STATUS_STEP
 from .laws import bond_failure_mode, envelope_strength, perp, tangential_slip_rate
 
 
@@ -22,7 +22,7 @@ def make_bond_kernels(dtype):
 
     @wp.kernel(module="unique")
     def bond_forces(
-        status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
+        status: wp.array(dtype=wp.int32), dt: dtype,
         position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
         angular_velocity: wp.array(dtype=dtype), radius: wp.array(dtype=dtype),
         bond_a: wp.array(dtype=wp.int32), bond_b: wp.array(dtype=wp.int32),
@@ -38,7 +38,7 @@ def make_bond_kernels(dtype):
         break_position: wp.array(dtype=vec), break_mode: wp.array(dtype=wp.int32),
     ):
         e = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         if intact[e] == 0:
             return

@@ -1,16 +1,38 @@
-"""Broad phase: Warp HashGrid in the plane z = 0, and a Verlet neighbour list with skin.
+"""Broad phase: a hashed cell list and a Verlet neighbour list with skin, from plain
+kernels only (no allocation, no library sort), so that a rebuild can be a conditional
+node of a CUDA graph.
 
-Each disk owns a row of ``capacity`` slots holding its neighbours in ascending index
-order, so that forces are gathered without atomics and in a fixed order. The tangential
-history of a pair is held in both rows and carried across rebuilds by looking the pair
-up in the previous list.
+Cells have the side of the largest cutoff ``2 r_max + skin``; cell coordinates are
+hashed modulo ``grid_dim`` in x and y (``grid_dim >= 4`` keeps the 3 x 3 neighbourhood
+distinct). Each cell and each disk's neighbour row have a fixed capacity; exceeding one
+sets the overflow flag, every later kernel of the step returns at once, and the host grows
+the arrays and redoes the build: nothing is dropped. Neighbour rows are kept in ascending
+index order, so the list (and the force gather that walks it) does not depend on the
+order in which atomics filled the cells. The tangential history of a pair is held in both
+rows and carried across rebuilds by looking the pair up in the previous (sorted) list.
 """
 
 import functools
 
 import warp as wp
 
-from . import STATUS_MAX_COUNT, STATUS_REBUILD, STATUS_REBUILDS
+from . import STATUS_CELL_MAX, STATUS_MAX_COUNT, STATUS_OVERFLOW, STATUS_REBUILDS
+
+
+@wp.func
+def cell_coordinate(x: float, cell_size: float):
+    # clamped so that far-away or non-finite positions still hash to some cell
+    c = x / cell_size
+    if not wp.isfinite(c):
+        c = 0.0
+    return int(wp.floor(wp.clamp(c, -1.0e9, 1.0e9)))
+
+
+@wp.func
+def cell_hash(cx: int, cy: int, grid_dim: int):
+    hx = ((cx % grid_dim) + grid_dim) % grid_dim
+    hy = ((cy % grid_dim) + grid_dim) % grid_dim
+    return hy * grid_dim + hx
 
 
 @functools.cache
@@ -18,19 +40,14 @@ def make_broadphase(dtype, has_bonds: bool):
     vec = wp.types.vector(2, dtype)
 
     @wp.kernel(module="unique")
-    def positions_to_points(position: wp.array(dtype=vec), points: wp.array(dtype=wp.vec3)):
-        i = wp.tid()
-        p = position[i]
-        points[i] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(0.0))
-
-    @wp.kernel(module="unique")
-    def begin_rebuild(status: wp.array(dtype=wp.int32), capacity: int):
-        # An overflowed build stays flagged until the host has grown the list.
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+    def begin_rebuild(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32)):
+        # An overflowed build stays flagged until the host has grown the arrays.
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         status[wp.static(STATUS_MAX_COUNT)] = 0
-        status[wp.static(STATUS_REBUILD)] = 0
+        status[wp.static(STATUS_CELL_MAX)] = 0
         status[wp.static(STATUS_REBUILDS)] = status[wp.static(STATUS_REBUILDS)] + 1
+        rebuild_flag[0] = 0
 
     @wp.kernel(module="unique")
     def save_list(status: wp.array(dtype=wp.int32), capacity: int,
@@ -39,18 +56,42 @@ def make_broadphase(dtype, has_bonds: bool):
                   old_index: wp.array(dtype=wp.int32), old_count: wp.array(dtype=wp.int32),
                   old_shear: wp.array(dtype=dtype)):
         i = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        n = wp.min(count[i], capacity)
+        n = count[i]
         old_count[i] = n
         for k in range(n):
             old_index[i * capacity + k] = index[i * capacity + k]
             old_shear[i * capacity + k] = shear[i * capacity + k]
 
     @wp.kernel(module="unique")
-    def build_list(grid: wp.uint64, status: wp.array(dtype=wp.int32), capacity: int,
-                   points: wp.array(dtype=wp.vec3), position: wp.array(dtype=vec),
-                   radius: wp.array(dtype=dtype), skin: dtype, query_radius: float,
+    def clear_cells(status: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32)):
+        c = wp.tid()
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        cell_count[c] = 0
+
+    @wp.kernel(module="unique")
+    def bin_particles(status: wp.array(dtype=wp.int32), position: wp.array(dtype=vec),
+                      cell_size: float, grid_dim: int, cell_capacity: int,
+                      cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        x = position[i]
+        c = cell_hash(cell_coordinate(float(x[0]), cell_size), cell_coordinate(float(x[1]), cell_size), grid_dim)
+        slot = wp.atomic_add(cell_count, c, 1)
+        if slot < cell_capacity:
+            cell_particles[c * cell_capacity + slot] = i
+        else:
+            wp.atomic_max(status, wp.static(STATUS_CELL_MAX), slot + 1)
+            status[wp.static(STATUS_OVERFLOW)] = 1
+
+    @wp.kernel(module="unique")
+    def build_list(status: wp.array(dtype=wp.int32), capacity: int,
+                   position: wp.array(dtype=vec), radius: wp.array(dtype=dtype), skin: dtype,
+                   cell_size: float, grid_dim: int, cell_capacity: int,
+                   cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32),
                    old_index: wp.array(dtype=wp.int32), old_count: wp.array(dtype=wp.int32),
                    old_shear: wp.array(dtype=dtype),
                    bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
@@ -59,32 +100,37 @@ def make_broadphase(dtype, has_bonds: bool):
                    shear: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
                    position_at_build: wp.array(dtype=vec)):
         i = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         xi = position[i]
-        ri = radius[i]
+        cx = cell_coordinate(float(xi[0]), cell_size)
+        cy = cell_coordinate(float(xi[1]), cell_size)
         n = int(0)
-        query = wp.hash_grid_query(grid, points[i], query_radius)
-        j = int(0)
-        while wp.hash_grid_query_next(query, j):
-            if j != i:
-                # Same operand order from both sides keeps the list symmetric.
-                a = wp.min(i, j)
-                b = wp.max(i, j)
-                d = wp.length(position[b] - position[a])
-                if d < radius[a] + radius[b] + skin:
-                    if n < capacity:
-                        # insertion into the ascending row
-                        k = n
-                        while k > 0 and index[i * capacity + k - 1] > j:
-                            index[i * capacity + k] = index[i * capacity + k - 1]
-                            k -= 1
-                        index[i * capacity + k] = j
-                    n += 1
-        count[i] = n
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                c = cell_hash(cx + dx, cy + dy, grid_dim)
+                occupancy = wp.min(cell_count[c], cell_capacity)
+                for s in range(occupancy):
+                    j = cell_particles[c * cell_capacity + s]
+                    if j != i:
+                        # the same operand order from both sides keeps the list symmetric
+                        a = wp.min(i, j)
+                        b = wp.max(i, j)
+                        d = wp.length(position[b] - position[a])
+                        if d < radius[a] + radius[b] + skin:
+                            if n < capacity:
+                                # insertion into the ascending row
+                                k = n
+                                while k > 0 and index[i * capacity + k - 1] > j:
+                                    index[i * capacity + k] = index[i * capacity + k - 1]
+                                    k -= 1
+                                index[i * capacity + k] = j
+                            n += 1
         wp.atomic_max(status, wp.static(STATUS_MAX_COUNT), n)
         if n > capacity:
+            status[wp.static(STATUS_OVERFLOW)] = 1
             return
+        count[i] = n
         # carry the tangential history of pairs that were already listed (both rows sorted)
         old_n = old_count[i]
         m = int(0)
@@ -114,4 +160,4 @@ def make_broadphase(dtype, has_bonds: bool):
         new_index[i * new_capacity + k] = index[i * old_capacity + k]
         new_shear[i * new_capacity + k] = shear[i * old_capacity + k]
 
-    return positions_to_points, begin_rebuild, save_list, build_list, grow_rows
+    return begin_rebuild, save_list, clear_cells, bin_particles, build_list, grow_rows

@@ -10,7 +10,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_MAX_COUNT
+from . import STATUS_OVERFLOW
 from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate,
                    viscous_normal_force)
 
@@ -41,7 +41,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
     ):
         i = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         zero = dtype(0.0)
         f = vec(zero, zero)

@@ -10,7 +10,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_MAX_COUNT, STATUS_REBUILD, STATUS_STEP
+from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
 
 
 @functools.cache
@@ -18,7 +18,8 @@ def make_integrator(dtype, has_gravity: bool):
     vec = wp.types.vector(2, dtype)
 
     @wp.kernel(module="unique")
-    def kick_drift(status: wp.array(dtype=wp.int32), capacity: int, dt: dtype, gravity: vec,
+    def kick_drift(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32),
+                   dt: dtype, gravity: vec,
                    half_skin: dtype,
                    inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
                    force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
@@ -26,7 +27,7 @@ def make_integrator(dtype, has_gravity: bool):
                    angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
                    position_at_build: wp.array(dtype=vec)):
         i = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         half = dtype(0.5) * dt
         acceleration = force[i] * inverse_mass[i]
@@ -40,16 +41,16 @@ def make_integrator(dtype, has_gravity: bool):
         position[i] = x
         angle[i] = angle[i] + dt * w
         if wp.length(x - position_at_build[i]) > half_skin:
-            status[wp.static(STATUS_REBUILD)] = 1
+            rebuild_flag[0] = 1
 
     @wp.kernel(module="unique")
-    def kick(status: wp.array(dtype=wp.int32), capacity: int, dt: dtype, gravity: vec,
+    def kick(status: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
              inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
              force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
              position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
              angular_velocity: wp.array(dtype=dtype)):
         i = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         half = dtype(0.5) * dt
         acceleration = force[i] * inverse_mass[i]

@@ -9,7 +9,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_MAX_COUNT, STATUS_STEP
+from . import STATUS_OVERFLOW, STATUS_STEP
 from .laws import servo_velocity
 
 WALL_VELOCITY = 0  # driven at a set speed along its normal
@@ -19,12 +19,11 @@ WALL_SERVO = 1     # servo-controlled toward a target stress
 @functools.cache
 def make_wall_kernels(dtype):
     @wp.kernel(module="unique")
-    def wall_partials(status: wp.array(dtype=wp.int32), capacity: int,
-                      particle_count: int, wall_count: int, chunks: int,
+    def wall_partials(status: wp.array(dtype=wp.int32), particle_count: int, wall_count: int, chunks: int,
                       wall_particle_force: wp.array(dtype=dtype),
                       partial_force: wp.array(dtype=dtype), partial_contacts: wp.array(dtype=wp.int32)):
         w, c = wp.tid()
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         total = dtype(0.0)
         contacts = int(0)
@@ -39,7 +38,7 @@ def make_wall_kernels(dtype):
         partial_contacts[w * chunks + c] = contacts
 
     @wp.kernel(module="unique")
-    def end_step(status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
+    def end_step(status: wp.array(dtype=wp.int32), dt: dtype,
                  wall_count: int, chunks: int,
                  partial_force: wp.array(dtype=dtype), partial_contacts: wp.array(dtype=wp.int32),
                  wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
@@ -47,7 +46,7 @@ def make_wall_kernels(dtype):
                  wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
                  wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
                  wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
-        if status[wp.static(STATUS_MAX_COUNT)] > capacity:
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         for w in range(wall_count):
             total = dtype(0.0)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_REBUILD, STATUS_SIZE
+from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_SIZE
 
 INT_MAX = int(np.iinfo(np.int32).max)
 
@@ -125,7 +125,8 @@ class State:
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_force`` (on disk b, vec2), ``bond_break_step``,
     ``bond_break_time`` [s], ``bond_break_position`` [m], ``bond_break_mode``.
-    ``status``: int32 flags and counters (layout in mhwarp.kernels).
+    Cells: ``cell_count`` (grid_dim^2,), ``cell_particles`` (grid_dim^2 * cell_capacity,).
+    ``status``: int32 flags and counters (layout in mhwarp.kernels); ``rebuild_flag`` (1,).
     """
 
     def __init__(self, model: Model, scene, capacity: int):
@@ -171,10 +172,16 @@ class State:
         self.bond_break_mode = wp.zeros(b, dtype=wp.int32, device=device)
 
         status = np.zeros(STATUS_SIZE, dtype=np.int32)
-        status[STATUS_REBUILD] = 1
         status[STATUS_BAD_STEP] = INT_MAX
         status[STATUS_BAD_INDEX] = INT_MAX
         self.status = wp.array(status, dtype=wp.int32, device=device)
+        self.rebuild_flag = wp.ones(1, dtype=wp.int32, device=device)
+
+    def allocate_cells(self, model: Model, grid_dim: int, cell_capacity: int):
+        self.grid_dim = grid_dim
+        self.cell_capacity = cell_capacity
+        self.cell_count = wp.zeros(grid_dim * grid_dim, dtype=wp.int32, device=model.device)
+        self.cell_particles = wp.zeros(grid_dim * grid_dim * cell_capacity, dtype=wp.int32, device=model.device)
 
     def allocate_neighbors(self, model: Model, capacity: int):
         device, dtype = model.device, model.dtype

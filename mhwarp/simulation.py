@@ -15,8 +15,8 @@ import numpy as np
 import warp as wp
 
 from .errors import NonFiniteStateError, StabilityError
-from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_MAX_COUNT, STATUS_REBUILD,
-                      STATUS_REBUILDS, STATUS_STEP)
+from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_MAX_COUNT,
+                      STATUS_OVERFLOW, STATUS_REBUILDS, STATUS_STEP)
 from .kernels.bonds import make_bond_kernels
 from .kernels.broadphase import make_broadphase
 from .kernels.forces import make_particle_forces
@@ -102,7 +102,7 @@ class Simulation:
         self._dtype = dtype
         self._gravity = m.vec(*scene.gravity)
         self._has_gravity = bool(np.any(scene.gravity != 0.0))
-        (self._k_points, self._k_begin, self._k_save, self._k_build,
+        (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
          self._k_grow) = make_broadphase(dtype, m.bond_count > 0)
         self._k_forces = make_particle_forces(
             dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
@@ -117,12 +117,11 @@ class Simulation:
         self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
 
         n = m.particle_count
-        self._points = wp.zeros(n, dtype=wp.vec3, device=self.device)
-        dim = int(min(4096, max(16, 2 ** math.ceil(math.log2(math.sqrt(n) + 1)))))
-        self.grid_dim = dim
-        self._grid = wp.HashGrid(dim, dim, 1, device=self.device)
-        self._grid.reserve(n)
-        self._cell = float(2.0 * np.max(scene.radius) + self.skin)
+        # about two disks per hashed cell on average; the cell side is the largest cutoff
+        self.grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
+        # (a hair over the largest cutoff, so float32 cell coordinates never miss a pair)
+        self._cell = float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-5)
+        s.allocate_cells(m, self.grid_dim, 8)
         self._graph = None
         self._use_graph = bool(use_graph and self.device.is_cuda)
         self.step_count = 0
@@ -134,19 +133,21 @@ class Simulation:
 
     def _rebuild(self):
         m, s = self.model, self.state_data
-        n = m.particle_count
-        self._launch(self._k_begin, 1, [s.status, s.capacity])
-        self._launch(self._k_save, n, [s.status, s.capacity, s.neighbor_index, s.neighbor_count,
-                                       s.neighbor_shear, s.previous_index, s.previous_count, s.previous_shear])
-        self._launch(self._k_points, n, [s.position, self._points])
-        self._grid.build(self._points, self._cell)
+        self._launch(self._k_begin, 1, [s.status, s.rebuild_flag])
+        self._launch(self._k_save, m.particle_count, [
+            s.status, s.capacity, s.neighbor_index, s.neighbor_count, s.neighbor_shear,
+            s.previous_index, s.previous_count, s.previous_shear])
         self._build_list()
 
     def _build_list(self):
+        """Bin the disks and build the rows from the saved previous list."""
         m, s = self.model, self.state_data
+        self._launch(self._k_clear_cells, s.grid_dim * s.grid_dim, [s.status, s.cell_count])
+        self._launch(self._k_bin, m.particle_count, [
+            s.status, s.position, self._cell, s.grid_dim, s.cell_capacity, s.cell_count, s.cell_particles])
         self._launch(self._k_build, m.particle_count, [
-            self._grid.id, s.status, s.capacity, self._points, s.position, m.radius,
-            self._dtype(self.skin), self._cell * (1.0 + 1e-5), s.previous_index, s.previous_count,
+            s.status, s.capacity, s.position, m.radius, self._dtype(self.skin), self._cell, s.grid_dim,
+            s.cell_capacity, s.cell_count, s.cell_particles, s.previous_index, s.previous_count,
             s.previous_shear, m.bond_offset, m.bond_partner, m.bond_id, s.neighbor_index,
             s.neighbor_count, s.neighbor_shear, s.neighbor_bond, s.position_at_build])
 
@@ -156,7 +157,7 @@ class Simulation:
         c = self.scene.contact
         if m.bond_count:
             self._launch(self._k_bonds, m.bond_count, [
-                s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius,
+                s.status, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius,
                 m.bond_a, m.bond_b, m.bond_rest_length, m.bond_normal_stiffness, m.bond_shear_stiffness,
                 m.bond_rolling_stiffness, m.bond_tensile_strength, m.bond_compressive_strength,
                 m.bond_shear_coefficient, m.bond_shear_exponent, m.bond_rolling_coefficient,
@@ -173,7 +174,7 @@ class Simulation:
             s.external_torque, s.force, s.torque])
         if m.wall_count:
             self._launch(self._k_wall_partials, (m.wall_count, s.wall_chunks), [
-                s.status, s.capacity, m.particle_count, m.wall_count, s.wall_chunks,
+                s.status, m.particle_count, m.wall_count, s.wall_chunks,
                 s.wall_particle_force, s.wall_partial_force, s.wall_partial_contacts])
 
     def _finish_step(self):
@@ -181,10 +182,10 @@ class Simulation:
         dtype = self._dtype
         self._forces(self.dt)
         self._launch(self._k_kick, m.particle_count, [
-            s.status, s.capacity, dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
+            s.status, dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
             s.force, s.torque, s.position, s.velocity, s.angular_velocity])
         self._launch(self._k_end_step, 1, [
-            s.status, s.capacity, dtype(self.dt), m.wall_count, s.wall_chunks, s.wall_partial_force,
+            s.status, dtype(self.dt), m.wall_count, s.wall_chunks, s.wall_partial_force,
             s.wall_partial_contacts, m.wall_mode, m.wall_target_stress, m.wall_length_walls,
             m.wall_fixed_length, m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed),
             s.wall_force, s.wall_contacts, s.wall_position, s.wall_velocity])
@@ -194,45 +195,46 @@ class Simulation:
         dtype = self._dtype
         half_skin = -1.0 if self.rebuild_policy == "always" else 0.5 * self.skin
         self._launch(self._k_kick_drift, m.particle_count, [
-            s.status, s.capacity, dtype(self.dt), self._gravity, dtype(half_skin), m.inverse_mass,
+            s.status, s.rebuild_flag, dtype(self.dt), self._gravity, dtype(half_skin), m.inverse_mass,
             m.inverse_inertia, s.force, s.torque, s.position, s.velocity, s.angle, s.angular_velocity,
             s.position_at_build])
-        wp.capture_if(s.status, on_true=self._rebuild)
+        wp.capture_if(s.rebuild_flag, on_true=self._rebuild)
         self._finish_step()
 
     # -- host control -----------------------------------------------------------------------
     def _status(self):
         return self.state_data.status.numpy()
 
-    def _grow(self, needed):
-        """Grow the neighbour rows to fit ``needed`` and restore the list saved before the
-        build that overflowed."""
+    def _grow(self, status):
+        """Grow the cells and/or neighbour rows that overflowed, keeping the list saved
+        before the build, and clear the overflow."""
         m, s = self.model, self.state_data
-        old_capacity = s.capacity
-        old_index, old_shear = s.previous_index, s.previous_shear
-        capacity = int(needed + max(4, needed // 4))
-        s.allocate_neighbors(m, capacity)
-        self._launch(self._k_grow, (m.particle_count, old_capacity),
-                     [old_capacity, capacity, old_index, old_shear, s.previous_index, s.previous_shear])
-        status = s.status.numpy()
+        if status[STATUS_CELL_MAX] > s.cell_capacity:
+            needed = int(status[STATUS_CELL_MAX])
+            s.allocate_cells(m, s.grid_dim, needed + max(4, needed // 4))
+        elif status[STATUS_MAX_COUNT] > s.capacity:
+            needed = int(status[STATUS_MAX_COUNT])
+            old_capacity, old_index, old_shear = s.capacity, s.previous_index, s.previous_shear
+            s.allocate_neighbors(m, needed + max(4, needed // 4))
+            self._launch(self._k_grow, (m.particle_count, old_capacity),
+                         [old_capacity, s.capacity, old_index, old_shear, s.previous_index, s.previous_shear])
+        status[STATUS_OVERFLOW] = 0
         status[STATUS_MAX_COUNT] = 0
+        status[STATUS_CELL_MAX] = 0
         s.status.assign(status)
         self._graph = None
 
     def _build_until_fits(self):
-        """Rebuild from the saved list, growing the rows until every neighbour fits."""
+        """Redo the build from the saved list, growing arrays until everything fits."""
         while True:
             status = self._status()
-            if status[STATUS_MAX_COUNT] <= self.state_data.capacity:
+            if not status[STATUS_OVERFLOW]:
                 return
-            self._grow(int(status[STATUS_MAX_COUNT]))
+            self._grow(status)
             self._build_list()
 
     def _prime(self):
         """Build the list and evaluate forces at the current state (no history increment)."""
-        status = self._status()
-        status[STATUS_REBUILD] = 1
-        self.state_data.status.assign(status)
         self._rebuild()
         self._build_until_fits()
         self._forces(0.0)
@@ -262,7 +264,7 @@ class Simulation:
                 for _ in range(chunk):
                     self._step()
             status = self._status()
-            if status[STATUS_MAX_COUNT] > self.state_data.capacity:
+            if status[STATUS_OVERFLOW]:
                 # the step that overflowed was stopped after its drift: finish it
                 self._build_until_fits()
                 self._finish_step()
@@ -359,9 +361,6 @@ class Simulation:
 
     def rebuild_neighbors(self):
         """Rebuild the neighbour list now (tangential histories carried over)."""
-        status = self._status()
-        status[STATUS_REBUILD] = 1
-        self.state_data.status.assign(status)
         self._rebuild()
         self._build_until_fits()
 

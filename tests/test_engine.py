@@ -84,14 +84,14 @@ def test_bitwise_deterministic(device, rng):
         assert np.array_equal(a, b)
 
 
-def test_dt_above_critical_is_refused():
+def test_dt_above_critical_is_refused(device):
     scene = mhwarp.Scene(position=[[0.0, 0.0], [0.01, 0.0]], radius=[0.005, 0.005])
     dt_crit, _ = mhwarp.critical_time_step(scene)
     m = 2650.0 * np.pi * 0.005**2
     assert dt_crit == pytest.approx(2.0 * np.sqrt(m / 3.0e8), rel=1e-12)
     with pytest.raises(mhwarp.StabilityError, match="critical step"):
-        mhwarp.Simulation(scene, dt=1.5 * dt_crit)
-    sim = mhwarp.Simulation(scene, dt=1.5 * dt_crit, allow_unstable=True)
+        mhwarp.Simulation(scene, dt=1.5 * dt_crit, device=device)
+    sim = mhwarp.Simulation(scene, dt=1.5 * dt_crit, allow_unstable=True, device=device)
     assert sim.dt == pytest.approx(1.5 * dt_crit)
 
 
