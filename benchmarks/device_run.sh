@@ -12,6 +12,8 @@ if [[ $what == tests || $what == all ]]; then
   echo "pytest rc=$?"; tail -n 25 "$out/pytest-cuda.txt"
 fi
 if [[ $what == bench || $what == all ]]; then
-  python benchmarks/throughput.py --device cuda:0 --sizes ${SIZES:-6000 100000 1000000 4000000 16000000} \
-    --precision float32 float64 --out "$out" 2>&1 | tail -n 20
+  python benchmarks/throughput.py --device cuda:0 --sizes ${SIZES:-6000 1000000 4000000 16000000 64000000} \
+    --precision float32 --out "$out" --name throughput-cuda-float32 2>&1 | tail -n 8
+  python benchmarks/throughput.py --device cuda:0 --sizes ${SIZES64:-6000 4000000 16000000} \
+    --precision float64 --out "$out" --name throughput-cuda-float64 2>&1 | tail -n 8
 fi

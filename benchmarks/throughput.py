@@ -22,6 +22,10 @@ import mhwarp  # noqa: E402
 
 def measure(count, device, precision, steps, baseline=True):
     scene = dense_packing(count, precision=precision)
+    cuda = wp.get_device(device).is_cuda
+    if cuda:
+        wp.synchronize_device(device)
+        before = wp.get_mempool_used_mem_current(device)
     sim = mhwarp.Simulation(scene, device=device)
     sim.run(2 * sim.graph_steps)  # warm-up: compile, capture
     builds = sim.rebuild_count
@@ -30,8 +34,9 @@ def measure(count, device, precision, steps, baseline=True):
            "seconds": seconds, "particle_steps_per_s": count * steps / seconds,
            "rebuilds_per_100_steps": 100.0 * (sim.rebuild_count - builds) / (3 * steps),
            "neighbor_capacity": sim.neighbor_capacity}
-    if wp.get_device(device).is_cuda:
-        row["device_bytes_per_disk"] = None
+    if cuda:
+        wp.synchronize_device(device)
+        row["device_bytes_per_disk"] = (wp.get_mempool_used_mem_current(device) - before) / count
     if baseline:
         naive = NaiveStepper(sim)
         naive.run(2 * sim.graph_steps)
@@ -49,22 +54,25 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=None, help="timed steps per size (default by size)")
     parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     parser.add_argument("--name", default=None)
+    parser.add_argument("--no-baseline", action="store_true", help="skip the naive baseline")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     rows = []
     for precision in args.precision:
         for count in args.sizes:
             steps = args.steps or (200 if wp.get_device(args.device).is_cuda else max(50, int(3e6 // count) // 50 * 50))
-            row = measure(count, args.device, precision, steps)
+            row = measure(count, args.device, precision, steps, baseline=not args.no_baseline)
             rows.append(row)
-            print(f"N={count:>10,} {precision}: {row['particle_steps_per_s']:.3e} particle-steps/s "
-                  f"(baseline {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})", flush=True)
+            extra = (f" (baseline {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})"
+                     if "speedup" in row else "")
+            print(f"N={count:>11,} {precision}: {row['particle_steps_per_s']:.3e} particle-steps/s{extra}"
+                  f" {row.get('device_bytes_per_disk') or 0:.0f} B/disk", flush=True)
     kind = "cuda" if wp.get_device(args.device).is_cuda else "cpu"
     columns = [("N", "particles", "{:,}"), ("precision", "precision", "{}"),
                ("particle-steps/s", "particle_steps_per_s", "{:.3e}"),
                ("naive baseline", "baseline_particle_steps_per_s", "{:.3e}"),
                ("speed-up", "speedup", "{:.2f}"), ("rebuilds /100 steps", "rebuilds_per_100_steps", "{:.1f}"),
-               ("slots/disk", "neighbor_capacity", "{}")]
+               ("slots/disk", "neighbor_capacity", "{}"), ("device bytes/disk", "device_bytes_per_disk", "{:.0f}")]
     path = write_results(args.name or f"throughput-{kind}", rows, columns,
                          {"title": "Core throughput: dense packing, unbonded", "device": device_name(args.device)},
                          args.out)

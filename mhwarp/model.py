@@ -9,6 +9,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_SIZE
+from .kernels.reduce import REDUCTION_GROUP
 
 INT_MAX = int(np.iinfo(np.int32).max)
 
@@ -157,9 +158,15 @@ class State:
         self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
         self.wall_shear = wp.zeros(n * w if model.has_wall_friction else 0, dtype=dtype, device=device)
         self.wall_particle_force = wp.zeros(n * w, dtype=dtype, device=device)
-        self.wall_chunks = max(1, min(256, n))
-        self.wall_partial_force = wp.zeros(w * self.wall_chunks, dtype=dtype, device=device)
-        self.wall_partial_contacts = wp.zeros(w * self.wall_chunks, dtype=wp.int32, device=device)
+        # partial sums of the wall-force reduction, one array per level (mhwarp.kernels.reduce)
+        self.wall_levels = []
+        length = n
+        while w and length > 1:
+            length = -(-length // REDUCTION_GROUP)
+            if length == 1:
+                break
+            self.wall_levels.append((wp.zeros(w * length, dtype=dtype, device=device),
+                                     wp.zeros(w * length, dtype=wp.int32, device=device)))
 
         self.bond_intact = array(np.ones(b, dtype=np.int32), wp.int32)
         self.bond_normal_force = wp.zeros(b, dtype=dtype, device=device)

@@ -21,6 +21,7 @@ from .kernels.bonds import make_bond_kernels
 from .kernels.broadphase import make_broadphase
 from .kernels.forces import make_particle_forces
 from .kernels.integrate import make_integrator
+from .kernels.reduce import make_column_sum
 from .kernels.walls import make_wall_kernels
 from .model import INT_MAX, Model
 
@@ -113,7 +114,8 @@ class Simulation:
                          "local_damping": scene.local_damping > 0.0, "gravity": self._has_gravity,
                          "external_load": scene.has_external_load}
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
-        self._k_wall_partials, self._k_end_step = make_wall_kernels(dtype)
+        self._k_end_step = make_wall_kernels(dtype)
+        self._k_column_sum = make_column_sum(dtype)
         self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
 
         n = m.particle_count
@@ -173,9 +175,22 @@ class Simulation:
             s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.external_force,
             s.external_torque, s.force, s.torque])
         if m.wall_count:
-            self._launch(self._k_wall_partials, (m.wall_count, s.wall_chunks), [
-                s.status, m.particle_count, m.wall_count, s.wall_chunks,
-                s.wall_particle_force, s.wall_partial_force, s.wall_partial_contacts])
+            self._sum_wall_forces()
+
+    def _sum_wall_forces(self):
+        """wall_force[w] and wall_contacts[w] from the per-disk wall forces, level by level."""
+        m, s = self.model, self.state_data
+        w = m.wall_count
+        values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count
+        row_stride, column_stride, first = w, 1, 1
+        outputs = s.wall_levels + [(s.wall_force, s.wall_contacts)]
+        for out_values, out_counts in outputs:
+            out_length = out_values.shape[0] // w
+            self._launch(self._k_column_sum, (w, out_length), [
+                s.status, length, row_stride, column_stride, first, values, counts, out_length,
+                out_values, out_counts])
+            values, counts, length = out_values, out_counts, out_length
+            row_stride, column_stride, first = 1, out_length, 0
 
     def _finish_step(self):
         m, s = self.model, self.state_data
@@ -185,8 +200,7 @@ class Simulation:
             s.status, dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
             s.force, s.torque, s.position, s.velocity, s.angular_velocity])
         self._launch(self._k_end_step, 1, [
-            s.status, dtype(self.dt), m.wall_count, s.wall_chunks, s.wall_partial_force,
-            s.wall_partial_contacts, m.wall_mode, m.wall_target_stress, m.wall_length_walls,
+            s.status, dtype(self.dt), m.wall_count, m.wall_mode, m.wall_target_stress, m.wall_length_walls,
             m.wall_fixed_length, m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed),
             s.wall_force, s.wall_contacts, s.wall_position, s.wall_velocity])
 

@@ -1,0 +1,43 @@
+"""Deterministic sums: fixed-order tree reductions with no atomics, so a reduced value
+(a wall force, a contact count) is bitwise reproducible run to run.
+
+Each level sums groups of ``group`` consecutive entries of every column; a column of
+length n becomes ceil(n / group) partial sums, and a few levels bring it to one value.
+"""
+
+import functools
+
+import warp as wp
+
+from . import STATUS_OVERFLOW
+
+REDUCTION_GROUP = 256
+
+
+@functools.cache
+def make_column_sum(dtype):
+    @wp.kernel(module="unique")
+    def column_sum(status: wp.array(dtype=wp.int32), length: int, row_stride: int, column_stride: int,
+                   count_positive: int, values: wp.array(dtype=dtype), counts: wp.array(dtype=wp.int32),
+                   out_length: int, out_values: wp.array(dtype=dtype), out_counts: wp.array(dtype=wp.int32)):
+        """out[c * out_length + g] = sum of values[c * column_stride + k * row_stride] over the
+        group g; counts are summed alongside, or (count_positive) counted from values > 0."""
+        column, g = wp.tid()
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        total = dtype(0.0)
+        number = int(0)
+        start = g * wp.static(REDUCTION_GROUP)
+        stop = wp.min(start + wp.static(REDUCTION_GROUP), length)
+        for k in range(start, stop):
+            value = values[column * column_stride + k * row_stride]
+            total += value
+            if count_positive != 0:
+                if value > dtype(0.0):
+                    number += 1
+            else:
+                number += counts[column * column_stride + k * row_stride]
+        out_values[column * out_length + g] = total
+        out_counts[column * out_length + g] = number
+
+    return column_sum
