@@ -11,7 +11,7 @@ import warp as wp
 
 from . import STATUS_OVERFLOW
 
-REDUCTION_GROUP = 256
+REDUCTION_GROUP = 64  # small groups keep enough threads in flight on a GPU
 
 
 @functools.cache

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import sys
 import time as _time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -61,6 +62,39 @@ def critical_time_step(scene):
     return dt, what
 
 
+def _divisor_at_most(number, limit):
+    """Largest divisor of ``number`` not above ``limit``."""
+    return max(d for d in range(1, min(number, limit) + 1) if number % d == 0)
+
+
+def _version():
+    from . import __version__
+    return __version__
+
+
+def _scene_parameters(scene):
+    """The resolved scene as plain values for the results file."""
+    c = scene.contact
+    params = {"particle_count": scene.count, "precision": scene.precision,
+              "radius_min": float(scene.radius.min()), "radius_max": float(scene.radius.max()),
+              "density": float(np.mean(scene.density)), "contact_normal_stiffness": c.normal_stiffness,
+              "contact_shear_stiffness": c.shear_stiffness, "contact_friction": c.friction,
+              "contact_damping_ratio": c.damping_ratio, "local_damping": scene.local_damping,
+              "gravity": scene.gravity.tolist()}
+    if scene.walls is not None:
+        params["wall_count"] = scene.walls.count
+        params["wall_stiffness"] = scene.walls.stiffness.tolist()
+    if scene.bonds is not None:
+        b = scene.bonds
+        params.update(bond_count=len(b.pairs), bond_beta=b.beta, bond_thickness=str(b.thickness),
+                      bond_rolling_length=b.rolling_length, bond_calibration=b.calibration.name,
+                      hydrate_pore_pressure=b.hydrate.pore_pressure, hydrate_temperature=b.hydrate.temperature,
+                      hydrate_density=b.hydrate.density, hydrate_young_modulus=b.hydrate.young_modulus,
+                      hydrate_compressive_strength=b.hydrate.compressive_strength,
+                      hydrate_tensile_strength=b.hydrate.tensile_strength)
+    return params
+
+
 class Simulation:
     """Run a scene on a device.
 
@@ -69,10 +103,14 @@ class Simulation:
     when a disk moved more than skin/2) or 'always'; allow_unstable: accept dt above the
     critical step; graph_steps: steps per CUDA graph replay and per host check;
     neighbor_capacity: initial slots per disk (grows on overflow, nothing is dropped).
+    Outputs (see mhwarp.output): output_dir, output_every (steps between VTK frames and
+    records in run.h5), vtk_format ('pvd' or 'vtkhdf'), checkpoint_every (steps between
+    atomic checkpoints output_dir/checkpoint.h5); seed and parameters go to the results.
     """
 
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
-                 graph_steps=50, neighbor_capacity=12, use_graph=True):
+                 graph_steps=50, neighbor_capacity=12, use_graph=True, output_dir=None, output_every=None,
+                 vtk_format="pvd", checkpoint_every=None, seed=None, parameters=None, _resume=False):
         self.scene = scene
         self.device = wp.get_device(device)
         self.critical_dt, self.critical_dt_reason = critical_time_step(scene)
@@ -94,7 +132,23 @@ class Simulation:
         self.skin = float(0.25 * np.mean(scene.radius) if skin is None else skin)
         if not self.skin > 0.0:
             raise ValueError(f"skin = {self.skin} m must be positive")
-        self.graph_steps = int(graph_steps)
+        self.output_dir = None if output_dir is None else Path(output_dir)
+        self.output_every = None if output_every is None else int(output_every)
+        self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
+        intervals = [v for v in (self.output_every, self.checkpoint_every) if v]
+        if any(v <= 0 for v in intervals):
+            raise ValueError("output_every and checkpoint_every must be positive step counts")
+        if intervals and self.output_dir is None:
+            raise ValueError("output_every/checkpoint_every need an output_dir")
+        if self.output_dir is not None and self.output_every is None:
+            self.output_every = 1000
+            intervals.append(1000)
+        self.graph_steps = _divisor_at_most(math.gcd(*intervals), int(graph_steps)) if intervals else int(graph_steps)
+        self.seed = seed
+        self.parameters = dict(parameters or {})
+        self.observers = []         # callables(sim) run at each output, e.g. to record observables
+        self.checkpoint_extra = {}  # caller data stored with each checkpoint
+        self.vtk_format = vtk_format
 
         self.model = Model(scene, self.device)
         self.state_data = self.model.state(scene, int(neighbor_capacity))
@@ -128,6 +182,83 @@ class Simulation:
         self._use_graph = bool(use_graph and self.device.is_cuda)
         self.step_count = 0
         self._prime()
+        self._vtk = self._results = None
+        if self.output_dir is not None:
+            self._open_outputs(resume=_resume)
+
+    @property
+    def settings(self):
+        """Run settings, as a checkpoint stores them."""
+        return {"dt": self.dt, "device": str(self.device), "skin": self.skin, "rebuild": self.rebuild_policy,
+                "graph_steps": self.graph_steps, "cell_capacity": self.state_data.cell_capacity,
+                "output_dir": None if self.output_dir is None else str(self.output_dir),
+                "output_every": self.output_every, "checkpoint_every": self.checkpoint_every,
+                "vtk_format": self.vtk_format, "seed": self.seed, "parameters": self.parameters}
+
+    # -- outputs ----------------------------------------------------------------------------
+    def _open_outputs(self, resume):
+        from .output import Results, VTKSeries
+
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        self._vtk = VTKSeries(self.output_dir, self.vtk_format, resume=resume)
+        provenance = {"mhwarp": _version(), "warp": wp.config.version, "numpy": np.__version__,
+                      "device": str(self.device), "device_name": self.device.name, "seed": self.seed}
+        parameters = dict(self.parameters, **_scene_parameters(self.scene), dt=self.dt,
+                          critical_dt=self.critical_dt, skin=self.skin, rebuild=self.rebuild_policy)
+        self._results = Results(self.output_dir / "run.h5", parameters, provenance, resume=resume)
+        if not resume:
+            self._write_output()
+
+    @property
+    def results(self):
+        """The run's :class:`mhwarp.output.Results` (None without output_dir)."""
+        return self._results
+
+    def _write_output(self):
+        state, bonds = self.state(), self.bond_state()
+        if self._vtk is not None:
+            self._vtk.write(self.step_count, self.time, state, self.scene.radius, bonds)
+        r = self._results
+        if r is not None:
+            step, t = self.step_count, self.time
+            walls = self.wall_state()
+            r.record("kinetic_energy", step, t, self.kinetic_energy(), "J/m")
+            if len(walls.force):
+                r.record("wall_force", step, t, walls.force, "N/m")
+                r.record("wall_position", step, t, walls.position, "m")
+            if len(bonds.pairs):
+                r.record("intact_bonds", step, t, np.count_nonzero(bonds.intact), "1")
+                r.record("broken_bonds_by_mode", step, t,
+                         [np.count_nonzero(bonds.break_mode == k) for k in (1, 2, 3, 4)],
+                         "1 (tension, compression, shear, rolling)")
+                r.set_breaks(bonds)
+            for observer in self.observers:
+                observer(self)
+            r.flush()
+
+    def save_checkpoint(self, path=None, extra=None):
+        """Write the full state atomically to ``path`` (default output_dir/checkpoint.h5)."""
+        from . import checkpoint
+
+        if path is None:
+            if self.output_dir is None:
+                raise ValueError("save_checkpoint needs a path or an output_dir")
+            path = self.output_dir / "checkpoint.h5"
+        return checkpoint.save(self, path, extra=dict(self.checkpoint_extra, **(extra or {})))
+
+    @classmethod
+    def from_checkpoint(cls, path, device=None):
+        """Restore a Simulation from a checkpoint; its outputs continue in the same folder."""
+        from . import checkpoint
+
+        sim, extra = checkpoint.load(path, device=device)
+        sim.checkpoint_extra = extra
+        return sim
+
+    def close(self, status="complete"):
+        """Flush the results file with its final status."""
+        if self._results is not None:
+            self._results.flush(status=status)
 
     # -- launches ---------------------------------------------------------------------------
     def _launch(self, kernel, dim, inputs):
@@ -270,6 +401,9 @@ class Simulation:
         started = _time.perf_counter()
         while self.step_count < target:
             chunk = min(target - self.step_count, self.graph_steps)
+            for interval in (self.output_every, self.checkpoint_every):
+                if interval:
+                    chunk = min(chunk, interval - self.step_count % interval)
             if self._use_graph and chunk == self.graph_steps:
                 if self._graph is None:
                     self._capture()
@@ -285,8 +419,15 @@ class Simulation:
                 status = self._status()
             self.step_count = int(status[STATUS_STEP])
             if status[STATUS_BAD_STEP] != INT_MAX:
-                raise NonFiniteStateError(int(status[STATUS_BAD_STEP]), int(status[STATUS_BAD_INDEX]),
-                                          status[STATUS_BAD_STEP] * self.dt)
+                error = NonFiniteStateError(int(status[STATUS_BAD_STEP]), int(status[STATUS_BAD_INDEX]),
+                                            status[STATUS_BAD_STEP] * self.dt)
+                if self._results is not None:
+                    self._results.flush(status=f"failed: {error}")
+                raise error
+            if self.output_every and self.step_count % self.output_every == 0:
+                self._write_output()
+            if self.checkpoint_every and self.step_count % self.checkpoint_every == 0:
+                self.save_checkpoint()
             if show:
                 done = steps - (target - self.step_count)
                 rate = done / max(_time.perf_counter() - started, 1e-9)

@@ -1,0 +1,231 @@
+"""Run outputs: VTK time series for ParaView and the HDF5 results file.
+
+Every file is written to a temporary name and renamed into place, so a run that fails or
+is killed leaves each file either complete or absent, never half-written. pyvista (VTK)
+and h5py are imported only when a writer is created.
+
+Layout of ``output_dir``:
+- ``particles.pvd`` + ``particles/frame_NNNNNN.vtp``: disks as points with ``radius``,
+  ``id``, ``velocity``, ``angular_velocity``, ``intact_bonds``;
+- ``bonds.pvd`` + ``bonds/frame_NNNNNN.vtp``: bonds as line cells with ``intact``,
+  ``break_step``, ``break_time``, ``break_mode``, ``normal_force`` (compression +),
+  ``tension_positive_normal_force``, ``shear_force``, ``moment``;
+- ``breaks.vtp``: one point per broken bond at its break position, with ``break_time``,
+  ``break_step``, ``break_mode``, ``bond`` (for crack maps);
+- ``run.h5``: the results file (see :class:`Results`).
+- with ``vtk_format="vtkhdf"``: ``particles.vtkhdf`` and ``bonds.vtkhdf`` instead of the
+  .pvd series (one file each, ParaView 5.12 and later).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+BREAK_MODE_NAMES = {0: "intact", 1: "tension", 2: "compression", 3: "shear", 4: "rolling"}
+
+
+def atomic_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.partial")
+
+
+def replace_atomically(tmp: Path, final: Path):
+    os.replace(tmp, final)
+
+
+def _points3(xy):
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def particle_polydata(state, radius, intact_bonds):
+    import pyvista as pv
+
+    mesh = pv.PolyData(_points3(state.position))
+    mesh.point_data["radius"] = radius
+    mesh.point_data["id"] = np.arange(len(radius), dtype=np.int64)
+    mesh.point_data["velocity"] = _points3(state.velocity)
+    mesh.point_data["angular_velocity"] = state.angular_velocity
+    mesh.point_data["intact_bonds"] = intact_bonds
+    return mesh
+
+
+def bond_polydata(state, bonds):
+    import pyvista as pv
+
+    count = len(bonds.pairs)
+    lines = np.column_stack([np.full(count, 2), bonds.pairs]).ravel() if count else np.zeros(0, dtype=np.int64)
+    mesh = pv.PolyData(_points3(state.position), lines=lines)
+    mesh.cell_data["intact"] = bonds.intact.astype(np.uint8)
+    mesh.cell_data["break_step"] = bonds.break_step
+    mesh.cell_data["break_time"] = bonds.break_time
+    mesh.cell_data["break_mode"] = bonds.break_mode
+    mesh.cell_data["normal_force"] = bonds.normal_force
+    mesh.cell_data["tension_positive_normal_force"] = -bonds.normal_force
+    mesh.cell_data["shear_force"] = bonds.shear_force
+    mesh.cell_data["moment"] = bonds.moment
+    return mesh
+
+
+def breaks_polydata(bonds):
+    import pyvista as pv
+
+    broken = np.nonzero(~bonds.intact)[0]
+    mesh = pv.PolyData(_points3(bonds.break_position[broken]) if len(broken) else np.zeros((0, 3)))
+    mesh.point_data["bond"] = broken.astype(np.int64)
+    mesh.point_data["break_time"] = bonds.break_time[broken]
+    mesh.point_data["break_step"] = bonds.break_step[broken]
+    mesh.point_data["break_mode"] = bonds.break_mode[broken]
+    return mesh
+
+
+def save_mesh(mesh, path: Path):
+    tmp = atomic_path(path).with_suffix(".partial" + path.suffix)  # pyvista picks the writer by suffix
+    mesh.save(str(tmp), binary=True)
+    replace_atomically(tmp, path)
+
+
+def write_pvd(path: Path, entries):
+    """A ParaView collection: entries of (time [s], relative file name)."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
+    lines += [f'    <DataSet timestep="{t:.12g}" group="" part="0" file="{name}"/>' for t, name in entries]
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    tmp = atomic_path(path)
+    tmp.write_text("\n".join(lines))
+    replace_atomically(tmp, path)
+
+
+def read_pvd(path: Path):
+    """Entries (time, file) of a .pvd collection."""
+    import xml.etree.ElementTree as ET
+
+    return [(float(d.get("timestep")), d.get("file")) for d in ET.parse(path).getroot().iter("DataSet")]
+
+
+class VTKSeries:
+    """Writes particle and bond frames and keeps the .pvd collections (or VTKHDF files) current."""
+
+    def __init__(self, output_dir, vtk_format="pvd", resume=False):
+        if vtk_format not in ("pvd", "vtkhdf"):
+            raise ValueError(f"vtk_format = {vtk_format!r}: use 'pvd' (ParaView 5.11+) or 'vtkhdf' (5.12+)")
+        self.dir = Path(output_dir)
+        self.format = vtk_format
+        self.entries = {"particles": [], "bonds": []}
+        if vtk_format == "pvd":
+            for name in self.entries:
+                (self.dir / name).mkdir(parents=True, exist_ok=True)
+                if resume and (self.dir / f"{name}.pvd").exists():
+                    self.entries[name] = read_pvd(self.dir / f"{name}.pvd")
+
+    def write(self, step, time, state, radius, bonds):
+        intact_bonds = np.zeros(len(radius), dtype=np.int32)
+        if len(bonds.pairs):
+            np.add.at(intact_bonds, bonds.pairs[bonds.intact].ravel(), 1)
+        meshes = {"particles": particle_polydata(state, radius, intact_bonds), "bonds": bond_polydata(state, bonds)}
+        if self.format == "pvd":
+            for name, mesh in meshes.items():
+                relative = f"{name}/frame_{step:09d}.vtp"
+                save_mesh(mesh, self.dir / relative)
+                self.entries[name].append((time, relative))
+                write_pvd(self.dir / f"{name}.pvd", self.entries[name])
+        else:
+            from .vtkhdf import append_polydata_frame
+            for name, mesh in meshes.items():
+                append_polydata_frame(self.dir / f"{name}.vtkhdf", mesh, time)
+        save_mesh(breaks_polydata(bonds), self.dir / "breaks.vtp")
+
+
+class Results:
+    """The HDF5 results file of a run (H5MD-like).
+
+    ``/parameters``: the resolved scene and run settings (attributes and JSON);
+    ``/provenance``: versions, seed, device; ``/observables/<name>/{step,time,value}`` with a
+    ``unit`` attribute on ``value``; ``/breaks``: one row per broken bond (bond, i, j,
+    step, time [s], x, y [m], mode, mode_name). The file is built under a temporary name
+    and renamed on each flush, so a crash leaves the last flushed version intact.
+    """
+
+    def __init__(self, path, parameters: dict, provenance: dict, resume=False):
+        self.path = Path(path)
+        self.parameters = parameters
+        self.provenance = provenance
+        self.series: dict[str, dict] = {}
+        self.breaks = None
+        self.status = "running"
+        if resume and self.path.exists():
+            self.series = read_series(self.path)
+
+    def record(self, name, step, time, value, unit):
+        entry = self.series.setdefault(name, {"step": [], "time": [], "value": [], "unit": unit})
+        entry["step"].append(int(step))
+        entry["time"].append(float(time))
+        entry["value"].append(np.asarray(value, dtype=np.float64))
+
+    def set_breaks(self, bonds):
+        self.breaks = bonds
+
+    def flush(self, status=None):
+        import h5py
+
+        if status is not None:
+            self.status = status
+        tmp = atomic_path(self.path)
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = "mhwarp-results"
+            f.attrs["format_version"] = 1
+            f.attrs["status"] = self.status
+            params = f.create_group("parameters")
+            params.attrs["json"] = json.dumps(self.parameters, default=_json_default)
+            for key, value in self.parameters.items():
+                if isinstance(value, (int, float, str, bool)):
+                    params.attrs[key] = value
+            prov = f.create_group("provenance")
+            for key, value in self.provenance.items():
+                prov.attrs[key] = str(value)
+            obs = f.create_group("observables")
+            for name, entry in self.series.items():
+                g = obs.create_group(name)
+                g.create_dataset("step", data=np.asarray(entry["step"], dtype=np.int64))
+                g.create_dataset("time", data=np.asarray(entry["time"]))
+                g.create_dataset("value", data=np.asarray(entry["value"]))
+                g["value"].attrs["unit"] = entry["unit"]
+                g["time"].attrs["unit"] = "s"
+            if self.breaks is not None:
+                b = self.breaks
+                broken = np.nonzero(~b.intact)[0]
+                order = broken[np.lexsort((broken, b.break_step[broken]))]
+                table = np.zeros(len(order), dtype=[("bond", "i8"), ("i", "i8"), ("j", "i8"), ("step", "i8"),
+                                                    ("time", "f8"), ("x", "f8"), ("y", "f8"), ("mode", "i4")])
+                table["bond"] = order
+                table["i"], table["j"] = b.pairs[order, 0], b.pairs[order, 1]
+                table["step"] = b.break_step[order]
+                table["time"] = b.break_time[order]
+                table["x"], table["y"] = b.break_position[order, 0], b.break_position[order, 1]
+                table["mode"] = b.break_mode[order]
+                d = f.create_dataset("breaks", data=table)
+                d.attrs["mode_names"] = json.dumps(BREAK_MODE_NAMES)
+                d.attrs["units"] = "time s, x m, y m"
+        replace_atomically(tmp, self.path)
+
+
+def read_series(path):
+    """The observables of a results file, as Results keeps them."""
+    import h5py
+
+    series = {}
+    with h5py.File(path, "r") as f:
+        for name, g in f.get("observables", {}).items():
+            series[name] = {"step": g["step"][()].tolist(), "time": g["time"][()].tolist(),
+                            "value": list(g["value"][()]), "unit": g["value"].attrs["unit"]}
+    return series
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.integer, np.floating, np.bool_)):
+        return value.item()
+    return str(value)

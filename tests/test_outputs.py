@@ -1,0 +1,154 @@
+"""VTK and HDF5 outputs, checkpoints and exact restart."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import mhwarp
+from mhwarp.checkpoint import CheckpointError
+
+R = 0.00375
+
+
+def bonded_box_scene(seed=1, speed=1.0):
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(6), np.arange(6))
+    position = np.stack([gx.ravel() * 2 * R, gy.ravel() * 2 * R], axis=1)
+    scene = mhwarp.Scene(position=position, radius=np.full(36, R),
+                         velocity=rng.normal(0.0, speed, size=(36, 2)),
+                         angular_velocity=rng.normal(0.0, 10.0, size=36))
+    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=0.5)
+    scene.walls = mhwarp.Walls.box(-0.01, 0.05, -0.01, 0.05, friction=0.2)
+    return scene
+
+
+def test_vtk_and_hdf5_round_trip(device, tmp_path):
+    pv = pytest.importorskip("pyvista")
+    scene = bonded_box_scene()
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=tmp_path, output_every=100, seed=5)
+    sim.run(steps=1000)
+    sim.close()
+    for name in ("particles.pvd", "bonds.pvd", "breaks.vtp", "run.h5"):
+        assert (tmp_path / name).exists(), name
+    assert not list(tmp_path.rglob(".*partial*")), "no temporary file may remain"
+    series = pv.read(tmp_path / "particles.pvd")
+    assert len(list((tmp_path / "particles").glob("*.vtp"))) == 11
+    state, bonds = sim.state(), sim.bond_state()
+    last = pv.read(sorted((tmp_path / "particles").glob("*.vtp"))[-1])
+    assert last.n_points == 36
+    np.testing.assert_allclose(last.points[:, :2], state.position, rtol=1e-6)
+    np.testing.assert_allclose(last.point_data["radius"], scene.radius)
+    np.testing.assert_array_equal(last.point_data["id"], np.arange(36))
+    np.testing.assert_allclose(last.point_data["angular_velocity"], state.angular_velocity, rtol=1e-6)
+    intact_per_disk = np.bincount(bonds.pairs[bonds.intact].ravel(), minlength=36)
+    np.testing.assert_array_equal(last.point_data["intact_bonds"], intact_per_disk)
+    assert series.n_blocks == 1
+    last_bonds = pv.read(sorted((tmp_path / "bonds").glob("*.vtp"))[-1])
+    assert last_bonds.n_cells == len(bonds.pairs)
+    np.testing.assert_array_equal(last_bonds.cell_data["intact"], bonds.intact)
+    np.testing.assert_array_equal(last_bonds.cell_data["break_mode"], bonds.break_mode)
+    np.testing.assert_allclose(last_bonds.cell_data["tension_positive_normal_force"], -bonds.normal_force)
+    breaks = pv.read(tmp_path / "breaks.vtp")
+    broken = np.count_nonzero(~bonds.intact)
+    assert broken > 0 and breaks.n_points == broken
+    np.testing.assert_allclose(breaks.points[:, :2], bonds.break_position[~bonds.intact], rtol=1e-6)
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert f.attrs["status"] == "complete"
+        assert f["provenance"].attrs["seed"] == "5"
+        params = json.loads(f["parameters"].attrs["json"])
+        assert params["bond_count"] == len(bonds.pairs) and params["dt"] == 1e-7
+        ke = f["observables/kinetic_energy"]
+        assert ke["value"].attrs["unit"] == "J/m" and ke["step"][-1] == 1000 and len(ke["time"]) == 11
+        assert ke["value"][-1] == pytest.approx(sim.kinetic_energy(), rel=1e-12)
+        table = f["breaks"][()]
+        assert len(table) == broken and np.all(np.diff(table["step"]) >= 0)
+        np.testing.assert_array_equal(np.sort(table["bond"]), np.nonzero(~bonds.intact)[0])
+        assert f["observables/intact_bonds/value"][-1] == np.count_nonzero(bonds.intact)
+
+
+def test_resume_is_bitwise_equal_to_uninterrupted(device, tmp_path):
+    scene = bonded_box_scene(speed=0.5)
+    straight = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
+    straight.run(1700)
+    first = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=tmp_path, output_every=100,
+                              checkpoint_every=600)
+    first.run(1300)  # checkpoint at 1200; the last 100 steps are lost with the "crash"
+    resumed = mhwarp.Simulation.from_checkpoint(tmp_path / "checkpoint.h5", device=device)
+    assert resumed.step_count == 1200
+    resumed.run(500)
+    a, b = straight.state(), resumed.state()
+    for name in ("position", "velocity", "angle", "angular_velocity", "force", "torque"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for name in ("intact", "normal_force", "shear_force", "moment", "break_step"):
+        assert np.array_equal(getattr(straight.bond_state(), name), getattr(resumed.bond_state(), name))
+    assert np.array_equal(straight.wall_state().position, resumed.wall_state().position)
+    resumed.close()
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        steps = f["observables/kinetic_energy/step"][()]
+    assert steps[-1] == 1700 and 1300 in steps  # the series went on in the same file
+
+
+def test_bad_checkpoints_are_refused(tmp_path):
+    scene = bonded_box_scene()
+    sim = mhwarp.Simulation(scene, dt=1.0e-7)
+    sim.run(50)
+    good = sim.save_checkpoint(tmp_path / "good.h5")
+    data = good.read_bytes()
+    (tmp_path / "truncated.h5").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+        mhwarp.Simulation.from_checkpoint(tmp_path / "truncated.h5")
+    (tmp_path / "garbage.h5").write_bytes(b"not hdf5 at all" * 100)
+    with pytest.raises(CheckpointError, match="not a readable HDF5"):
+        mhwarp.Simulation.from_checkpoint(tmp_path / "garbage.h5")
+    other = tmp_path / "other.h5"
+    other.write_bytes(data)
+    with h5py.File(other, "a") as f:
+        f.attrs["format_version"] = 99
+    with pytest.raises(CheckpointError, match="format version 99"):
+        mhwarp.Simulation.from_checkpoint(other)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        mhwarp.Simulation.from_checkpoint(tmp_path / "missing.h5")
+
+
+def test_killed_checkpoint_write_keeps_previous(tmp_path):
+    scene_code = Path(__file__).read_text().split("def bonded_box_scene")[1].split("\n\n\n")[0]
+    script = f"""
+import os, sys, numpy as np, mhwarp, mhwarp.output as output
+R = {R}
+def bonded_box_scene{scene_code}
+sim = mhwarp.Simulation(bonded_box_scene(), dt=1.0e-7)
+sim.run(100)
+sim.save_checkpoint(sys.argv[1])
+sim.run(100)
+output.replace_atomically = lambda tmp, final: os._exit(9)  # killed between write and rename
+sim.save_checkpoint(sys.argv[1])
+"""
+    target = tmp_path / "checkpoint.h5"
+    result = subprocess.run([sys.executable, "-c", script, str(target)], capture_output=True, text=True)
+    assert result.returncode == 9, result.stderr
+    resumed = mhwarp.Simulation.from_checkpoint(target)
+    assert resumed.step_count == 100  # the previous checkpoint is intact and usable
+
+
+def test_nothing_non_finite_is_written(device, tmp_path):
+    pv = pytest.importorskip("pyvista")
+    scene = bonded_box_scene()
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=tmp_path, output_every=50)
+    sim.run(100)
+    velocity = sim.state().velocity
+    velocity[3] = np.nan
+    sim.set_state(velocity=velocity)
+    with pytest.raises(mhwarp.NonFiniteStateError):
+        sim.run(100)
+    for frame in (tmp_path / "particles").glob("*.vtp"):
+        mesh = pv.read(frame)
+        assert np.all(np.isfinite(mesh.points)) and np.all(np.isfinite(mesh.point_data["velocity"]))
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert f.attrs["status"].startswith("failed: non-finite state at step 101")
+        assert np.all(np.isfinite(f["observables/kinetic_energy/value"][()]))
