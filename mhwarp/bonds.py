@@ -176,7 +176,9 @@ class Bonds:
 
     pairs: (bond_count, 2) disk indices; beta: B / Rbar; thickness: t [m] or None for
     A_b / B; calibration: envelope record (CEMENT for MH); rolling_length: 'width' or
-    'common_radius'. The bonds form in the scene's initial configuration, with no force.
+    'common_radius'. The bonds form in the scene's initial configuration; their forces
+    start at ``initial_normal_force`` and ``initial_shear_force`` [N/m] (default zero: a
+    bond formed at a loaded contact takes the contact's forces over, so nothing jumps).
     """
 
     pairs: np.ndarray
@@ -185,15 +187,26 @@ class Bonds:
     thickness: float | None = None
     calibration: Calibration = CEMENT
     rolling_length: str = "width"
+    initial_normal_force: np.ndarray | None = None
+    initial_shear_force: np.ndarray | None = None
 
     def __post_init__(self):
         pairs = np.asarray(self.pairs, dtype=np.int64).reshape(-1, 2)
         if np.any(pairs[:, 0] == pairs[:, 1]):
             raise ValueError("Bonds.pairs: a disk cannot be bonded to itself")
+        flipped = pairs[:, 0] > pairs[:, 1]
         pairs = np.sort(pairs, axis=1)
         if len(np.unique(pairs, axis=0)) != len(pairs):
             raise ValueError("Bonds.pairs: a pair is listed twice")
         self.pairs = pairs
+        for name in ("initial_normal_force", "initial_shear_force"):
+            value = getattr(self, name)
+            value = np.zeros(len(pairs)) if value is None else np.asarray(value, dtype=np.float64).reshape(-1)
+            if value.shape != (len(pairs),) or not np.all(np.isfinite(value)):
+                raise ValueError(f"Bonds.{name}: give one finite force [N/m] per pair")
+            setattr(self, name, value)
+        # the shear force is defined on the second disk of the ordered pair
+        self.initial_shear_force = np.where(flipped, -self.initial_shear_force, self.initial_shear_force)
 
     @classmethod
     def at_contacts(cls, scene, beta=None, saturation=None, gap_tolerance=None, area=None,

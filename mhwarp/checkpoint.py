@@ -67,6 +67,8 @@ def save(sim, path, extra=None):
             b = scene.bonds
             bg = g.create_group("bonds")
             bg.create_dataset("pairs", data=b.pairs)
+            bg.create_dataset("initial_normal_force", data=b.initial_normal_force)
+            bg.create_dataset("initial_shear_force", data=b.initial_shear_force)
             h, cal = b.hydrate, b.calibration
             bg.attrs["config"] = json.dumps({
                 "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
@@ -143,7 +145,9 @@ def load(path, device=None):
                 scene.bonds = Bonds(pairs=g["bonds"]["pairs"][()], beta=config["beta"],
                                     hydrate=HydrateState(*config["hydrate"]), thickness=config["thickness"],
                                     calibration=Calibration(*config["calibration"]),
-                                    rolling_length=config["rolling_length"])
+                                    rolling_length=config["rolling_length"],
+                                    initial_normal_force=g["bonds"]["initial_normal_force"][()],
+                                    initial_shear_force=g["bonds"]["initial_shear_force"][()])
             settings = json.loads(f.attrs["settings"])
             sim = Simulation(scene, dt=settings["dt"], device=device or settings["device"], skin=settings["skin"],
                              rebuild=settings["rebuild"], allow_unstable=True, graph_steps=settings["graph_steps"],

@@ -81,7 +81,9 @@ class Model:
         self.bond_pairs = pairs
         if self.bond_count:
             props = bonds.properties(scene.radius)
-            rest = np.linalg.norm(scene.position[pairs[:, 1]] - scene.position[pairs[:, 0]], axis=1)
+            distance = np.linalg.norm(scene.position[pairs[:, 1]] - scene.position[pairs[:, 0]], axis=1)
+            # F_n = K_n (d0 - d) starts at the given initial normal force
+            rest = distance + bonds.initial_normal_force / props.normal_stiffness
         else:
             props = None
             rest = np.zeros(0)
@@ -169,8 +171,9 @@ class State:
                                      wp.zeros(w * length, dtype=wp.int32, device=device)))
 
         self.bond_intact = array(np.ones(b, dtype=np.int32), wp.int32)
-        self.bond_normal_force = wp.zeros(b, dtype=dtype, device=device)
-        self.bond_shear_force = wp.zeros(b, dtype=dtype, device=device)
+        bonds = scene.bonds
+        self.bond_normal_force = array(bonds.initial_normal_force if b else np.zeros(0))
+        self.bond_shear_force = array(bonds.initial_shear_force if b else np.zeros(0))
         self.bond_moment = wp.zeros(b, dtype=dtype, device=device)
         self.bond_force = wp.zeros(b, dtype=vec, device=device)
         self.bond_break_step = array(-np.ones(b, dtype=np.int32), wp.int32)

@@ -159,14 +159,8 @@ class Simulation:
         self._has_gravity = bool(np.any(scene.gravity != 0.0))
         (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
          self._k_grow) = make_broadphase(dtype, m.bond_count > 0)
-        self._k_forces = make_particle_forces(
-            dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
-            scene.contact.damping_ratio > 0.0, scene.local_damping > 0.0, scene.has_external_load)
-        self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
-                         "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0,
-                         "viscous_damping": scene.contact.damping_ratio > 0.0,
-                         "local_damping": scene.local_damping > 0.0, "gravity": self._has_gravity,
-                         "external_load": scene.has_external_load}
+        self.local_damping = scene.local_damping
+        self._select_force_kernel()
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
         self._k_end_step = make_wall_kernels(dtype)
         self._k_column_sum = make_column_sum(dtype)
@@ -260,6 +254,97 @@ class Simulation:
         if self._results is not None:
             self._results.flush(status=status)
 
+    def _select_force_kernel(self):
+        m, scene = self.model, self.scene
+        self._k_forces = make_particle_forces(
+            m.dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
+            scene.contact.damping_ratio > 0.0, self.local_damping > 0.0, scene.has_external_load)
+        self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
+                         "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0,
+                         "viscous_damping": scene.contact.damping_ratio > 0.0,
+                         "local_damping": self.local_damping > 0.0, "gravity": self._has_gravity,
+                         "external_load": scene.has_external_load}
+        self._graph = None
+
+    # -- changing the run between stages ---------------------------------------------------
+    def set_local_damping(self, alpha):
+        """Cundall's local damping alpha for the next steps (0 turns it off, compiled out)."""
+        if not 0.0 <= float(alpha) < 1.0:
+            raise ValueError(f"local damping alpha = {alpha} must lie in [0, 1)")
+        self.local_damping = float(alpha)
+        self._select_force_kernel()
+
+    def set_dt(self, dt, allow_unstable=False):
+        """Change the time step [s] (checked against the critical step like at creation)."""
+        dt = float(dt)
+        if not dt > 0.0 or (dt > self.critical_dt and not allow_unstable):
+            raise StabilityError(f"dt = {dt:.4g} s must be positive and at most the critical step "
+                                 f"{self.critical_dt:.4g} s ({self.critical_dt_reason})")
+        self.dt = dt
+        self._graph = None
+
+    def _check_wall(self, wall):
+        if not 0 <= int(wall) < self.model.wall_count:
+            raise IndexError(f"wall {wall} does not exist: the scene has {self.model.wall_count} walls")
+        return int(wall)
+
+    def _set_wall_arrays(self, wall, mode, velocity=None, stress=None):
+        m, s = self.model, self.state_data
+        for array, value in ((m.wall_mode, mode), (s.wall_velocity, velocity), (m.wall_target_stress, stress)):
+            if value is not None:
+                data = array.numpy()
+                data[wall] = value
+                array.assign(wp.array(data, dtype=array.dtype, device=self.device))
+
+    def set_wall_velocity(self, wall, speed):
+        """Drive ``wall`` at ``speed`` [m/s] along its inward normal from now on."""
+        self._set_wall_arrays(self._check_wall(wall), 0, velocity=float(speed))
+
+    def set_wall_servo(self, wall, stress):
+        """Servo ``wall`` toward the compressive ``stress`` [Pa] from now on."""
+        self._set_wall_arrays(self._check_wall(wall), 1, stress=float(stress))
+
+    def scene_now(self, bonds=None):
+        """A Scene of the current disk and wall state (for a following stage), with ``bonds``."""
+        from .scene import Scene, Walls
+
+        st, old = self.state(), self.scene
+        scene = Scene(position=st.position, radius=old.radius, density=old.density, velocity=st.velocity,
+                      angular_velocity=st.angular_velocity, angle=st.angle, precision=old.precision,
+                      gravity=tuple(old.gravity), local_damping=self.local_damping,
+                      external_force=old.external_force if old.has_external_load else None,
+                      external_torque=old.external_torque if old.has_external_load else None)
+        scene.contact = old.contact
+        if old.walls is not None:
+            walls = Walls(normal=old.walls.normal, position=self.wall_state().position,
+                          stiffness=old.walls.stiffness, friction=old.walls.friction)
+            walls.length_walls = old.walls.length_walls.copy()
+            walls.fixed_length = old.walls.fixed_length.copy()
+            walls.mode = self.model.wall_mode.numpy().copy()
+            walls.target_stress = self.model.wall_target_stress.numpy().astype(np.float64)
+            walls.velocity = self.wall_state().velocity
+            walls.servo_relaxation, walls.servo_max_speed = old.walls.servo_relaxation, old.walls.servo_max_speed
+            scene.walls = walls
+        scene.bonds = bonds
+        return scene
+
+    def carry_contacts_from(self, other):
+        """Take over the neighbour list and tangential histories of ``other`` (same disks), then
+        rebuild, so that a following stage continues every unbonded contact exactly."""
+        s, o = self.state_data, other.state_data
+        if o.capacity > s.capacity:
+            s.allocate_neighbors(self.model, o.capacity)
+        self._launch(self._k_grow, (self.model.particle_count, o.capacity),
+                     [o.capacity, s.capacity, o.neighbor_index, o.neighbor_shear, s.previous_index,
+                      s.previous_shear])
+        wp.copy(s.previous_count, o.neighbor_count)
+        self._launch(self._k_begin, 1, [s.status, s.rebuild_flag])
+        self._build_list()
+        self._build_until_fits()
+        wp.copy(s.force, o.force)
+        wp.copy(s.torque, o.torque)
+        self._graph = None
+
     # -- launches ---------------------------------------------------------------------------
     def _launch(self, kernel, dim, inputs):
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
@@ -300,7 +385,7 @@ class Simulation:
         self._launch(self._k_forces, m.particle_count, [
             s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
             dtype(c.normal_stiffness), dtype(c.shear_stiffness), dtype(c.friction), dtype(c.damping_ratio),
-            dtype(self.scene.local_damping), s.neighbor_index, s.neighbor_count, s.neighbor_shear,
+            dtype(self.local_damping), s.neighbor_index, s.neighbor_count, s.neighbor_shear,
             s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
             s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.external_force,
@@ -542,18 +627,39 @@ class Simulation:
         index, count, shear = self.neighbor_rows()
         x = self.state().position
         r = self.scene.radius
-        pairs, fn, fs = [], [], []
-        for i in range(len(count)):
-            for k in range(count[i]):
-                j = int(index[i, k])
-                if j > i:
-                    overlap = r[i] + r[j] - np.linalg.norm(x[j] - x[i])
-                    if overlap > 0:
-                        pairs.append((i, j))
-                        fn.append(self.scene.contact.normal_stiffness * overlap)
-                        fs.append(shear[i, k])
-        return SimpleNamespace(pairs=np.array(pairs, dtype=np.int64).reshape(-1, 2),
-                               normal_force=np.array(fn), shear_force=np.array(fs))
+        rows = np.repeat(np.arange(len(count)), count)
+        cols = np.concatenate([np.arange(c) for c in count]) if len(count) else np.zeros(0, int)
+        i, j, fs = rows, index[rows, cols].astype(np.int64), shear[rows, cols]
+        keep = j > i
+        i, j, fs = i[keep], j[keep], fs[keep]
+        overlap = r[i] + r[j] - np.linalg.norm(x[j] - x[i], axis=1)
+        touching = overlap > 0
+        if self.model.bond_count:
+            bonded = self.bond_state()
+            intact = bonded.pairs[bonded.intact]
+            key = i * len(r) + j
+            touching &= ~np.isin(key, intact[:, 0] * len(r) + intact[:, 1])
+        return SimpleNamespace(pairs=np.stack([i[touching], j[touching]], axis=1).reshape(-1, 2),
+                               normal_force=self.scene.contact.normal_stiffness * overlap[touching],
+                               shear_force=fs[touching])
+
+    def unbalanced_force_ratio(self):
+        """Mean resultant force on the disks over the mean contact normal force (the usual
+        quasi-static criterion). The local damping is taken out of the stored force."""
+        st = self.state()
+        force = st.force
+        if self.local_damping > 0.0:
+            factor = 1.0 - self.local_damping * np.sign(force) * np.sign(st.velocity)
+            force = force / factor
+        contacts = self.contact_state()
+        forces = [contacts.normal_force]
+        if self.model.bond_count:
+            b = self.bond_state()
+            forces.append(np.abs(b.normal_force[b.intact]))
+        mean_contact = np.mean(np.concatenate(forces)) if sum(len(f) for f in forces) else 0.0
+        if mean_contact == 0.0:
+            return float("inf")
+        return float(np.mean(np.linalg.norm(force, axis=1)) / mean_contact)
 
     def wall_state(self):
         """Walls: position (n . x [m]), velocity [m/s], force (normal force from the disks

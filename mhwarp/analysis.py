@@ -1,0 +1,89 @@
+"""Results of biaxial runs: peak and residual strength, dilatancy, Mohr-Coulomb parameters,
+and the plots (matplotlib, imported lazily, Agg backend)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def summarize_run(records):
+    """Peak q [Pa] and the axial strain at the peak, residual q (mean over the last 10 % of
+    the axial-strain range), maximum dilatancy -d(eps_v)/d(eps_a) (dilation positive)."""
+    if not records.get("axial_strain"):
+        return {}
+    eps_a = np.asarray(records["axial_strain"])
+    q = np.asarray(records["q"])
+    eps_v = np.asarray(records["volumetric_strain"])
+    peak = int(np.argmax(q))
+    late = eps_a >= eps_a[0] + 0.9 * (eps_a[-1] - eps_a[0])
+    # dilatancy from a least-squares slope over a window of ~0.5 % axial strain
+    window = max(3, int(round(0.005 / max(np.median(np.diff(eps_a)), 1e-12))))
+    slopes = [np.polyfit(eps_a[i:i + window], eps_v[i:i + window], 1)[0] for i in range(0, len(eps_a) - window + 1)]
+    sigma3 = np.asarray(records["sigma3"])
+    return {"peak_q": float(q[peak]), "axial_strain_at_peak": float(eps_a[peak]),
+            "sigma1_at_peak": float(np.asarray(records["sigma1"])[peak]), "sigma3_at_peak": float(sigma3[peak]),
+            "residual_q": float(q[late].mean()), "max_dilatancy": float(-min(slopes)) if slopes else float("nan"),
+            "final_volumetric_strain": float(eps_v[-1]), "final_axial_strain": float(eps_a[-1]),
+            "softening": float((q[peak] - q[late].mean()) / q[peak]) if q[peak] > 0 else 0.0,
+            "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1]
+                                            for m in ("tension", "compression", "shear", "rolling")))}
+
+
+def mohr_coulomb(sigma3, sigma1):
+    """Cohesion c [Pa] and friction angle phi [deg] from peak states: least squares of
+    t = (s1 - s3)/2 against s = (s1 + s3)/2, t = c cos(phi) + s sin(phi)."""
+    sigma3, sigma1 = np.asarray(sigma3, float), np.asarray(sigma1, float)
+    if len(sigma3) < 2:
+        raise ValueError("Mohr-Coulomb needs peaks at two or more confining pressures")
+    s, t = 0.5 * (sigma1 + sigma3), 0.5 * (sigma1 - sigma3)
+    slope, intercept = np.polyfit(s, t, 1)
+    if not -1.0 < slope < 1.0:
+        raise ValueError(f"the peak states give sin(phi) = {slope:.3f}, outside (-1, 1)")
+    phi = math.asin(slope)
+    return intercept / math.cos(phi), math.degrees(phi)
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_run(records, output_dir, title=""):
+    """q and volumetric strain against axial strain, and broken bonds by mode."""
+    if not records.get("axial_strain"):
+        return []
+    plt = _pyplot()
+    out = Path(output_dir)
+    eps_a = 100 * np.asarray(records["axial_strain"])
+    paths = []
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    ax1.plot(eps_a, np.asarray(records["q"]) / 1e6)
+    ax1.set_ylabel("deviator stress q [MPa]")
+    ax1.set_title(title)
+    ax2.plot(eps_a, 100 * np.asarray(records["volumetric_strain"]))
+    ax2.set_ylabel("volumetric strain [%] (contraction +)")
+    ax2.set_xlabel("axial strain [%]")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out / "stress_strain.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for mode in ("tension", "compression", "shear", "rolling"):
+        ax.plot(eps_a, records.get(f"broken_{mode}", np.zeros_like(eps_a)), label=mode)
+    ax.set_xlabel("axial strain [%]")
+    ax.set_ylabel("broken bonds")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out / "broken_bonds.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,441 @@
+"""The paper's biaxial test as a pipeline of loading stages: generate (multi-layer
+under-compaction), consolidate (isotropic, servo walls), bond (hydrate bonds at the
+contacts, beta from S_Hb), shear (top and bottom walls at a constant strain rate, lateral
+walls servo-held at the confining stress). Each stage has its own damping, time step,
+stop criterion and outputs, and leaves a checkpoint from which the pipeline can resume.
+
+Sign conventions: stresses and strains compression positive; volumetric strain
+eps_v = eps_a + eps_l > 0 is contraction, dilation is negative. SI units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bonds import Bonds, beta_for_saturation, bonding_saturation
+from .errors import SceneError
+from .hydrate import HydrateState
+from .scene import LinearContact
+from .simulation import Simulation
+from .specimen import generate, layer_void_ratios, void_ratio
+
+LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
+
+
+@dataclass
+class BiaxialConfig:
+    """Everything a biaxial run needs (SI units). Defaults: the paper's test at S_Hb = 24 %."""
+
+    # specimen (Section 3 of the paper; diameters 6-9 mm per MODEL.md)
+    particle_count: int = 6000
+    diameter_min: float = 0.006            # m
+    diameter_max: float = 0.009            # m
+    gradation: list | None = None          # [[diameter_m, cumulative fraction by area], ...]
+    grain_density: float = 2650.0          # kg/m^3
+    aspect_ratio: float = 2.0              # height / width (40 x 80 cm)
+    target_void_ratio: float = 0.21        # planar void ratio after consolidation
+    void_ratio_tolerance: float = 0.01
+    layers: int = 5
+    under_compaction: float = 0.1          # bottom layer looser by this fraction
+    generation_void_ratio: float = 0.225   # layer target; consolidation densifies a little more
+    generation_wall_speed: float = 2.0     # m/s
+    generation_stress: float = 1.0e5       # Pa: the most the top wall pushes a layer with
+    generation_dt_fraction: float = 0.25
+    generation_max_steps: int = 200_000
+    generation_relax_steps: int = 2000
+    # contacts (Eq. 3, paper values)
+    normal_stiffness: float = 3.0e8        # N/m
+    shear_stiffness: float = 2.0e8         # N/m
+    friction: float = 0.5
+    local_damping: float = 0.7
+    precision: str = "float32"
+    # consolidation
+    confining_stress: float = 1.0e6        # Pa
+    consolidation_friction: float = 0.1    # friction while consolidating: sets the density reached
+    consolidation_dt_fraction: float = 0.25
+    stress_tolerance: float = 0.01         # relative
+    unbalanced_force_tolerance: float = 0.01
+    consolidation_max_steps: int = 300_000
+    # bonds
+    bonding_saturation: float = 0.24       # S_Hb
+    pore_filling_saturation: float = 0.26  # S_Hp (bonds nothing; reported)
+    pore_pressure: float = 8.0e6           # Pa
+    temperature: float = 5.0               # degC
+    hydrate_density: float = 900.0         # kg/m^3
+    rolling_length: str = "width"
+    bond_gap_tolerance: float = 0.0        # m: bond pairs whose gap is at most this
+    # shear
+    strain_rate: float = 1.0               # 1/s, axial
+    final_axial_strain: float = 0.15
+    shear_dt_fraction: float = 0.2
+    max_inertial_number: float = 1.0e-3
+    record_every_strain: float = 0.001
+    checkpoint_every_strain: float = 0.01
+    frame_every_strain: float = 0.005
+    # run
+    seed: int = 20261214
+    output_vtk: bool = True
+
+    def __post_init__(self):
+        def positive(name, unit):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value <= 0:
+                raise SceneError(name, f"{value!r} is not a positive number", f"give a positive number in {unit}")
+
+        for name, unit in (("diameter_min", "m"), ("diameter_max", "m"), ("grain_density", "kg/m^3"),
+                           ("aspect_ratio", "(height/width)"), ("target_void_ratio", "(dimensionless)"),
+                           ("generation_void_ratio", "(dimensionless)"), ("normal_stiffness", "N/m"),
+                           ("shear_stiffness", "N/m"), ("confining_stress", "Pa"), ("strain_rate", "1/s"),
+                           ("final_axial_strain", "(dimensionless)"), ("generation_wall_speed", "m/s"),
+                           ("generation_stress", "Pa"),
+                           ("record_every_strain", "(dimensionless)"), ("checkpoint_every_strain", "(dimensionless)"),
+                           ("frame_every_strain", "(dimensionless)")):
+            positive(name, unit)
+        if not isinstance(self.particle_count, int) or self.particle_count < 10:
+            raise SceneError("particle_count", f"{self.particle_count!r} is not an integer >= 10", "give a disk count")
+        if self.diameter_min > self.diameter_max:
+            raise SceneError("diameter_min", f"{self.diameter_min} m exceeds diameter_max = {self.diameter_max} m",
+                             "give diameter_min <= diameter_max")
+        # a planar void ratio below that of the densest disk packing (hexagonal, 0.1027) is out of reach
+        if self.target_void_ratio < 0.1027 or self.generation_void_ratio < 0.1027:
+            raise SceneError("target_void_ratio", f"{self.target_void_ratio} is below 0.1027, the void ratio of a "
+                             "hexagonal disk packing", "give a planar void ratio of at least ~0.15")
+        if not 0.0 <= self.bonding_saturation < 1.0:
+            raise SceneError("bonding_saturation", f"{self.bonding_saturation} is outside [0, 1)",
+                             "give S_Hb as a fraction of the void area, e.g. 0.24")
+        if not 0.0 <= self.pore_filling_saturation < 1.0 or self.bonding_saturation + self.pore_filling_saturation >= 1.0:
+            raise SceneError("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} with S_Hb = "
+                             f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
+        if self.precision not in ("float32", "float64"):
+            raise SceneError("precision", f"{self.precision!r}", "use 'float32' or 'float64'")
+        if not 0.0 <= self.friction:
+            raise SceneError("friction", f"{self.friction} < 0", "give a friction coefficient >= 0")
+        if not 0.0 <= self.local_damping < 1.0:
+            raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
+        if self.layers < 1:
+            raise SceneError("layers", f"{self.layers} < 1", "give at least one layer")
+        # the hydrate regressions must give a positive modulus and strengths
+        self.hydrate
+
+    @property
+    def hydrate(self) -> HydrateState:
+        return HydrateState(self.pore_pressure, self.temperature, self.hydrate_density)
+
+    @property
+    def contact(self) -> LinearContact:
+        return LinearContact(self.normal_stiffness, self.shear_stiffness, self.friction)
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+def box_dimensions(sim):
+    w = sim.wall_state().position
+    return -(w[LEFT] + w[RIGHT]), -(w[BOTTOM] + w[TOP])  # width, height
+
+
+def wall_stresses(sim):
+    """(sigma_lateral, sigma_axial) [Pa] from the wall forces: mean of each opposite pair."""
+    width, height = box_dimensions(sim)
+    f = sim.wall_state().force
+    return 0.5 * (f[LEFT] + f[RIGHT]) / height, 0.5 * (f[BOTTOM] + f[TOP]) / width
+
+
+class Stage:
+    """A loading stage: ``run(pipeline, sim) -> sim`` with its own damping, dt and stop
+    criterion; ``name`` labels its outputs and checkpoint."""
+
+    name = "stage"
+
+    def log(self, pipeline, message):
+        if pipeline.log:
+            print(f"  [{self.name}] {message}", file=pipeline.log, flush=True)
+
+
+class Generate(Stage):
+    name = "generate"
+
+    def run(self, pipeline, sim):
+        started = time.perf_counter()
+        sim, report = generate(pipeline.config, device=pipeline.device, log=pipeline.log)
+        report["seconds"] = time.perf_counter() - started
+        pipeline.summary["generation"] = report
+        return sim
+
+
+class Consolidate(Stage):
+    name = "consolidate"
+
+    def run(self, pipeline, sim):
+        c = pipeline.config
+        started = time.perf_counter()
+        scene = sim.scene_now()
+        scene.contact = LinearContact(c.normal_stiffness, c.shear_stiffness, c.consolidation_friction)
+        scene.local_damping = c.local_damping
+        nxt = Simulation(scene, device=pipeline.device)
+        nxt.carry_contacts_from(sim)
+        nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
+        for wall in range(4):
+            nxt.set_wall_servo(wall, c.confining_stress)
+        steps = 0
+        while True:
+            nxt.run(1000)
+            steps += 1000
+            lateral, axial = wall_stresses(nxt)
+            error = max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
+            if error < c.stress_tolerance:
+                ratio = nxt.unbalanced_force_ratio()
+                if ratio < c.unbalanced_force_tolerance:
+                    break
+            if steps % 10000 == 0:
+                self.log(pipeline, f"step {steps}: stress error {error:.3%}")
+            if steps >= c.consolidation_max_steps:
+                raise RuntimeError(f"consolidation did not reach force balance in {steps} steps "
+                                   f"(stress error {error:.3%}); raise consolidation_max_steps")
+        width, height = box_dimensions(nxt)
+        st = nxt.state()
+        e = void_ratio(nxt.scene.radius, width * height)
+        w = nxt.wall_state().position
+        layers = layer_void_ratios(st.position, nxt.scene.radius, w[LEFT], -w[RIGHT], w[BOTTOM], -w[TOP], c.layers)
+        report = {"steps": steps, "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
+                  "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
+                  "layer_spread": float(layers.max() - layers.min()), "seconds": time.perf_counter() - started}
+        pipeline.summary["consolidation"] = report
+        self.log(pipeline, f"{steps} steps: void ratio {e:.4f} (target {c.target_void_ratio}), layers "
+                 f"{np.round(layers, 4).tolist()}, unbalanced force ratio {ratio:.2e}")
+        if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
+            pipeline.summary["warnings"].append(
+                f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
+                f"{c.void_ratio_tolerance}: adjust generation_void_ratio")
+        return nxt
+
+
+class Bond(Stage):
+    name = "bond"
+
+    def run(self, pipeline, sim):
+        c = pipeline.config
+        width, height = box_dimensions(sim)
+        area = width * height
+        e = void_ratio(sim.scene.radius, area)
+        contacts = sim.contact_state()
+        if c.bonding_saturation == 0.0 or len(contacts.pairs) == 0:
+            pipeline.summary["bonding"] = {"bond_count": 0, "beta": 0.0}
+            self.log(pipeline, "S_Hb = 0: no bonds")
+            scene = sim.scene_now()
+            scene.contact = c.contact  # the shearing friction from here on
+            nxt = Simulation(scene, device=pipeline.device)
+            nxt.carry_contacts_from(sim)
+            nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
+            return nxt
+        pairs = contacts.pairs
+        r = sim.scene.radius
+        rbar = 2 * r[pairs[:, 0]] * r[pairs[:, 1]] / (r[pairs[:, 0]] + r[pairs[:, 1]])
+        beta = beta_for_saturation(c.bonding_saturation, rbar, area, e)
+        bonds = Bonds(pairs=pairs, beta=beta, hydrate=c.hydrate, rolling_length=c.rolling_length,
+                      initial_normal_force=contacts.normal_force, initial_shear_force=contacts.shear_force)
+        scene = sim.scene_now(bonds=bonds)
+        scene.contact = c.contact  # the shearing friction from here on
+        nxt = Simulation(scene, device=pipeline.device, allow_unstable=True)
+        nxt.carry_contacts_from(sim)
+        nxt.set_dt(c.shear_dt_fraction * nxt.critical_dt)
+        props = nxt.model.bond_properties
+        report = {"bond_count": len(pairs), "beta": beta, "void_ratio": e, "area": area,
+                  "saturation_check": bonding_saturation(beta, rbar, area, e),
+                  "bond_normal_stiffness_mean": float(props.normal_stiffness.mean()),
+                  "tensile_strength_mean": float(props.tensile_strength.mean()),
+                  "compressive_strength_mean": float(props.compressive_strength.mean()),
+                  "young_modulus": c.hydrate.young_modulus, "dt": nxt.dt, "critical_dt": nxt.critical_dt,
+                  "coordination_bonds": 2 * len(pairs) / len(r)}
+        pipeline.summary["bonding"] = report
+        self.log(pipeline, f"{len(pairs)} bonds, beta = {beta:.4f} for S_Hb = {c.bonding_saturation}, "
+                 f"dt = {nxt.dt:.3g} s ({nxt.dt / nxt.critical_dt:.2f} dt_crit)")
+        return nxt
+
+
+class Shear(Stage):
+    name = "shear"
+
+    def run(self, pipeline, sim, progress=None):
+        c = pipeline.config
+        started = time.perf_counter()
+        if progress is None:
+            width0, height0 = box_dimensions(sim)
+            progress = {"width0": width0, "height0": height0, "start_step": sim.step_count}
+            if sim.dt > c.shear_dt_fraction * sim.critical_dt:
+                sim.set_dt(c.shear_dt_fraction * sim.critical_dt)
+        pipeline.progress = progress
+        width0, height0 = progress["width0"], progress["height0"]
+        speed = 0.5 * c.strain_rate * height0
+        sim.set_wall_velocity(BOTTOM, speed)
+        sim.set_wall_velocity(TOP, speed)
+        sim.set_wall_servo(LEFT, c.confining_stress)
+        sim.set_wall_servo(RIGHT, c.confining_stress)
+        mean_diameter = float(np.mean(2 * sim.scene.radius))
+        inertial = c.strain_rate * mean_diameter * math.sqrt(c.grain_density / c.confining_stress)
+        if inertial > c.max_inertial_number:
+            raise SceneError("strain_rate", f"{c.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
+                             f"max_inertial_number = {c.max_inertial_number}",
+                             "lower the strain rate (or raise max_inertial_number knowingly)")
+        record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
+        total_steps = round(c.final_axial_strain / (c.strain_rate * sim.dt))
+        checkpoint_records = max(1, round(c.checkpoint_every_strain / c.record_every_strain))
+        done = sim.step_count - progress["start_step"]
+        records = pipeline.records
+        k = 0
+        while done < total_steps:
+            sim.run(min(record_steps, total_steps - done))
+            done = sim.step_count - progress["start_step"]
+            row = self.measure(sim, width0, height0, inertial)
+            for name, value in row.items():
+                records.setdefault(name, []).append(value)
+            pipeline.write_frame(sim)
+            k += 1
+            if k % 10 == 0 or done >= total_steps:
+                self.log(pipeline, f"axial strain {row['axial_strain']:.2%}  q = {row['q'] / 1e6:.3f} MPa  "
+                         f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}")
+            if k % checkpoint_records == 0:
+                pipeline.checkpoint(sim, self.name, progress)
+        rate = (total_steps * len(sim.scene.radius)) / max(time.perf_counter() - started, 1e-9)
+        pipeline.summary["shear"] = {"steps": total_steps, "dt": sim.dt, "inertial_number": inertial,
+                                     "seconds": time.perf_counter() - started, "particle_steps_per_s": rate,
+                                     "width0": width0, "height0": height0}
+        return sim
+
+    @staticmethod
+    def measure(sim, width0, height0, inertial):
+        width, height = box_dimensions(sim)
+        lateral, axial = wall_stresses(sim)
+        eps_a = (height0 - height) / height0
+        eps_l = (width0 - width) / width0
+        contacts = sim.contact_state()
+        n = len(sim.scene.radius)
+        row = {"step": sim.step_count, "time": sim.time, "axial_strain": eps_a, "lateral_strain": eps_l,
+               "volumetric_strain": eps_a + eps_l, "sigma1": axial, "sigma3": lateral, "q": axial - lateral,
+               "p": 0.5 * (axial + lateral), "kinetic_energy": sim.kinetic_energy(),
+               "unbalanced_force_ratio": sim.unbalanced_force_ratio(), "inertial_number": inertial,
+               "coordination_contacts": 2 * len(contacts.pairs) / n, "width": width, "height": height}
+        if sim.model.bond_count:
+            b = sim.bond_state()
+            row["intact_bonds"] = float(np.count_nonzero(b.intact))
+            for mode, label in ((1, "tension"), (2, "compression"), (3, "shear"), (4, "rolling")):
+                row[f"broken_{label}"] = float(np.count_nonzero(b.break_mode == mode))
+            row["coordination_bonds"] = 2 * row["intact_bonds"] / n
+            row["coordination_contacts"] += row["coordination_bonds"]
+        else:
+            row["intact_bonds"] = 0.0
+            for label in ("tension", "compression", "shear", "rolling"):
+                row[f"broken_{label}"] = 0.0
+            row["coordination_bonds"] = 0.0
+        return row
+
+
+UNITS = {"step": "1", "time": "s", "axial_strain": "1", "lateral_strain": "1", "volumetric_strain": "1",
+         "sigma1": "Pa", "sigma3": "Pa", "q": "Pa", "p": "Pa", "kinetic_energy": "J/m",
+         "unbalanced_force_ratio": "1", "inertial_number": "1", "coordination_contacts": "1",
+         "coordination_bonds": "1", "width": "m", "height": "m", "intact_bonds": "1",
+         "broken_tension": "1", "broken_compression": "1", "broken_shear": "1", "broken_rolling": "1"}
+
+STAGES = [Generate(), Consolidate(), Bond(), Shear()]
+
+
+class Pipeline:
+    """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
+    checkpoints/<stage>.h5, plots, and the VTK series of the shear stage."""
+
+    def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log=sys.stderr):
+        self.config = config
+        self.output_dir = Path(output_dir)
+        self.device = device
+        self.log = log
+        self.summary = {"warnings": []}
+        self.records = {}
+        self.progress = None
+
+    def checkpoint(self, sim, stage, progress=None):
+        path = self.output_dir / "checkpoints" / f"{stage}.h5"
+        extra = {"pipeline": "biaxial", "stage": stage, "config": self.config.to_dict(), "summary": self.summary,
+                 "records": self.records, "progress": progress, "output_dir": str(self.output_dir)}
+        sim.save_checkpoint(path, extra=extra)
+
+    def run(self, start=0, sim=None, progress=None):
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        started = time.perf_counter()
+        for index in range(start, len(STAGES)):
+            stage = STAGES[index]
+            if self.log:
+                print(f"stage {index + 1}/{len(STAGES)}: {stage.name}", file=self.log, flush=True)
+            if stage.name == "shear":
+                self.prepare_shear_outputs(sim)
+                sim = stage.run(self, sim, progress)
+            else:
+                sim = stage.run(self, sim)
+            self.checkpoint(sim, stage.name, self.progress)
+        self.summary["total_seconds"] = time.perf_counter() - started
+        self.summary["device"] = str(sim.device)
+        from .analysis import summarize_run
+        self.summary["results"] = summarize_run(self.records)
+        self.write_results()
+        return self.summary
+
+    def prepare_shear_outputs(self, sim):
+        """VTK frames of the shear stage every ``frame_every_strain`` of axial strain."""
+        self.vtk = None
+        if not self.config.output_vtk:
+            return
+        from .output import VTKSeries
+        folder = self.output_dir / "vtk"
+        self.vtk = VTKSeries(folder, resume=(folder / "particles.pvd").exists())
+        self.last_frame = None
+
+    def write_frame(self, sim):
+        if getattr(self, "vtk", None) is None:
+            return
+        strain = self.records["axial_strain"][-1]
+        index = int(strain / self.config.frame_every_strain + 1e-9)
+        if index != self.last_frame:
+            self.last_frame = index
+            self.vtk.write(sim.step_count, sim.time, sim.state(), sim.scene.radius, sim.bond_state())
+
+    def write_results(self):
+        from .output import Results
+        from .analysis import plot_run
+
+        c = self.config
+        results = Results(self.output_dir / "results.h5", dict(c.to_dict(), summary=json.dumps(self.summary, default=str)),
+                          {"seed": c.seed, "device": self.summary.get("device")})
+        steps = self.records.get("step", [])
+        for name, values in self.records.items():
+            if name in ("step", "time"):
+                continue
+            for step, t, value in zip(steps, self.records["time"], values):
+                results.record(name, step, t, value, UNITS.get(name, "1"))
+        results.flush(status="complete")
+        (self.output_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
+        plot_run(self.records, self.output_dir, title=f"S_Hb = {c.bonding_saturation:.0%}, "
+                 f"sigma3 = {c.confining_stress / 1e6:g} MPa")
+
+
+def resume(checkpoint_path, device=None, log=sys.stderr):
+    """Continue a pipeline from a stage checkpoint (after that stage, or inside shear)."""
+    sim = Simulation.from_checkpoint(checkpoint_path, device=device)
+    extra = sim.checkpoint_extra
+    if extra.get("pipeline") != "biaxial":
+        raise ValueError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
+    config = BiaxialConfig(**extra["config"])
+    pipeline = Pipeline(config, extra["output_dir"], device=str(sim.device), log=log)
+    pipeline.summary = extra["summary"]
+    pipeline.records = extra["records"]
+    names = [s.name for s in STAGES]
+    index = names.index(extra["stage"])
+    if extra["stage"] == "shear" and extra.get("progress"):
+        return pipeline.run(start=index, sim=sim, progress=extra["progress"])
+    return pipeline.run(start=index + 1, sim=sim)

@@ -1,0 +1,121 @@
+"""Specimen generation by the multi-layer under-compaction method (Jiang, Konrad & Leroueil
+2003): the specimen is built layer by layer, each compacted by the top wall to a target
+void ratio, the lower layers deliberately looser (under-compacted) because compacting the
+upper ones densifies them, so that the final specimen is uniform.
+
+Generation runs frictionless (the disks must be able to rearrange to reach a dense state);
+friction is switched on from consolidation on. Units SI.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from .errors import SceneError
+from .scene import LinearContact, Scene, Walls
+from .simulation import Simulation
+
+
+def sample_diameters(count, diameter_min, diameter_max, rng, gradation=None):
+    """``count`` diameters [m]: uniform in [min, max], or following ``gradation``, a table of
+    (diameter [m], cumulative fraction finer by solid area) rows, increasing, ending at 1."""
+    if gradation is None:
+        return rng.uniform(diameter_min, diameter_max, size=count)
+    table = np.asarray(gradation, dtype=np.float64)
+    if table.ndim != 2 or table.shape[1] != 2 or len(table) < 2:
+        raise SceneError("specimen.gradation", "is not a table of [diameter, fraction finer] rows",
+                         "give rows [diameter_m, cumulative_fraction] with at least two rows")
+    d, finer = table[:, 0], table[:, 1]
+    if np.any(np.diff(d) <= 0) or np.any(np.diff(finer) < 0) or not math.isclose(finer[-1], 1.0) or d[0] <= 0:
+        raise SceneError("specimen.gradation", "diameters must increase, fractions must not decrease and end at 1",
+                         "sort the rows by diameter and give cumulative fractions up to 1.0")
+    mass_fraction = np.diff(finer)
+    middle = 0.5 * (d[1:] + d[:-1])
+    number_weight = mass_fraction / middle**2  # a class's number of disks goes as its area share / d^2
+    cls = rng.choice(len(middle), size=count, p=number_weight / number_weight.sum())
+    return rng.uniform(d[cls], d[cls + 1])
+
+
+def loose_layer(radius, width, y0, rng):
+    """Disks of ``radius`` on a square lattice of pitch 2.1 r_max in [0, width], from height y0."""
+    pitch = 2.1 * radius.max()
+    columns = max(1, int(width // pitch))
+    k = np.arange(len(radius))
+    x = (k % columns + 0.5) * pitch + rng.uniform(-0.02, 0.02, size=len(k)) * pitch
+    y = y0 + (k // columns + 0.5) * pitch
+    return np.stack([x, y], axis=1), y0 + (len(k) // columns + 1) * pitch
+
+
+def void_ratio(radius, area):
+    solid = float(np.sum(np.pi * radius**2))
+    return (area - solid) / solid
+
+
+def layer_void_ratios(position, radius, xmin, xmax, ymin, ymax, layers):
+    """Void ratio of ``layers`` equal horizontal bands (solid area of the disks by centre)."""
+    edges = np.linspace(ymin, ymax, layers + 1)
+    band = np.clip(np.searchsorted(edges, position[:, 1], side="right") - 1, 0, layers - 1)
+    solid = np.bincount(band, weights=np.pi * radius**2, minlength=layers)
+    area = (xmax - xmin) * np.diff(edges)
+    return (area - solid) / solid
+
+
+def generate(config, device="cpu", log=sys.stderr):
+    """Build the specimen of ``config`` (mhwarp.biaxial.BiaxialConfig); returns
+    (Simulation at the end of generation, report dict)."""
+    rng = np.random.default_rng(config.seed)
+    diameters = sample_diameters(config.particle_count, config.diameter_min, config.diameter_max, rng,
+                                 config.gradation)
+    radius = 0.5 * diameters
+    solid = np.sum(np.pi * radius**2)
+    area = solid * (1.0 + config.generation_void_ratio)
+    width = math.sqrt(area / config.aspect_ratio)
+    layers = config.layers
+    share = np.array_split(np.arange(config.particle_count), layers)
+    # under-compaction: layer k (0 = bottom) targets e_g (1 + U (L-1-k)/(L-1))
+    under = [config.under_compaction * (layers - 1 - k) / max(layers - 1, 1) for k in range(layers)]
+    targets = [config.generation_void_ratio * (1.0 + u) for u in under]
+    contact = LinearContact(config.normal_stiffness, config.shear_stiffness, friction=0.0)
+    position = np.zeros((0, 2))
+    top_target = 0.0
+    sim = None
+    for k, members in enumerate(share):
+        y0 = 0.0 if k == 0 else float(np.max(position[:, 1] + radius[: len(position)]))
+        new, top = loose_layer(radius[members], width, y0, rng)
+        position = np.concatenate([position, new])
+        count = len(position)
+        scene = Scene(position=position, radius=radius[:count], density=config.grain_density,
+                      precision=config.precision, local_damping=0.7)
+        scene.contact = contact
+        scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=config.normal_stiffness)
+        top_target += np.sum(np.pi * radius[members] ** 2) * (1.0 + targets[k]) / width
+        scene.walls.set_servo(3, config.generation_stress, max_speed=config.generation_wall_speed)
+        sim = Simulation(scene, dt=None, device=device)
+        sim.set_dt(config.generation_dt_fraction * sim.critical_dt)
+        # the top wall pushes with at most generation_stress, at most at generation_wall_speed,
+        # until the layers below it have the target height (or cannot be compacted further)
+        steps = 0
+        while True:
+            sim.run(200)
+            steps += 200
+            walls = sim.wall_state()
+            height = -walls.position[3]
+            stress = walls.force[3] / width
+            settled = stress > 0.9 * config.generation_stress and abs(walls.velocity[3]) < 1e-3
+            if height <= top_target or settled or steps > config.generation_max_steps:
+                break
+        sim.set_wall_velocity(3, 0.0)
+        sim.run(config.generation_relax_steps)
+        position = sim.state().position
+        if log:
+            e_now = void_ratio(radius[:count], width * (-sim.wall_state().position[3]))
+            print(f"  [generate] layer {k + 1}/{layers}: {count} disks, void ratio {e_now:.4f} "
+                  f"(layer target {targets[k]:.4f}), {steps} steps", file=log, flush=True)
+    walls = sim.wall_state()
+    height = -walls.position[3]
+    report = {"width": width, "height": height, "void_ratio": void_ratio(radius, width * height),
+              "layer_targets": targets}
+    return sim, report
