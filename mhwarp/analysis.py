@@ -20,7 +20,7 @@ def summarize_run(records):
     peak = int(np.argmax(q))
     late = eps_a >= eps_a[0] + 0.9 * (eps_a[-1] - eps_a[0])
     # dilatancy from a least-squares slope over a window of ~0.5 % axial strain
-    window = max(3, int(round(0.005 / max(np.median(np.diff(eps_a)), 1e-12))))
+    window = max(3, min(len(eps_a) // 2, int(round(0.005 / max(np.median(np.diff(eps_a)), 1e-12)))))
     slopes = [np.polyfit(eps_a[i:i + window], eps_v[i:i + window], 1)[0] for i in range(0, len(eps_a) - window + 1)]
     sigma3 = np.asarray(records["sigma3"])
     return {"peak_q": float(q[peak]), "axial_strain_at_peak": float(eps_a[peak]),

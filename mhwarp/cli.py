@@ -1,0 +1,153 @@
+"""Command line: ``mhwarp run``, ``mhwarp resume``, ``mhwarp campaign``, ``mhwarp check``,
+``mhwarp view``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def _device(value):
+    if value != "cpu" and not value.startswith("cuda"):
+        raise argparse.ArgumentTypeError(f"--device {value!r}: use cpu or cuda:0")
+    return value
+
+
+def _quiet_warp():
+    import warp as wp
+    wp.config.log_level = wp.LOG_WARNING
+
+
+def cmd_run(args):
+    from .biaxial import Pipeline
+    from .scenefile import load_scene
+
+    config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
+                        precision=args.precision)
+    _quiet_warp()
+    print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
+          f"S_Hb = {config.bonding_saturation:.0%}, sigma3 = {config.confining_stress / 1e6:g} MPa, "
+          f"device {args.device}, output {args.output}/", file=sys.stderr)
+    started = time.perf_counter()
+    summary = Pipeline(config, args.output, device=args.device).run()
+    r = summary.get("results", {})
+    print(f"done in {time.perf_counter() - started:.1f} s: peak q = {r.get('peak_q', float('nan')) / 1e6:.3f} MPa "
+          f"at {r.get('axial_strain_at_peak', float('nan')):.2%} axial strain, residual q = "
+          f"{r.get('residual_q', float('nan')) / 1e6:.3f} MPa; results in {args.output}/results.h5", file=sys.stderr)
+    for warning in summary.get("warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
+    return 0
+
+
+def cmd_resume(args):
+    from .biaxial import resume
+    from .checkpoint import load
+
+    _quiet_warp()
+    import h5py
+    with h5py.File(args.checkpoint, "r") as f:
+        extra = json.loads(f["extra"].attrs["json"]) if "extra" in f else {}
+    if extra.get("pipeline") == "biaxial":
+        summary = resume(args.checkpoint, device=args.device)
+        print(json.dumps(summary.get("results", {}), indent=2), file=sys.stderr)
+        return 0
+    sim, extra = load(args.checkpoint, device=args.device)
+    target = extra.get("target_step")
+    if target is None:
+        raise SystemExit(f"{args.checkpoint}: no target step stored; run further from Python with "
+                         "Simulation.from_checkpoint(path).run(steps)")
+    sim.run(int(target) - sim.step_count, progress=True)
+    sim.close()
+    return 0
+
+
+def cmd_check(args):
+    from .scenefile import load_scene
+
+    config = load_scene(args.scene)
+    print(json.dumps(config.to_dict(), indent=2))
+    return 0
+
+
+def cmd_default(args):
+    from .scenefile import DEFAULT_SCENE
+    sys.stdout.write(DEFAULT_SCENE)
+    return 0
+
+
+def cmd_campaign(args):
+    from .campaign import run_campaign
+
+    _quiet_warp()
+    run_campaign(args.scene, args.output, saturations=args.saturations, pressures=args.pressures,
+                 scheduler=args.scheduler, workers=args.workers, device=args.device,
+                 particle_count=args.particles, final_axial_strain=args.final_strain)
+    return 0
+
+
+def cmd_view(args):
+    from .view import view
+    return view(args.output, screenshot=args.screenshot)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="mhwarp", description="2D DEM of methane-hydrate-cemented sand on Warp")
+    sub = parser.add_subparsers(dest="command")
+
+    def common(p):
+        p.add_argument("--device", type=_device, default="cpu", help="cpu (default) or cuda:0")
+
+    run = sub.add_parser("run", help="run a biaxial test (default: the paper's test at S_Hb = 24 %%, 1 MPa)")
+    run.add_argument("scene", nargs="?", help="TOML scene file (default: the embedded scene, see `mhwarp default`)")
+    run.add_argument("--output", default="mhwarp-out", help="output folder (default ./mhwarp-out)")
+    run.add_argument("--particles", type=int, help="override specimen.particle_count")
+    run.add_argument("--final-strain", type=float, help="override shear.final_axial_strain")
+    run.add_argument("--precision", choices=["float32", "float64"])
+    common(run)
+    run.set_defaults(func=cmd_run)
+
+    res = sub.add_parser("resume", help="continue a run from a checkpoint")
+    res.add_argument("checkpoint")
+    common(res)
+    res.set_defaults(func=cmd_resume)
+
+    chk = sub.add_parser("check", help="validate a scene file and print the resolved parameters")
+    chk.add_argument("scene")
+    chk.set_defaults(func=cmd_check)
+
+    dflt = sub.add_parser("default", help="print the embedded default scene (TOML)")
+    dflt.set_defaults(func=cmd_default)
+
+    camp = sub.add_parser("campaign", help="the paper's matrix of runs on dask.distributed")
+    camp.add_argument("scene", nargs="?")
+    camp.add_argument("--output", default="mhwarp-campaign")
+    camp.add_argument("--saturations", type=float, nargs="+", default=[0.0, 0.15, 0.24, 0.41])
+    camp.add_argument("--pressures", type=float, nargs="+", default=[0.5e6, 1.0e6, 2.0e6], help="Pa")
+    camp.add_argument("--scheduler", help="address of an existing dask scheduler (default: a LocalCluster)")
+    camp.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: CPU count)")
+    camp.add_argument("--particles", type=int)
+    camp.add_argument("--final-strain", type=float)
+    common(camp)
+    camp.set_defaults(func=cmd_campaign)
+
+    view = sub.add_parser("view", help="open a run in ParaView (disks as glyphs, bonds by break mode)")
+    view.add_argument("output", nargs="?", default="mhwarp-out")
+    view.add_argument("--screenshot", help="render a PNG with pyvista instead of opening ParaView")
+    view.set_defaults(func=cmd_view)
+
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    from .errors import SceneError
+    try:
+        return args.func(args)
+    except SceneError as error:
+        print(f"mhwarp: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

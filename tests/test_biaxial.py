@@ -1,0 +1,105 @@
+"""The biaxial pipeline end to end on a small specimen, scene-file validation, resume."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from mhwarp.analysis import mohr_coulomb, summarize_run
+from mhwarp.biaxial import Pipeline, resume
+from mhwarp.errors import SceneError
+from mhwarp.scenefile import DEFAULT_SCENE, config_from_toml, load_scene
+
+SMALL = dict(particle_count=150, layers=2, final_axial_strain=0.004, record_every_strain=0.0005,
+             checkpoint_every_strain=0.002, frame_every_strain=0.002)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory, request):
+    out = tmp_path_factory.mktemp("biaxial")
+    config = load_scene(None, **SMALL)
+    summary = Pipeline(config, out, device="cpu", log=None).run()
+    return config, out, summary
+
+
+def test_pipeline_runs_all_stages(small_run):
+    config, out, summary = small_run
+    cons = summary["consolidation"]
+    assert cons["stress_error"] < config.stress_tolerance
+    assert cons["unbalanced_force_ratio"] < config.unbalanced_force_tolerance
+    assert len(cons["layer_void_ratios"]) == 2 and cons["layer_spread"] >= 0
+    bonding = summary["bonding"]
+    assert bonding["bond_count"] > 100 and 0 < bonding["beta"] < 2
+    assert bonding["saturation_check"] == pytest.approx(config.bonding_saturation, rel=1e-9)
+    assert summary["shear"]["inertial_number"] < 1e-3
+    r = summary["results"]
+    assert r["final_axial_strain"] == pytest.approx(config.final_axial_strain, rel=0.05)
+    assert r["peak_q"] > 0.5e6  # bonded sand at 1 MPa confinement carries a deviator stress
+    for name in ("results.h5", "summary.json", "stress_strain.png", "broken_bonds.png", "vtk/particles.pvd",
+                 "checkpoints/generate.h5", "checkpoints/consolidate.h5", "checkpoints/bond.h5",
+                 "checkpoints/shear.h5"):
+        assert (out / name).exists(), name
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f.attrs["status"] == "complete"
+        q = f["observables/q"]
+        assert q["value"].attrs["unit"] == "Pa" and len(q["step"]) >= 8
+        for name in ("axial_strain", "volumetric_strain", "sigma1", "sigma3", "p", "intact_bonds",
+                     "broken_shear", "coordination_contacts", "coordination_bonds", "kinetic_energy",
+                     "unbalanced_force_ratio", "width", "height"):
+            assert name in f["observables"], name
+        sigma3 = f["observables/sigma3/value"][()]
+    # lateral walls are servo-held at the confining stress
+    np.testing.assert_allclose(sigma3, config.confining_stress, rtol=0.05)
+
+
+def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
+    config, out, summary = small_run
+    again = resume(out / "checkpoints" / "bond.h5", log=None)
+    np.testing.assert_equal(again["results"], summary["results"])  # bitwise the same numbers
+    assert np.isfinite(summary["results"]["max_dilatancy"])
+
+
+def test_scene_file_errors_name_the_field():
+    with pytest.raises(SceneError, match="specimen.radius.*not a known key"):
+        config_from_toml("[specimen]\nradius = 0.003\n")
+    with pytest.raises(SceneError, match="specimen.particle_count"):
+        config_from_toml("[specimen]\nparticle_count = -3\n")
+    with pytest.raises(SceneError, match="shear.strain_rate.*not a number"):
+        config_from_toml('[shear]\nstrain_rate = "fast"\n')
+    with pytest.raises(SceneError, match="S_H >= 1"):
+        config_from_toml("[bonds]\nbonding_saturation = 0.8\n")
+    # a loose specimen cannot hold that much bonding hydrate even with six bonds per disk
+    with pytest.raises(SceneError, match="needs beta > 2"):
+        config_from_toml("[specimen]\ntarget_void_ratio = 0.9\ngeneration_void_ratio = 0.9\n"
+                         "[bonds]\nbonding_saturation = 0.95\npore_filling_saturation = 0.0\n")
+    with pytest.raises(SceneError, match="hexagonal"):
+        config_from_toml("[specimen]\ntarget_void_ratio = 0.05\n")
+    with pytest.raises(SceneError, match="not valid TOML"):
+        config_from_toml("[specimen\n")
+    with pytest.raises(SceneError, match="diameter_min"):
+        config_from_toml("[specimen]\ndiameter_min = -0.006\n")
+    config = config_from_toml(DEFAULT_SCENE)
+    assert config.particle_count == 6000 and config.bonding_saturation == 0.24
+
+
+def test_mohr_coulomb_recovers_known_parameters():
+    c, phi = 0.4e6, 25.0
+    sigma3 = np.array([0.5e6, 1e6, 2e6])
+    # sigma1 = sigma3 tan^2(45 + phi/2) + 2 c tan(45 + phi/2)
+    k = np.tan(np.radians(45 + phi / 2))
+    sigma1 = sigma3 * k**2 + 2 * c * k
+    c_fit, phi_fit = mohr_coulomb(sigma3, sigma1)
+    assert c_fit == pytest.approx(c, rel=1e-9) and phi_fit == pytest.approx(phi, rel=1e-9)
+
+
+def test_summary_of_a_known_curve():
+    eps = np.linspace(0, 0.15, 301)
+    q = 1e6 * np.where(eps < 0.03, eps / 0.03 * 3, 3 - (eps - 0.03) / 0.12)
+    ev = 0.01 * eps - 0.2 * np.maximum(eps - 0.02, 0)  # contraction then dilation at slope 0.19
+    records = {"axial_strain": list(eps), "q": list(q), "volumetric_strain": list(ev),
+               "sigma1": list(q + 1e6), "sigma3": [1e6] * len(eps)}
+    r = summarize_run(records)
+    assert r["peak_q"] == pytest.approx(3e6) and r["axial_strain_at_peak"] == pytest.approx(0.03)
+    assert r["max_dilatancy"] == pytest.approx(0.19, rel=1e-6)
+    assert r["residual_q"] == pytest.approx(1e6 * (3 - (0.1425 - 0.03) / 0.12), rel=1e-3)
