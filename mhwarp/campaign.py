@@ -1,0 +1,188 @@
+"""The paper's matrix of biaxial runs (S_Hb x confining pressure) as independent tasks on
+dask.distributed: a LocalCluster by default, or an existing scheduler. Results are gathered
+into one summary (campaign.h5, campaign.md) with the figures; a failed task is reported by
+name and the others go on."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+
+def run_name(saturation, pressure):
+    return f"S{round(100 * saturation):02d}_p{pressure / 1e6:g}MPa"
+
+
+def run_one(name, scene, overrides, output_dir, device):
+    """One biaxial run (a dask task): returns (name, summary) or raises."""
+    import warp as wp
+
+    from .biaxial import Pipeline
+    from .scenefile import load_scene
+
+    wp.config.log_level = wp.LOG_WARNING
+    config = load_scene(scene, **overrides)
+    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run()
+    return name, summary
+
+
+def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
+                 particle_count=None, final_axial_strain=None, pore_filling_saturation=0.26, log=sys.stderr,
+                 overrides=None, run_overrides=None):
+    """Run every (S_Hb, sigma3) pair; ``overrides`` apply to all runs, ``run_overrides``
+    {run name: {field: value}} to single runs. Returns (summaries, failures) by run name."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SystemExit("mhwarp campaign needs dask.distributed: pip install -e '.[campaign]'") from None
+    from .scenefile import load_scene
+
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = {}
+    for saturation in saturations:
+        for pressure in pressures:
+            name = run_name(saturation, pressure)
+            fields = dict(overrides or {}, bonding_saturation=saturation, confining_stress=pressure,
+                          particle_count=particle_count, final_axial_strain=final_axial_strain)
+            fields.update((run_overrides or {}).get(name, {}))
+            load_scene(scene, **fields)  # refuse a bad matrix before anything starts
+            tasks[name] = fields
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        import os
+        cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    started = time.perf_counter()
+    futures = {client.submit(run_one, name, scene, fields, str(out), device, key=f"mhwarp-{name}", pure=False): name
+               for name, fields in tasks.items()}
+    summaries, failures = {}, {}
+    for future in as_completed(futures):
+        name = futures[future]
+        try:
+            _, summary = future.result()
+            summaries[name] = summary
+            r = summary.get("results", {})
+            print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
+        except Exception as error:  # a failed task is reported and does not stop the others
+            failures[name] = "".join(traceback.format_exception_only(type(error), error)).strip()
+            print(f"  {name}: FAILED: {failures[name]}", file=log, flush=True)
+    seconds = time.perf_counter() - started
+    client.close()
+    if cluster is not None:
+        cluster.close()
+    table = write_summary(out, tasks, summaries, failures, seconds, pore_filling_saturation)
+    print(table, file=log)
+    return summaries, failures
+
+
+def write_summary(out, tasks, summaries, failures, seconds, pore_filling_saturation):
+    import h5py
+
+    from .analysis import mohr_coulomb
+    from .output import atomic_path, replace_atomically
+
+    rows = []
+    for name, overrides in tasks.items():
+        s = summaries.get(name)
+        r = (s or {}).get("results", {})
+        rows.append({"name": name, "S_Hb": overrides["bonding_saturation"], "sigma3": overrides["confining_stress"],
+                     "status": "ok" if s else "failed", "peak_q": r.get("peak_q", np.nan),
+                     "axial_strain_at_peak": r.get("axial_strain_at_peak", np.nan),
+                     "residual_q": r.get("residual_q", np.nan), "max_dilatancy": r.get("max_dilatancy", np.nan),
+                     "sigma1_at_peak": r.get("sigma1_at_peak", np.nan), "sigma3_at_peak": r.get("sigma3_at_peak", np.nan),
+                     "void_ratio": (s or {}).get("consolidation", {}).get("void_ratio", np.nan),
+                     "bonds": (s or {}).get("bonding", {}).get("bond_count", 0),
+                     "seconds": (s or {}).get("total_seconds", np.nan)})
+    strength = []
+    for saturation in sorted({row["S_Hb"] for row in rows}):
+        ok = [row for row in rows if row["S_Hb"] == saturation and row["status"] == "ok"]
+        entry = {"S_Hb": saturation, "S_H": saturation + pore_filling_saturation if saturation else 0.0,
+                 "cohesion": np.nan, "friction_angle": np.nan}
+        if len(ok) >= 2:
+            try:
+                entry["cohesion"], entry["friction_angle"] = mohr_coulomb(
+                    [row["sigma3_at_peak"] for row in ok], [row["sigma1_at_peak"] for row in ok])
+            except ValueError:
+                pass
+        strength.append(entry)
+    lines = ["| run | S_Hb | sigma3 [MPa] | status | void ratio | bonds | peak q [MPa] | eps_a at peak | "
+             "residual q [MPa] | max dilatancy | seconds |", "|" + "---|" * 11]
+    for row in rows:
+        lines.append(f"| {row['name']} | {row['S_Hb']:.2f} | {row['sigma3'] / 1e6:g} | {row['status']} | "
+                     f"{row['void_ratio']:.4f} | {row['bonds']} | {row['peak_q'] / 1e6:.3f} | "
+                     f"{row['axial_strain_at_peak']:.2%} | {row['residual_q'] / 1e6:.3f} | "
+                     f"{row['max_dilatancy']:.3f} | {row['seconds']:.0f} |")
+    lines += ["", "| S_Hb | S_H | cohesion [MPa] | friction angle [deg] |", "|---|---|---|---|"]
+    for e in strength:
+        lines.append(f"| {e['S_Hb']:.2f} | {e['S_H']:.2f} | {e['cohesion'] / 1e6:.3f} | {e['friction_angle']:.1f} |")
+    if failures:
+        lines += ["", "Failed runs:"] + [f"- {name}: {why}" for name, why in failures.items()]
+    lines += ["", f"Wall time of the campaign: {seconds:.0f} s."]
+    table = "\n".join(lines) + "\n"
+    (out / "campaign.md").write_text(table)
+    tmp = atomic_path(out / "campaign.h5")
+    with h5py.File(tmp, "w") as f:
+        dtype = [("name", "S32"), ("S_Hb", "f8"), ("sigma3", "f8"), ("ok", "i1"), ("peak_q", "f8"),
+                 ("axial_strain_at_peak", "f8"), ("residual_q", "f8"), ("max_dilatancy", "f8"),
+                 ("void_ratio", "f8"), ("bonds", "i8"), ("seconds", "f8")]
+        data = np.array([(r["name"], r["S_Hb"], r["sigma3"], r["status"] == "ok", r["peak_q"],
+                          r["axial_strain_at_peak"], r["residual_q"], r["max_dilatancy"], r["void_ratio"],
+                          r["bonds"], r["seconds"]) for r in rows], dtype=dtype)
+        d = f.create_dataset("runs", data=data)
+        d.attrs["units"] = "sigma3, peak_q, residual_q in Pa; seconds s"
+        g = f.create_dataset("strength", data=np.array(
+            [(e["S_Hb"], e["S_H"], e["cohesion"], e["friction_angle"]) for e in strength],
+            dtype=[("S_Hb", "f8"), ("S_H", "f8"), ("cohesion", "f8"), ("friction_angle", "f8")]))
+        g.attrs["units"] = "cohesion Pa, friction_angle degrees"
+        f.attrs["failures"] = json.dumps(failures)
+        f.attrs["seconds"] = seconds
+    replace_atomically(tmp, out / "campaign.h5")
+    plot_campaign(out, tasks, summaries, strength)
+    return table
+
+
+def plot_campaign(out, tasks, summaries, strength):
+    import h5py
+
+    from .analysis import _pyplot
+
+    plt = _pyplot()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
+    pressures = sorted({o["confining_stress"] for o in tasks.values()})
+    reference = 1.0e6 if 1.0e6 in pressures else pressures[len(pressures) // 2]
+    for name, overrides in tasks.items():
+        if name not in summaries or overrides["confining_stress"] != reference:
+            continue
+        with h5py.File(out / name / "results.h5", "r") as f:
+            eps_a = 100 * f["observables/axial_strain/value"][()]
+            ax1.plot(eps_a, f["observables/q/value"][()] / 1e6, label=f"S_Hb = {overrides['bonding_saturation']:.0%}")
+            ax2.plot(eps_a, 100 * f["observables/volumetric_strain/value"][()])
+    ax1.set_ylabel("q [MPa]")
+    ax1.set_title(f"sigma3 = {reference / 1e6:g} MPa")
+    ax1.legend()
+    ax2.set_ylabel("volumetric strain [%] (contraction +)")
+    ax2.set_xlabel("axial strain [%]")
+    fig.tight_layout()
+    fig.savefig(out / "campaign_stress_strain.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    s_h = [100 * e["S_H"] for e in strength]
+    ax.plot(s_h, [e["cohesion"] / 1e6 for e in strength], "o-", label="cohesion [MPa]")
+    ax.set_xlabel("hydrate saturation S_H [%]")
+    ax.set_ylabel("cohesion [MPa]")
+    ax2 = ax.twinx()
+    ax2.plot(s_h, [e["friction_angle"] for e in strength], "s--", color="C1", label="friction angle")
+    ax2.set_ylabel("friction angle [deg]")
+    fig.legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out / "campaign_strength.png", dpi=120)
+    plt.close(fig)

@@ -1,0 +1,29 @@
+"""A small campaign on a dask LocalCluster: gathered summary, figures, a failed task reported."""
+
+import h5py
+import numpy as np
+
+from mhwarp.campaign import run_campaign
+
+SMALL = dict(layers=2, record_every_strain=0.0005, checkpoint_every_strain=0.002, frame_every_strain=0.002,
+             output_vtk=False)
+
+
+def test_campaign_gathers_results_and_reports_failures(tmp_path):
+    summaries, failures = run_campaign(
+        None, tmp_path, saturations=[0.0, 0.24], pressures=[0.5e6, 1.0e6], workers=2,
+        particle_count=120, final_axial_strain=0.004, log=None, overrides=SMALL,
+        run_overrides={"S00_p0.5MPa": {"consolidation_max_steps": 1000, "stress_tolerance": 1e-9}})
+    assert set(summaries) == {"S00_p1MPa", "S24_p0.5MPa", "S24_p1MPa"}
+    assert list(failures) == ["S00_p0.5MPa"] and "consolidation did not reach" in failures["S00_p0.5MPa"]
+    table = (tmp_path / "campaign.md").read_text()
+    assert "S00_p0.5MPa | 0.00 | 0.5 | failed" in table and "S24_p1MPa" in table
+    for name in ("campaign.h5", "campaign_stress_strain.png", "campaign_strength.png"):
+        assert (tmp_path / name).exists()
+    with h5py.File(tmp_path / "campaign.h5", "r") as f:
+        runs = f["runs"][()]
+        strength = f["strength"][()]
+    assert len(runs) == 4 and runs["ok"].sum() == 3
+    # two confining pressures at S_Hb = 24 %: a Mohr-Coulomb fit exists there
+    bonded = strength[strength["S_Hb"] == 0.24][0]
+    assert np.isfinite(bonded["cohesion"]) and np.isfinite(bonded["friction_angle"])
