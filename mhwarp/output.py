@@ -1,8 +1,9 @@
 """Run outputs: VTK time series for ParaView and the HDF5 results file.
 
 Every file is written to a temporary name and renamed into place, so a run that fails or
-is killed leaves each file either complete or absent, never half-written. pyvista (VTK)
-and h5py are imported only when a writer is created.
+is killed leaves each file either complete or absent, never half-written. The VTK XML
+files are written here directly (no VTK needed to write them); h5py is imported only when
+a results file is written.
 
 Layout of ``output_dir``:
 - ``particles.pvd`` + ``particles/frame_NNNNNN.vtp``: disks as points with ``radius``,
@@ -40,10 +41,73 @@ def _points3(xy):
     return np.column_stack([xy, np.zeros(len(xy))])
 
 
-def particle_polydata(state, radius, intact_bonds):
-    import pyvista as pv
+_VTK_TYPES = {np.dtype(np.float32): "Float32", np.dtype(np.float64): "Float64", np.dtype(np.int32): "Int32",
+              np.dtype(np.int64): "Int64", np.dtype(np.uint8): "UInt8"}
 
-    mesh = pv.PolyData(_points3(state.position))
+
+class PolyData:
+    """Points, optional line cells and their data arrays, written as VTK XML PolyData
+    (.vtp, appended raw binary, UInt64 headers) without needing VTK itself."""
+
+    def __init__(self, points, lines=None):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.lines = None if lines is None else np.ascontiguousarray(lines, dtype=np.int64).reshape(-1, 2)
+        self.point_data = {}
+        self.cell_data = {}
+
+    def save(self, path: Path):
+        blocks, offset = [], 0
+        parts = []
+
+        def array(name, values, components=1):
+            nonlocal offset
+            values = np.ascontiguousarray(values)
+            if values.dtype == np.bool_:
+                values = values.astype(np.uint8)
+            if values.dtype not in _VTK_TYPES:
+                values = values.astype(np.float64)
+            raw = values.tobytes()
+            blocks.append(np.uint64(len(raw)).tobytes() + raw)
+            tag = (f'<DataArray type="{_VTK_TYPES[values.dtype]}" Name="{name}" '
+                   f'NumberOfComponents="{components}" format="appended" offset="{offset}"/>')
+            offset += 8 + len(raw)
+            return tag
+
+        n_points = len(self.points)
+        n_lines = 0 if self.lines is None else len(self.lines)
+        parts.append(f'<Piece NumberOfPoints="{n_points}" NumberOfVerts="{n_points if n_lines == 0 else 0}" '
+                     f'NumberOfLines="{n_lines}" NumberOfStrips="0" NumberOfPolys="0">')
+        parts.append("<PointData>")
+        for name, values in self.point_data.items():
+            values = np.asarray(values)
+            parts.append(array(name, values, 1 if values.ndim == 1 else values.shape[1]))
+        parts.append("</PointData><CellData>")
+        for name, values in self.cell_data.items():
+            values = np.asarray(values)
+            parts.append(array(name, values, 1 if values.ndim == 1 else values.shape[1]))
+        parts.append("</CellData>")
+        parts.append("<Points>" + array("Points", self.points, 3) + "</Points>")
+        if n_lines:
+            parts.append("<Lines>" + array("connectivity", self.lines.ravel()) +
+                         array("offsets", 2 * np.arange(1, n_lines + 1, dtype=np.int64)) + "</Lines>")
+        else:
+            # every point a vertex cell, so that ParaView shows the points directly
+            parts.append("<Verts>" + array("connectivity", np.arange(n_points, dtype=np.int64)) +
+                         array("offsets", np.arange(1, n_points + 1, dtype=np.int64)) + "</Verts>")
+        parts.append("</Piece>")
+        head = ('<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" '
+                'header_type="UInt64"><PolyData>' + "".join(parts) + '</PolyData><AppendedData encoding="raw">_')
+        tmp = atomic_path(path)
+        with open(tmp, "wb") as f:
+            f.write(head.encode())
+            for block in blocks:
+                f.write(block)
+            f.write(b"</AppendedData></VTKFile>\n")
+        replace_atomically(tmp, path)
+
+
+def particle_polydata(state, radius, intact_bonds):
+    mesh = PolyData(_points3(state.position))
     mesh.point_data["radius"] = radius
     mesh.point_data["id"] = np.arange(len(radius), dtype=np.int64)
     mesh.point_data["velocity"] = _points3(state.velocity)
@@ -53,11 +117,7 @@ def particle_polydata(state, radius, intact_bonds):
 
 
 def bond_polydata(state, bonds):
-    import pyvista as pv
-
-    count = len(bonds.pairs)
-    lines = np.column_stack([np.full(count, 2), bonds.pairs]).ravel() if count else np.zeros(0, dtype=np.int64)
-    mesh = pv.PolyData(_points3(state.position), lines=lines)
+    mesh = PolyData(_points3(state.position), lines=bonds.pairs)
     mesh.cell_data["intact"] = bonds.intact.astype(np.uint8)
     mesh.cell_data["break_step"] = bonds.break_step
     mesh.cell_data["break_time"] = bonds.break_time
@@ -70,10 +130,8 @@ def bond_polydata(state, bonds):
 
 
 def breaks_polydata(bonds):
-    import pyvista as pv
-
     broken = np.nonzero(~bonds.intact)[0]
-    mesh = pv.PolyData(_points3(bonds.break_position[broken]) if len(broken) else np.zeros((0, 3)))
+    mesh = PolyData(_points3(bonds.break_position[broken]) if len(broken) else np.zeros((0, 3)))
     mesh.point_data["bond"] = broken.astype(np.int64)
     mesh.point_data["break_time"] = bonds.break_time[broken]
     mesh.point_data["break_step"] = bonds.break_step[broken]
@@ -82,9 +140,7 @@ def breaks_polydata(bonds):
 
 
 def save_mesh(mesh, path: Path):
-    tmp = atomic_path(path).with_suffix(".partial" + path.suffix)  # pyvista picks the writer by suffix
-    mesh.save(str(tmp), binary=True)
-    replace_atomically(tmp, path)
+    mesh.save(path)
 
 
 def write_pvd(path: Path, entries):

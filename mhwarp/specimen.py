@@ -98,14 +98,16 @@ def generate(config, device="cpu", log=sys.stderr):
         # the top wall pushes with at most generation_stress, at most at generation_wall_speed,
         # until the layers below it have the target height (or cannot be compacted further)
         steps = 0
+        pushing = 0
         while True:
             sim.run(200)
             steps += 200
             walls = sim.wall_state()
             height = -walls.position[3]
-            stress = walls.force[3] / width
-            settled = stress > 0.9 * config.generation_stress and abs(walls.velocity[3]) < 1e-3
-            if height <= top_target or settled or steps > config.generation_max_steps:
+            # the layer is as compact as generation_stress makes it once the wall has pushed
+            # with ~that stress for a while (the servo only creeps after that)
+            pushing = pushing + 1 if walls.force[3] / width > 0.9 * config.generation_stress else 0
+            if height <= top_target or pushing >= 5 or steps > config.generation_max_steps:
                 break
         sim.set_wall_velocity(3, 0.0)
         sim.run(config.generation_relax_steps)

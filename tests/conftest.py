@@ -21,6 +21,9 @@ def _devices(config):
 def pytest_generate_tests(metafunc):
     if "device" in metafunc.fixturenames:
         metafunc.parametrize("device", _devices(metafunc.config))
+    if "module_device" in metafunc.fixturenames:
+        # for module-scoped fixtures that run once per device
+        metafunc.parametrize("module_device", _devices(metafunc.config), scope="module")
 
 
 @pytest.fixture

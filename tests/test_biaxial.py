@@ -16,10 +16,10 @@ SMALL = dict(particle_count=150, layers=2, final_axial_strain=0.004, record_ever
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory, request):
+def small_run(tmp_path_factory, module_device):
     out = tmp_path_factory.mktemp("biaxial")
     config = load_scene(None, **SMALL)
-    summary = Pipeline(config, out, device="cpu", log=None).run()
+    summary = Pipeline(config, out, device=module_device, log=None).run()
     return config, out, summary
 
 

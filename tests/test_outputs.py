@@ -94,35 +94,35 @@ def test_resume_is_bitwise_equal_to_uninterrupted(device, tmp_path):
     assert steps[-1] == 1700 and 1300 in steps  # the series went on in the same file
 
 
-def test_bad_checkpoints_are_refused(tmp_path):
+def test_bad_checkpoints_are_refused(tmp_path, device):
     scene = bonded_box_scene()
-    sim = mhwarp.Simulation(scene, dt=1.0e-7)
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
     sim.run(50)
     good = sim.save_checkpoint(tmp_path / "good.h5")
     data = good.read_bytes()
     (tmp_path / "truncated.h5").write_bytes(data[: len(data) // 2])
     with pytest.raises(CheckpointError, match="truncated or corrupt"):
-        mhwarp.Simulation.from_checkpoint(tmp_path / "truncated.h5")
+        mhwarp.Simulation.from_checkpoint(tmp_path / "truncated.h5", device=device)
     (tmp_path / "garbage.h5").write_bytes(b"not hdf5 at all" * 100)
     with pytest.raises(CheckpointError, match="not a readable HDF5"):
-        mhwarp.Simulation.from_checkpoint(tmp_path / "garbage.h5")
+        mhwarp.Simulation.from_checkpoint(tmp_path / "garbage.h5", device=device)
     other = tmp_path / "other.h5"
     other.write_bytes(data)
     with h5py.File(other, "a") as f:
         f.attrs["format_version"] = 99
     with pytest.raises(CheckpointError, match="format version 99"):
-        mhwarp.Simulation.from_checkpoint(other)
+        mhwarp.Simulation.from_checkpoint(other, device=device)
     with pytest.raises(CheckpointError, match="does not exist"):
-        mhwarp.Simulation.from_checkpoint(tmp_path / "missing.h5")
+        mhwarp.Simulation.from_checkpoint(tmp_path / "missing.h5", device=device)
 
 
-def test_killed_checkpoint_write_keeps_previous(tmp_path):
+def test_killed_checkpoint_write_keeps_previous(tmp_path, device):
     scene_code = Path(__file__).read_text().split("def bonded_box_scene")[1].split("\n\n\n")[0]
     script = f"""
 import os, sys, numpy as np, mhwarp, mhwarp.output as output
 R = {R}
 def bonded_box_scene{scene_code}
-sim = mhwarp.Simulation(bonded_box_scene(), dt=1.0e-7)
+sim = mhwarp.Simulation(bonded_box_scene(), dt=1.0e-7, device=sys.argv[2])
 sim.run(100)
 sim.save_checkpoint(sys.argv[1])
 sim.run(100)
@@ -130,9 +130,9 @@ output.replace_atomically = lambda tmp, final: os._exit(9)  # killed between wri
 sim.save_checkpoint(sys.argv[1])
 """
     target = tmp_path / "checkpoint.h5"
-    result = subprocess.run([sys.executable, "-c", script, str(target)], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-c", script, str(target), device], capture_output=True, text=True)
     assert result.returncode == 9, result.stderr
-    resumed = mhwarp.Simulation.from_checkpoint(target)
+    resumed = mhwarp.Simulation.from_checkpoint(target, device=device)
     assert resumed.step_count == 100  # the previous checkpoint is intact and usable
 
 
@@ -152,3 +152,27 @@ def test_nothing_non_finite_is_written(device, tmp_path):
     with h5py.File(tmp_path / "run.h5", "r") as f:
         assert f.attrs["status"].startswith("failed: non-finite state at step 101")
         assert np.all(np.isfinite(f["observables/kinetic_energy/value"][()]))
+
+
+def test_vtkhdf_series_reads_back_with_vtk(device, tmp_path):
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+    sim = mhwarp.Simulation(bonded_box_scene(), dt=1.0e-7, device=device, output_dir=tmp_path, output_every=200,
+                            vtk_format="vtkhdf")
+    sim.run(1000)
+    state, bonds = sim.state(), sim.bond_state()
+    for name in ("particles", "bonds"):
+        reader = vtk.vtkHDFReader()
+        reader.SetFileName(str(tmp_path / f"{name}.vtkhdf"))
+        reader.UpdateInformation()
+        times = reader.GetOutputInformation(0).Get(vtk.vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+        np.testing.assert_allclose(times, 1.0e-7 * np.arange(0, 1001, 200), rtol=1e-12)
+        reader.UpdateTimeStep(times[-1])
+        out = reader.GetOutputDataObject(0)
+        points = vtk_to_numpy(out.GetPoints().GetData())[:, :2]
+        np.testing.assert_allclose(points, state.position, rtol=1e-6)
+        if name == "bonds":
+            assert out.GetNumberOfCells() == len(bonds.pairs)
+            np.testing.assert_array_equal(vtk_to_numpy(out.GetCellData().GetArray("break_mode")), bonds.break_mode)
+        else:
+            np.testing.assert_allclose(vtk_to_numpy(out.GetPointData().GetArray("radius")), sim.scene.radius)
