@@ -53,9 +53,17 @@ def _pyplot():
     return plt
 
 
+def have_matplotlib():
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def plot_run(records, output_dir, title=""):
     """q and volumetric strain against axial strain, and broken bonds by mode."""
-    if not records.get("axial_strain"):
+    if not records.get("axial_strain") or not have_matplotlib():
         return []
     plt = _pyplot()
     out = Path(output_dir)

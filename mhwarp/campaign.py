@@ -153,8 +153,10 @@ def write_summary(out, tasks, summaries, failures, seconds, pore_filling_saturat
 def plot_campaign(out, tasks, summaries, strength):
     import h5py
 
-    from .analysis import _pyplot
+    from .analysis import _pyplot, have_matplotlib
 
+    if not have_matplotlib():
+        return
     plt = _pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
     pressures = sorted({o["confining_stress"] for o in tasks.values()})

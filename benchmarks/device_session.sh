@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# GPU visit, after .device-warp/1/install.sh and `source /tmp/mhvenv/bin/activate`.
+#   bash benchmarks/device_session.sh tests   # CUDA test suite, then throughput benchmarks
+#   bash benchmarks/device_session.sh jobs    # the default job and the paper's campaign on the GPU
+set -uo pipefail
+out=${OUT:-/tmp/out}; mkdir -p "$out"
+python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/card.txt"
+case ${1:-tests} in
+tests)
+  python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > "$out/pytest-cuda.txt" 2>&1
+  echo "pytest rc=$?"; tail -n 4 "$out/pytest-cuda.txt"
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 16000000 64000000 \
+    --precision float32 --out "$out" --name throughput-cuda-float32 2>&1 | tail -n 6
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 \
+    --precision float64 --out "$out" --name throughput-cuda-float64 2>&1 | tail -n 4
+  ;;
+jobs)
+  start=$(date +%s.%N)
+  mhwarp run --device cuda:0 --output /tmp/default > /tmp/default.log 2>&1; echo "default rc=$?"
+  echo "default job seconds: $(echo "$(date +%s.%N) - $start" | bc)" | tee "$out/default-time.txt"
+  tail -n 3 /tmp/default.log
+  start=$(date +%s.%N)
+  mhwarp campaign --device cuda:0 --workers ${WORKERS:-4} --output /tmp/campaign > /tmp/campaign.log 2>&1; echo "campaign rc=$?"
+  echo "campaign seconds: $(echo "$(date +%s.%N) - $start" | bc)" | tee -a "$out/default-time.txt"
+  tail -n 25 /tmp/campaign.log
+  tar czf "$out/jobs.tar.gz" -C /tmp default/summary.json default/results.h5 default.log campaign.log \
+    campaign/campaign.md campaign/campaign.h5 $(cd /tmp && ls campaign/*/results.h5 campaign/*/summary.json 2>/dev/null)
+  ;;
+esac
