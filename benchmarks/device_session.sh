@@ -16,13 +16,13 @@ tests)
     --precision float64 --out "$out" --name throughput-cuda-float64 2>&1 | tail -n 4
   ;;
 jobs)
-  start=$(date +%s.%N)
+  SECONDS=0
   mhwarp run --device cuda:0 --output /tmp/default > /tmp/default.log 2>&1; echo "default rc=$?"
-  echo "default job seconds: $(echo "$(date +%s.%N) - $start" | bc)" | tee "$out/default-time.txt"
+  echo "default job seconds: $SECONDS" | tee "$out/default-time.txt"
   tail -n 3 /tmp/default.log
-  start=$(date +%s.%N)
+  SECONDS=0
   mhwarp campaign --device cuda:0 --workers ${WORKERS:-4} --output /tmp/campaign > /tmp/campaign.log 2>&1; echo "campaign rc=$?"
-  echo "campaign seconds: $(echo "$(date +%s.%N) - $start" | bc)" | tee -a "$out/default-time.txt"
+  echo "campaign seconds: $SECONDS" | tee -a "$out/default-time.txt"
   tail -n 25 /tmp/campaign.log
   tar czf "$out/jobs.tar.gz" -C /tmp default/summary.json default/results.h5 default.log campaign.log \
     campaign/campaign.md campaign/campaign.h5 $(cd /tmp && ls campaign/*/results.h5 campaign/*/summary.json 2>/dev/null)
