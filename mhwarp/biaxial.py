@@ -47,7 +47,7 @@ class BiaxialConfig:
     under_compaction: float = 0.1          # bottom layer looser by this fraction
     generation_void_ratio: float = 0.225   # layer target; consolidation densifies a little more
     generation_wall_speed: float = 2.0     # m/s
-    generation_stress: float = 1.0e5       # Pa: the most the top wall pushes a layer with
+    generation_stress: float = 5.0e5       # Pa: the most the top wall pushes a layer with
     generation_dt_fraction: float = 0.25
     generation_max_steps: int = 200_000
     generation_relax_steps: int = 2000
