@@ -663,7 +663,8 @@ class Simulation:
 
     def wall_state(self):
         """Walls: position (n . x [m]), velocity [m/s], force (normal force from the disks
-        [N/m]), contacts (count)."""
+        [N/m]) and contacts (count) at the last force evaluation, after which each wall
+        moved by velocity * dt."""
         s = self.state_data
         return SimpleNamespace(position=s.wall_position.numpy().astype(np.float64),
                                velocity=s.wall_velocity.numpy().astype(np.float64),

@@ -7,9 +7,11 @@ from conftest import random_disks
 
 
 def host_wall_forces(sim, scene):
+    """Wall forces recomputed from the disks, at the wall positions of the last force
+    evaluation (the walls have moved by velocity * dt since)."""
     x = sim.state().position
     walls = sim.wall_state()
-    gap = x @ scene.walls.normal.T - walls.position[None, :]
+    gap = x @ scene.walls.normal.T - (walls.position - walls.velocity * sim.dt)[None, :]
     overlap = np.maximum(scene.radius[:, None] - gap, 0.0)
     return (scene.walls.stiffness[None, :] * overlap).sum(axis=0), (overlap > 0).sum(axis=0)
 
@@ -30,7 +32,10 @@ def test_servo_walls_reach_target_stress(device):
     stress = walls.force / length
     np.testing.assert_allclose(stress, target, rtol=0.005)
     force, contacts = host_wall_forces(sim, scene)
-    np.testing.assert_allclose(walls.force, force, rtol=1e-4)
+    # float32 positions and wall positions of size ~box carry an overlap error of ~2 box eps32
+    # each, times the wall stiffness, per contact
+    tolerance = contacts * scene.walls.stiffness * 2 * box * np.finfo(np.float32).eps
+    assert np.all(np.abs(walls.force - force) <= tolerance), (walls.force - force, tolerance)
     assert np.array_equal(walls.contacts, contacts)
     assert np.all(walls.contacts > 3)
     assert length[0] < box  # the specimen was compressed
