@@ -15,7 +15,8 @@ STATUS_BAD_INDEX = 3      # lowest disk index non-finite at that step
 STATUS_REBUILDS = 4       # number of neighbour-list builds
 STATUS_STEP = 5           # completed steps
 STATUS_CELL_MAX = 6       # largest cell occupancy seen at the last build
-STATUS_SIZE = 7
+STATUS_DEEP_OVERLAP = 7   # lowest disk overlapping a neighbour by more than the allowed fraction
+STATUS_SIZE = 8
 
 # Bond break modes (bond_state().break_mode).
 BREAK_NONE = 0

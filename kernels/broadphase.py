@@ -16,7 +16,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_CELL_MAX, STATUS_MAX_COUNT, STATUS_OVERFLOW, STATUS_REBUILDS
+from . import STATUS_CELL_MAX, STATUS_DEEP_OVERLAP, STATUS_MAX_COUNT, STATUS_OVERFLOW, STATUS_REBUILDS
 
 
 @wp.func
@@ -90,7 +90,7 @@ def make_broadphase(dtype, has_bonds: bool):
     @wp.kernel(module="unique")
     def build_list(status: wp.array(dtype=wp.int32), capacity: int,
                    position: wp.array(dtype=vec), radius: wp.array(dtype=dtype), skin: dtype,
-                   cell_size: float, grid_dim: int, cell_capacity: int,
+                   deep_overlap: dtype, cell_size: float, grid_dim: int, cell_capacity: int,
                    cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32),
                    old_index: wp.array(dtype=wp.int32), old_count: wp.array(dtype=wp.int32),
                    old_shear: wp.array(dtype=dtype),
@@ -117,6 +117,10 @@ def make_broadphase(dtype, has_bonds: bool):
                         a = wp.min(i, j)
                         b = wp.max(i, j)
                         d = wp.length(position[b] - position[a])
+                        # an overlap deeper than deep_overlap * the smaller radius (or
+                        # coincident centres) is bad input when the host checks it
+                        if radius[a] + radius[b] - d > deep_overlap * wp.min(radius[a], radius[b]):
+                            wp.atomic_min(status, wp.static(STATUS_DEEP_OVERLAP), i)
                         if d < radius[a] + radius[b] + skin:
                             if n < capacity:
                                 # insertion into the ascending row

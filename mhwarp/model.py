@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_SIZE
+from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_DEEP_OVERLAP, STATUS_SIZE
 from .kernels.reduce import REDUCTION_GROUP
 
 INT_MAX = int(np.iinfo(np.int32).max)
@@ -184,6 +184,7 @@ class State:
         status = np.zeros(STATUS_SIZE, dtype=np.int32)
         status[STATUS_BAD_STEP] = INT_MAX
         status[STATUS_BAD_INDEX] = INT_MAX
+        status[STATUS_DEEP_OVERLAP] = INT_MAX
         self.status = wp.array(status, dtype=wp.int32, device=device)
         self.rebuild_flag = wp.ones(1, dtype=wp.int32, device=device)
 

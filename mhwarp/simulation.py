@@ -16,8 +16,9 @@ import numpy as np
 import warp as wp
 
 from .errors import NonFiniteStateError, StabilityError
-from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_MAX_COUNT,
-                      STATUS_OVERFLOW, STATUS_REBUILDS, STATUS_STEP)
+from .errors import SceneError
+from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_DEEP_OVERLAP,
+                      STATUS_MAX_COUNT, STATUS_OVERFLOW, STATUS_REBUILDS, STATUS_STEP)
 from .kernels.bonds import make_bond_kernels
 from .kernels.broadphase import make_broadphase
 from .kernels.forces import make_particle_forces
@@ -102,14 +103,18 @@ class Simulation:
     skin: neighbour-list skin [m] (default 0.25 mean radius); rebuild: 'skin' (rebuild
     when a disk moved more than skin/2) or 'always'; allow_unstable: accept dt above the
     critical step; graph_steps: steps per CUDA graph replay and per host check;
-    neighbor_capacity: initial slots per disk (grows on overflow, nothing is dropped).
+    neighbor_capacity, cell_capacity: initial slots per disk and per hashed cell (both
+    grow on overflow, nothing is dropped);
+    max_initial_overlap: refuse a scene whose disks overlap by more than this fraction of
+    the smaller radius (coincident disks included); None accepts any overlap.
     Outputs (see mhwarp.output): output_dir, output_every (steps between VTK frames and
     records in run.h5), vtk_format ('pvd' or 'vtkhdf'), checkpoint_every (steps between
     atomic checkpoints output_dir/checkpoint.h5); seed and parameters go to the results.
     """
 
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
-                 graph_steps=50, neighbor_capacity=12, use_graph=True, output_dir=None, output_every=None,
+                 graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
+                 output_dir=None, output_every=None,
                  vtk_format="pvd", checkpoint_every=None, seed=None, parameters=None, _resume=False):
         self.scene = scene
         self.device = wp.get_device(device)
@@ -171,11 +176,13 @@ class Simulation:
         self.grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
         # (a hair over the largest cutoff, so float32 cell coordinates never miss a pair)
         self._cell = float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-5)
-        s.allocate_cells(m, self.grid_dim, 8)
+        s.allocate_cells(m, self.grid_dim, int(cell_capacity))
         self._graph = None
         self._use_graph = bool(use_graph and self.device.is_cuda)
         self.step_count = 0
+        self.max_initial_overlap = max_initial_overlap
         self._prime()
+        self._check_initial_overlaps()
         self._vtk = self._results = None
         if self.output_dir is not None:
             self._open_outputs(resume=_resume)
@@ -364,7 +371,9 @@ class Simulation:
         self._launch(self._k_bin, m.particle_count, [
             s.status, s.position, self._cell, s.grid_dim, s.cell_capacity, s.cell_count, s.cell_particles])
         self._launch(self._k_build, m.particle_count, [
-            s.status, s.capacity, s.position, m.radius, self._dtype(self.skin), self._cell, s.grid_dim,
+            s.status, s.capacity, s.position, m.radius, self._dtype(self.skin),
+            self._dtype(1e30 if self.max_initial_overlap is None else self.max_initial_overlap),
+            self._cell, s.grid_dim,
             s.cell_capacity, s.cell_count, s.cell_particles, s.previous_index, s.previous_count,
             s.previous_shear, m.bond_offset, m.bond_partner, m.bond_id, s.neighbor_index,
             s.neighbor_count, s.neighbor_shear, s.neighbor_bond, s.position_at_build])
@@ -468,6 +477,21 @@ class Simulation:
         self._rebuild()
         self._build_until_fits()
         self._forces(0.0)
+
+    def _check_initial_overlaps(self):
+        status = self._status()
+        bad = int(status[STATUS_DEEP_OVERLAP])
+        if bad != INT_MAX:
+            x, r = self.scene.position, self.scene.radius
+            d = np.linalg.norm(x - x[bad], axis=1)
+            d[bad] = np.inf
+            j = int(np.argmin(d - r - r[bad]))
+            raise SceneError(
+                "position", f"disks {min(bad, j)} and {max(bad, j)} overlap by {r[bad] + r[j] - d[j]:.4g} m, more "
+                f"than {self.max_initial_overlap} of the smaller radius ({min(r[bad], r[j]):.4g} m)",
+                "separate the disks (check units: metres) or pass max_initial_overlap=None to accept it")
+        # from here on deep overlaps (impacts) are the physics', not the input's
+        self.max_initial_overlap = None
 
     def _capture(self):
         with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
