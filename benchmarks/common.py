@@ -18,10 +18,25 @@ import mhwarp
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def dense_packing(count, seed=0, precision="float32", radius_min=0.003, radius_max=0.0045):
+def lattice_pairs(count, columns):
+    """The nearest-neighbour pairs of the triangular lattice of dense_packing (index arithmetic)."""
+    k = np.arange(count)
+    row, col = k // columns, k % columns
+    pairs = [np.stack([k, k + 1], axis=1)[(col + 1 < columns) & (k + 1 < count)]]
+    for offset in (0, 1):
+        # upper-row neighbours: columns (c-1, c) above an even row, (c, c+1) above an odd one
+        up = (row + 1) * columns + col - (row % 2 == 0) + offset
+        ok = (up < count) & (col - (row % 2 == 0) + offset >= 0) & (col - (row % 2 == 0) + offset < columns)
+        pairs.append(np.stack([k[ok], up[ok]], axis=1))
+    return np.concatenate(pairs)
+
+
+def dense_packing(count, seed=0, precision="float32", radius_min=0.003, radius_max=0.0045, speed=0.05,
+                  bonded=False):
     """``count`` disks (diameters 6-9 mm by default) on a triangular lattice of pitch
     2 r_max with radii drawn uniformly: a dense, jammed-like packing (about one in three
-    neighbours touching) in a wall box, with small random velocities."""
+    neighbours touching) in a wall box, with small random velocities. ``bonded``: hydrate
+    bonds (beta 1, the paper's hydrate) between all lattice neighbours, about 3 per disk."""
     rng = np.random.default_rng(seed)
     pitch = 2.0 * radius_max * 0.995
     columns = int(np.ceil(np.sqrt(count * 2 / np.sqrt(3))))
@@ -32,8 +47,11 @@ def dense_packing(count, seed=0, precision="float32", radius_min=0.003, radius_m
     position = np.stack([x, y], axis=1)
     radius = rng.uniform(radius_min, radius_max, size=count)
     scene = mhwarp.Scene(position=position, radius=radius, precision=precision,
-                         velocity=rng.normal(0.0, 0.05, size=(count, 2)))
+                         velocity=rng.normal(0.0, speed, size=(count, 2)))
     scene.walls = mhwarp.Walls.box(0.0, x.max() + radius_max, 0.0, y.max() + radius_max)
+    if bonded:
+        scene.bonds = mhwarp.Bonds(pairs=lattice_pairs(count, columns), beta=1.0,
+                                   hydrate=mhwarp.HydrateState(8.0e6, 5.0, 900.0))
     return scene
 
 

@@ -20,8 +20,9 @@ from common import dense_packing, device_name, time_steps, write_results  # noqa
 import mhwarp  # noqa: E402
 
 
-def measure(count, device, precision, steps, baseline=True):
-    scene = dense_packing(count, precision=precision)
+def measure(count, device, precision, steps, baseline=True, bonded=False, generic=False):
+    # bonded specimens move slowly enough that the bonds hold during the timing
+    scene = dense_packing(count, precision=precision, bonded=bonded, speed=0.002 if bonded else 0.05)
     cuda = wp.get_device(device).is_cuda
     if cuda:
         wp.synchronize_device(device)
@@ -30,13 +31,24 @@ def measure(count, device, precision, steps, baseline=True):
     sim.run(2 * sim.graph_steps)  # warm-up: compile, capture
     builds = sim.rebuild_count
     seconds = time_steps(sim.run, steps, device)
-    row = {"particles": count, "precision": precision, "steps": steps,
+    row = {"particles": count, "precision": precision, "steps": steps, "bonds": sim.model.bond_count,
            "seconds": seconds, "particle_steps_per_s": count * steps / seconds,
            "rebuilds_per_100_steps": 100.0 * (sim.rebuild_count - builds) / (3 * steps),
            "neighbor_capacity": sim.neighbor_capacity}
     if cuda:
         wp.synchronize_device(device)
         row["device_bytes_per_disk"] = (wp.get_mempool_used_mem_current(device) - before) / count
+    if bonded:
+        row["intact_fraction"] = float(sim.bond_state().intact.mean())
+        row["steps_per_s"] = steps / seconds
+    if generic:
+        # the same scene with every optional term compiled in, same process
+        generic_sim = mhwarp.Simulation(scene, device=device, specialize=False)
+        generic_sim.run(2 * generic_sim.graph_steps)
+        generic_seconds = time_steps(generic_sim.run, steps, device)
+        row["generic_particle_steps_per_s"] = count * steps / generic_seconds
+        row["specialization_gain"] = generic_seconds / seconds
+        del generic_sim
     if baseline:
         naive = NaiveStepper(sim)
         naive.run(2 * sim.graph_steps)
@@ -55,16 +67,23 @@ def main(argv=None):
     parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     parser.add_argument("--name", default=None)
     parser.add_argument("--no-baseline", action="store_true", help="skip the naive baseline")
+    parser.add_argument("--bonded", action="store_true", help="bonded specimen (about 3 bonds per disk)")
+    parser.add_argument("--generic", action="store_true", help="also time the unspecialised kernels")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     rows = []
     for precision in args.precision:
         for count in args.sizes:
             steps = args.steps or (200 if wp.get_device(args.device).is_cuda else max(50, int(3e6 // count) // 50 * 50))
-            row = measure(count, args.device, precision, steps, baseline=not args.no_baseline)
+            row = measure(count, args.device, precision, steps, baseline=not args.no_baseline,
+                          bonded=args.bonded, generic=args.generic)
             rows.append(row)
             extra = (f" (baseline {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})"
                      if "speedup" in row else "")
+            if "specialization_gain" in row:
+                extra += f" generic x{1 / row['specialization_gain']:.2f}"
+            if "intact_fraction" in row:
+                extra += f" {row['steps_per_s']:.0f} steps/s, {row['intact_fraction']:.3f} bonds intact"
             print(f"N={count:>11,} {precision}: {row['particle_steps_per_s']:.3e} particle-steps/s{extra}"
                   f" {row.get('device_bytes_per_disk') or 0:.0f} B/disk", flush=True)
     kind = "cuda" if wp.get_device(args.device).is_cuda else "cpu"
@@ -73,9 +92,15 @@ def main(argv=None):
                ("naive baseline", "baseline_particle_steps_per_s", "{:.3e}"),
                ("speed-up", "speedup", "{:.2f}"), ("rebuilds /100 steps", "rebuilds_per_100_steps", "{:.1f}"),
                ("slots/disk", "neighbor_capacity", "{}"), ("device bytes/disk", "device_bytes_per_disk", "{:.0f}")]
+    if args.bonded:
+        columns[4:4] = [("steps/s", "steps_per_s", "{:,.0f}"), ("bonds", "bonds", "{:,}"),
+                        ("bonds intact", "intact_fraction", "{:.4f}")]
+    if args.generic:
+        columns[4:4] = [("generic kernels", "generic_particle_steps_per_s", "{:.3e}"),
+                        ("specialisation gain", "specialization_gain", "{:.2f}")]
+    title = "Throughput: dense packing, " + ("bonded (3 bonds/disk)" if args.bonded else "unbonded")
     path = write_results(args.name or f"throughput-{kind}", rows, columns,
-                         {"title": "Core throughput: dense packing, unbonded", "device": device_name(args.device)},
-                         args.out)
+                         {"title": title, "device": device_name(args.device)}, args.out)
     print(f"wrote {path}")
 
 

@@ -35,8 +35,9 @@ class Model:
     the bonds of each disk (CSR).
     """
 
-    def __init__(self, scene, device):
+    def __init__(self, scene, device, generic=False):
         self.device = device
+        self.generic = generic  # every optional term compiled in, for measuring specialisation
         self.dtype, self.vec = warp_types(scene.precision)
         dtype, vec = self.dtype, self.vec
         self.particle_count = scene.count
@@ -71,7 +72,7 @@ class Model:
             self.wall_fixed_length = array(walls.fixed_length)
             self.servo_relaxation = walls.servo_relaxation
             self.servo_max_speed = walls.servo_max_speed
-        self.has_wall_friction = bool(walls is not None and np.any(walls.friction > 0.0))
+        self.has_wall_friction = bool(walls is not None and (generic or np.any(walls.friction > 0.0)))
 
         bonds = scene.bonds
         pairs = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds.pairs
@@ -103,7 +104,7 @@ class Model:
         order = np.lexsort((partners, ends))
         offsets = np.zeros(scene.count + 1, dtype=np.int32)
         np.add.at(offsets, ends + 1, 1)
-        self.bond_offset = array(np.cumsum(offsets).astype(np.int32) if self.bond_count
+        self.bond_offset = array(np.cumsum(offsets).astype(np.int32) if self.bond_count or generic
                                  else np.zeros(0, np.int32), wp.int32)
         self.bond_id = array(ids[order].astype(np.int32), wp.int32)
         self.bond_partner = array(partners[order].astype(np.int32), wp.int32)
@@ -146,7 +147,7 @@ class State:
         self.force = wp.zeros(n, dtype=vec, device=device)
         self.torque = wp.zeros(n, dtype=dtype, device=device)
         self.position_at_build = wp.zeros(n, dtype=vec, device=device)
-        loaded = scene.has_external_load
+        loaded = scene.has_external_load or model.generic
         self.external_force = array(scene.external_force if loaded else np.zeros((0, 2)), vec)
         self.external_torque = array(scene.external_torque if loaded else np.zeros(0))
         self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=device)
@@ -200,6 +201,7 @@ class State:
         self.capacity = capacity
         self.neighbor_index = wp.zeros(size, dtype=wp.int32, device=device)
         self.neighbor_shear = wp.zeros(size, dtype=dtype, device=device)
-        self.neighbor_bond = wp.zeros(size if model.bond_count else 0, dtype=wp.int32, device=device)
+        self.neighbor_bond = wp.zeros(size if model.bond_count or model.generic else 0, dtype=wp.int32,
+                                      device=device)
         self.previous_index = wp.zeros(size, dtype=wp.int32, device=device)
         self.previous_shear = wp.zeros(size, dtype=dtype, device=device)

@@ -103,6 +103,7 @@ class Simulation:
     skin: neighbour-list skin [m] (default 0.25 mean radius); rebuild: 'skin' (rebuild
     when a disk moved more than skin/2) or 'always'; allow_unstable: accept dt above the
     critical step; graph_steps: steps per CUDA graph replay and per host check;
+    specialize: False compiles every optional term in (to measure what specialisation saves);
     neighbor_capacity, cell_capacity: initial slots per disk and per hashed cell (both
     grow on overflow, nothing is dropped);
     max_initial_overlap: refuse a scene whose disks overlap by more than this fraction of
@@ -114,6 +115,7 @@ class Simulation:
 
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
+                 specialize=True,
                  output_dir=None, output_every=None,
                  vtk_format="pvd", checkpoint_every=None, seed=None, parameters=None, _resume=False):
         self.scene = scene
@@ -155,7 +157,7 @@ class Simulation:
         self.checkpoint_extra = {}  # caller data stored with each checkpoint
         self.vtk_format = vtk_format
 
-        self.model = Model(scene, self.device)
+        self.model = Model(scene, self.device, generic=not specialize)
         self.state_data = self.model.state(scene, int(neighbor_capacity))
         m, s = self.model, self.state_data
         dtype = m.dtype
@@ -163,7 +165,7 @@ class Simulation:
         self._gravity = m.vec(*scene.gravity)
         self._has_gravity = bool(np.any(scene.gravity != 0.0))
         (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
-         self._k_grow) = make_broadphase(dtype, m.bond_count > 0)
+         self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic)
         self.local_damping = scene.local_damping
         self._select_force_kernel()
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
@@ -263,14 +265,15 @@ class Simulation:
 
     def _select_force_kernel(self):
         m, scene = self.model, self.scene
+        g = m.generic
         self._k_forces = make_particle_forces(
-            m.dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0,
-            scene.contact.damping_ratio > 0.0, self.local_damping > 0.0, scene.has_external_load)
+            m.dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
+            scene.contact.damping_ratio > 0.0 or g, self.local_damping > 0.0 or g, scene.has_external_load or g)
         self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
-                         "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0,
-                         "viscous_damping": scene.contact.damping_ratio > 0.0,
-                         "local_damping": self.local_damping > 0.0, "gravity": self._has_gravity,
-                         "external_load": scene.has_external_load}
+                         "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0 or g,
+                         "viscous_damping": scene.contact.damping_ratio > 0.0 or g,
+                         "local_damping": self.local_damping > 0.0 or g, "gravity": self._has_gravity,
+                         "external_load": scene.has_external_load or g}
         self._graph = None
 
     # -- changing the run between stages ---------------------------------------------------
