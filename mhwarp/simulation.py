@@ -1,7 +1,7 @@
 """The time loop: a flat run of small kernel launches per step, each compiled only for the
-terms the scene has, captured once as a CUDA graph on GPUs (neighbour-list rebuilds are a
-conditional node decided on the device), and checked by the host once per chunk of steps
-for list overflow and non-finite state.
+terms the scene has, captured once as a graph (a CUDA graph on GPUs, Warp's CPU capture on
+the CPU; neighbour-list rebuilds are a conditional branch decided on the device), and
+checked by the host once per chunk of steps for list overflow and non-finite state.
 """
 
 from __future__ import annotations
@@ -180,7 +180,9 @@ class Simulation:
         self._cell = float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-5)
         s.allocate_cells(m, self.grid_dim, int(cell_capacity))
         self._graph = None
-        self._use_graph = bool(use_graph and self.device.is_cuda)
+        # CUDA graphs on GPUs; Warp's CPU capture (APIC) replays the same step loop without
+        # Python launch overhead on the CPU
+        self._use_graph = bool(use_graph)
         self.step_count = 0
         self.max_initial_overlap = max_initial_overlap
         self._prime()
