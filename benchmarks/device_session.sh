@@ -22,7 +22,7 @@ more)
     --precision float32 --out "$out" --name throughput-cuda-bonded-float32 --no-baseline 2>&1 | tail -n 4
   python benchmarks/throughput.py --device cuda:0 --sizes 4000000 --generic --no-baseline \
     --out "$out" --name specialization-cuda 2>&1 | tail -n 2
-  timeout 100 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 3
+  timeout 110 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
   python benchmarks/throughput.py --device cuda:0 --sizes 100000000 --no-baseline --steps 50 \
     --out "$out" --name throughput-cuda-100M 2>&1 | tail -n 2
   ;;
