@@ -18,13 +18,9 @@ tests)
 more)
   python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > "$out/pytest-cuda.txt" 2>&1
   echo "pytest rc=$?"; tail -n 3 "$out/pytest-cuda.txt"
-  python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
-    --precision float32 --out "$out" --name throughput-cuda-bonded-float32 --no-baseline 2>&1 | tail -n 4
-  python benchmarks/throughput.py --device cuda:0 --sizes 4000000 --generic --no-baseline \
-    --out "$out" --name specialization-cuda 2>&1 | tail -n 2
-  timeout 110 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
-  python benchmarks/throughput.py --device cuda:0 --sizes 100000000 --no-baseline --steps 50 \
-    --out "$out" --name throughput-cuda-100M 2>&1 | tail -n 2
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --bonded \
+    --precision float32 --out "$out" --name throughput-cuda-bonded-float32 --no-baseline 2>&1 | tail -n 3
+  timeout 90 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
   ;;
 jobs)
   SECONDS=0
