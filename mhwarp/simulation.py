@@ -577,7 +577,7 @@ class Simulation:
 
     def set_state(self, position=None, velocity=None, angular_velocity=None):
         """Overwrite part of the disk state (numpy arrays), then rebuild and re-evaluate forces."""
-        s, m = self.state_data, self.model
+        s = self.state_data
         for name, value in (("position", position), ("velocity", velocity),
                             ("angular_velocity", angular_velocity)):
             if value is not None:

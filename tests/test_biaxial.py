@@ -1,6 +1,5 @@
 """The biaxial pipeline end to end on a small specimen, scene-file validation, resume."""
 
-import json
 
 import h5py
 import numpy as np

@@ -1,7 +1,6 @@
 """VTK and HDF5 outputs, checkpoints and exact restart."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
