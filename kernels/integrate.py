@@ -17,6 +17,15 @@ from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
 def make_integrator(dtype, has_gravity: bool):
     vec = wp.types.vector(2, dtype)
 
+    @wp.func
+    def half_kick(velocity: vec, angular_velocity: dtype, force: vec, torque: dtype, inverse_mass: dtype,
+                  inverse_inertia: dtype, gravity: vec, half: dtype):
+        """Velocities after half a step of the current force and torque (and gravity)."""
+        acceleration = force * inverse_mass
+        if wp.static(has_gravity):
+            acceleration = acceleration + gravity
+        return velocity + half * acceleration, angular_velocity + half * torque * inverse_inertia
+
     @wp.kernel(module="unique")
     def kick_drift(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32),
                    dt: dtype, gravity: vec,
@@ -29,12 +38,8 @@ def make_integrator(dtype, has_gravity: bool):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        half = dtype(0.5) * dt
-        acceleration = force[i] * inverse_mass[i]
-        if wp.static(has_gravity):
-            acceleration = acceleration + gravity
-        v = velocity[i] + half * acceleration
-        w = angular_velocity[i] + half * torque[i] * inverse_inertia[i]
+        v, w = half_kick(velocity[i], angular_velocity[i], force[i], torque[i], inverse_mass[i],
+                         inverse_inertia[i], gravity, dtype(0.5) * dt)
         x = position[i] + dt * v
         velocity[i] = v
         angular_velocity[i] = w
@@ -52,12 +57,8 @@ def make_integrator(dtype, has_gravity: bool):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        half = dtype(0.5) * dt
-        acceleration = force[i] * inverse_mass[i]
-        if wp.static(has_gravity):
-            acceleration = acceleration + gravity
-        v = velocity[i] + half * acceleration
-        w = angular_velocity[i] + half * torque[i] * inverse_inertia[i]
+        v, w = half_kick(velocity[i], angular_velocity[i], force[i], torque[i], inverse_mass[i],
+                         inverse_inertia[i], gravity, dtype(0.5) * dt)
         velocity[i] = v
         angular_velocity[i] = w
         x = position[i]
