@@ -76,7 +76,8 @@ def picture(folder, path, frame=-1):
     xy = particles.points[:, :2]
     radius = particles.point_data["radius"]
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 9))
+    span = np.ptp(xy, axis=0) + 2 * radius.max()
+    fig, ax = plt.subplots(figsize=(7, float(np.clip(6 * span[1] / span[0], 3, 12)) + 0.8))
     disks = EllipseCollection(2 * radius, 2 * radius, np.zeros_like(radius), units="xy", offsets=xy,
                               offset_transform=ax.transData, facecolors="#d9c9a3", edgecolors="#8c7b55",
                               linewidths=0.2)
@@ -84,7 +85,10 @@ def picture(folder, path, frame=-1):
     lines = bonds.lines.reshape(-1, 3)[:, 1:] if bonds.n_cells else np.zeros((0, 2), int)
     modes = bonds.cell_data["break_mode"] if bonds.n_cells else np.zeros(0)
     colors = ListedColormap(["#1f4e79", "#d62728", "#9467bd", "#ff7f0e", "#2ca02c"])
-    segments = LineCollection(xy[lines], array=modes, cmap=colors, linewidths=0.6, norm=plt.Normalize(-0.5, 4.5))
+    # broken bonds drawn over intact ones, so that the crack pattern shows
+    order = np.argsort(modes > 0, kind="stable")
+    segments = LineCollection(xy[lines[order]], array=modes[order], cmap=colors, linewidths=0.5,
+                              norm=plt.Normalize(-0.5, 4.5))
     ax.add_collection(segments)
     bar = fig.colorbar(segments, ax=ax, ticks=range(5), fraction=0.05)
     bar.ax.set_yticklabels(["intact", "tension", "compression", "shear", "rolling"])
