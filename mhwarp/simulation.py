@@ -512,6 +512,7 @@ class Simulation:
             raise ValueError(f"steps = {steps} must be >= 0")
         show = progress if progress is not None else steps >= 20 * self.graph_steps and sys.stderr.isatty()
         target = self.step_count + steps
+        self.checkpoint_extra["target_step"] = target  # `mhwarp resume` finishes this run
         started = _time.perf_counter()
         while self.step_count < target:
             chunk = min(target - self.step_count, self.graph_steps)

@@ -175,3 +175,20 @@ def test_vtkhdf_series_reads_back_with_vtk(device, tmp_path):
             np.testing.assert_array_equal(vtk_to_numpy(out.GetCellData().GetArray("break_mode")), bonds.break_mode)
         else:
             np.testing.assert_allclose(vtk_to_numpy(out.GetPointData().GetArray("radius")), sim.scene.radius)
+
+
+def test_cli_resume_finishes_the_run(device, tmp_path):
+    scene = bonded_box_scene(speed=0.5)
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=tmp_path, output_every=100,
+                            checkpoint_every=300)
+    sim.run(1000, progress=False)  # "killed" after its checkpoint at step 900
+    straight = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
+    straight.run(1000)
+    from mhwarp.cli import main
+    assert main(["resume", str(tmp_path / "checkpoint.h5"), "--device", device]) == 0
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert f.attrs["status"] == "complete" and f["observables/kinetic_energy/step"][-1] == 1000
+    resumed = mhwarp.Simulation.from_checkpoint(tmp_path / "checkpoint.h5", device=device)
+    assert resumed.step_count == 900
+    resumed.run(100)
+    assert np.array_equal(resumed.state().position, straight.state().position)
