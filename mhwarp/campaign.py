@@ -59,7 +59,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     else:
         import os
         cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
         client = Client(cluster)
     started = time.perf_counter()
     futures = {client.submit(run_one, name, scene, fields, str(out), device, key=f"mhwarp-{name}", pure=False): name

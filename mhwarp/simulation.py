@@ -498,11 +498,18 @@ class Simulation:
         # from here on deep overlaps (impacts) are the physics', not the input's
         self.max_initial_overlap = None
 
-    def _capture(self):
-        with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
-            for _ in range(self.graph_steps):
-                self._step()
-        self._graph = capture.graph
+    def _replay(self, chunk):
+        """Run ``chunk`` steps as one captured graph (captured once per chunk length; a
+        change of kernels, dt or arrays drops them all)."""
+        if self._graph is None:
+            self._graph = {}
+        graph = self._graph.get(chunk)
+        if graph is None:
+            with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
+                for _ in range(chunk):
+                    self._step()
+            graph = self._graph[chunk] = capture.graph
+        wp.capture_launch(graph)
 
     def run(self, steps, progress=None):
         """Advance ``steps`` steps. ``progress``: None (a bar on stderr for long runs),
@@ -519,13 +526,10 @@ class Simulation:
             for interval in (self.output_every, self.checkpoint_every):
                 if interval:
                     chunk = min(chunk, interval - self.step_count % interval)
-            if self._use_graph and chunk == self.graph_steps:
-                if self._graph is None:
-                    self._capture()
-                wp.capture_launch(self._graph)
+            if self._use_graph and chunk > 1:
+                self._replay(chunk)
             else:
-                for _ in range(chunk):
-                    self._step()
+                self._step()
             status = self._status()
             if status[STATUS_OVERFLOW]:
                 # the step that overflowed was stopped after its drift: finish it
