@@ -102,3 +102,16 @@ def test_summary_of_a_known_curve():
     assert r["peak_q"] == pytest.approx(3e6) and r["axial_strain_at_peak"] == pytest.approx(0.03)
     assert r["max_dilatancy"] == pytest.approx(0.19, rel=1e-6)
     assert r["residual_q"] == pytest.approx(1e6 * (3 - (0.1425 - 0.03) / 0.12), rel=1e-3)
+
+
+@pytest.mark.slow
+def test_default_specimen_meets_the_void_ratio(tmp_path):
+    """The embedded default scene (6,000 disks) to 2 % axial strain on the CPU: void ratio
+    within the tolerance of 0.21 after consolidation, layers reported, a peak q."""
+    config = load_scene(None, final_axial_strain=0.02, output_vtk=False)
+    summary = Pipeline(config, tmp_path, device="cpu", log=None).run()
+    cons = summary["consolidation"]
+    assert abs(cons["void_ratio"] - 0.21) <= 0.01
+    assert len(cons["layer_void_ratios"]) == config.layers and cons["layer_spread"] < 0.03
+    assert summary["bonding"]["bond_count"] > 10000
+    assert summary["results"]["peak_q"] > 2e6
