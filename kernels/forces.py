@@ -2,7 +2,11 @@
 
 One thread per disk walks its neighbour row; each pair is evaluated from both sides with
 the same operands in the same (a < b) order, so the two rows hold bitwise-equal histories
-and the forces are exactly opposite without atomics. Terms a scene lacks (walls, wall
+and the forces are exactly opposite without atomics. On the CPU, where Warp runs a launch's
+threads one after the other in index order, ``half_pairs`` evaluates each pair once, from
+its lower disk, and hands the reaction to the higher one through an accumulator that the
+higher disk reads (and clears) when its turn comes: half the pair work, still in a fixed
+order. Then only the lower disk's row keeps the pair's tangential history. Terms a scene lacks (walls, wall
 friction, bonds, damping, external loads) are compiled out.
 """
 
@@ -17,7 +21,7 @@ from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangen
 
 @functools.cache
 def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds: bool,
-                         viscous: bool, local: bool, external: bool):
+                         viscous: bool, local: bool, external: bool, half_pairs: bool = False):
     vec = wp.types.vector(2, dtype)
 
     @wp.kernel(module="unique")
@@ -38,6 +42,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         bond_force: wp.array(dtype=vec), bond_shear_force: wp.array(dtype=dtype),
         bond_moment: wp.array(dtype=dtype),
         external_force: wp.array(dtype=vec), external_torque: wp.array(dtype=dtype),
+        reaction_force: wp.array(dtype=vec), reaction_torque: wp.array(dtype=dtype),
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
     ):
         i = wp.tid()
@@ -46,6 +51,12 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         zero = dtype(0.0)
         f = vec(zero, zero)
         tq = zero
+        if wp.static(half_pairs):
+            # everything the lower disks handed over; cleared for the next launch
+            f = reaction_force[i]
+            tq = reaction_torque[i]
+            reaction_force[i] = vec(zero, zero)
+            reaction_torque[i] = zero
         xi = position[i]
         vi = velocity[i]
         wi = angular_velocity[i]
@@ -54,6 +65,9 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         for k in range(n_neighbors):
             slot = i * capacity + k
             j = index[slot]
+            if wp.static(half_pairs):
+                if j < i:
+                    continue
             if wp.static(has_bonds):
                 b = slot_bond[slot]
                 if b >= 0:
@@ -82,6 +96,9 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
             fs = coulomb_cap(shear[slot] - shear_stiffness * slip * dt, friction, fn)
             shear[slot] = fs
             force_on_b = fn * n + fs * t
+            if wp.static(half_pairs):
+                reaction_force[b] = reaction_force[b] + force_on_b
+                reaction_torque[b] = reaction_torque[b] - rb * fs
             if i == b:
                 f = f + force_on_b
                 tq = tq - rb * fs
@@ -90,10 +107,12 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
                 tq = tq - ra * fs
 
         if wp.static(has_walls):
+            particle_count = position.shape[0]
             for w in range(wall_count):
                 nw = wall_normal[w]
                 overlap = ri - (wp.dot(nw, xi) - wall_position[w])
-                wslot = i * wall_count + w
+                wslot = i * wall_count + w      # friction history, per disk
+                fslot = w * particle_count + i  # wall force, one contiguous column per wall
                 if overlap > zero:
                     fn = linear_normal_force(wall_stiffness[w], overlap)
                     f = f + fn * nw
@@ -106,9 +125,9 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
                         wall_shear[wslot] = fs
                         f = f + fs * tw
                         tq = tq - ri * fs
-                    wall_particle_force[wslot] = fn
+                    wall_particle_force[fslot] = fn
                 else:
-                    wall_particle_force[wslot] = zero
+                    wall_particle_force[fslot] = zero
                     if wp.static(wall_friction):
                         wall_shear[wslot] = zero
 

@@ -62,9 +62,9 @@ def make_integrator(dtype, has_gravity: bool):
         velocity[i] = v
         angular_velocity[i] = w
         x = position[i]
-        finite = wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(v[0]) and wp.isfinite(v[1])
-        finite = finite and wp.isfinite(w) and wp.isfinite(force[i][0]) and wp.isfinite(force[i][1])
-        if not finite:
+        # one test for all: a NaN or an infinity anywhere makes the sum non-finite (a
+        # non-finite force has just made v non-finite)
+        if not wp.isfinite(x[0] + x[1] + v[0] + v[1] + w):
             step = status[wp.static(STATUS_STEP)] + 1
             # earlier steps win; within the step, the lowest index
             if status[wp.static(STATUS_BAD_STEP)] >= step:

@@ -3,6 +3,8 @@
 
 Each level sums groups of ``group`` consecutive entries of every column; a column of
 length n becomes ceil(n / group) partial sums, and a few levels bring it to one value.
+Small groups keep a GPU busy; on the CPU, where threads run one after the other, large
+groups save the per-thread cost.
 """
 
 import functools
@@ -11,13 +13,15 @@ import warp as wp
 
 from . import STATUS_OVERFLOW
 
-REDUCTION_GROUP = 64  # small groups keep enough threads in flight on a GPU
+def reduction_group(device):
+    """Entries summed by one thread of a level."""
+    return 64 if device.is_cuda else 4096
 
 
 @functools.cache
 def make_column_sum(dtype):
     @wp.kernel(module="unique")
-    def column_sum(status: wp.array(dtype=wp.int32), length: int, row_stride: int, column_stride: int,
+    def column_sum(status: wp.array(dtype=wp.int32), group: int, length: int, row_stride: int, column_stride: int,
                    count_positive: int, values: wp.array(dtype=dtype), counts: wp.array(dtype=wp.int32),
                    out_length: int, out_values: wp.array(dtype=dtype), out_counts: wp.array(dtype=wp.int32)):
         """out[c * out_length + g] = sum of values[c * column_stride + k * row_stride] over the
@@ -27,8 +31,8 @@ def make_column_sum(dtype):
             return
         total = dtype(0.0)
         number = int(0)
-        start = g * wp.static(REDUCTION_GROUP)
-        stop = wp.min(start + wp.static(REDUCTION_GROUP), length)
+        start = g * group
+        stop = wp.min(start + group, length)
         for k in range(start, stop):
             value = values[column * column_stride + k * row_stride]
             total += value

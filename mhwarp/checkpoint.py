@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
@@ -83,6 +84,27 @@ def save(sim, path, extra=None):
         f.attrs["complete"] = True
     replace_atomically(tmp, path)
     return path
+
+
+def symmetrize_history(index, count, shear):
+    """Copy each pair's tangential history from its lower disk's row into the higher disk's
+    row (the CPU's half-pair kernel keeps it in the lower row only; GPUs read both)."""
+    capacity = index.shape[1]
+    n = len(count)
+    rows = np.repeat(np.arange(n), count)
+    cols = np.concatenate([np.arange(c) for c in count]) if n else np.zeros(0, int)
+    j = index[rows, cols]
+    lower = j > rows
+    i_low, k_low, j_high = rows[lower], cols[lower], j[lower]
+    # slot of i in row j: rows are sorted, so search each higher row for its partner
+    key = j_high.astype(np.int64) * n + i_low
+    flat_keys = rows.astype(np.int64) * n + j
+    order = np.argsort(flat_keys)
+    found = order[np.searchsorted(flat_keys[order], key)]
+    shear = shear.copy()
+    shear[j_high, cols[found]] = shear[i_low, k_low]
+    assert capacity == shear.shape[1]
+    return shear
 
 
 def _open(path):
@@ -164,6 +186,13 @@ def load(path, device=None):
                     if name not in f[group]:
                         raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
                     data = f[group][name][()]
+                    if name == "neighbor_shear" and sim.device.is_cuda:
+                        capacity = state.capacity
+                        data = symmetrize_history(f["state"]["neighbor_index"][()].reshape(-1, capacity),
+                                                  f["state"]["neighbor_count"][()],
+                                                  data.reshape(-1, capacity)).ravel()
+                    if name in ("reaction_force", "reaction_torque") and data.shape[0] != array.shape[0]:
+                        continue  # CPU-only accumulators (always zero between launches)
                     if data.shape[0] != array.shape[0]:
                         raise CheckpointError(f"checkpoint {path}: /{group}/{name} has {data.shape[0]} rows, "
                                               f"expected {array.shape[0]}")

@@ -9,7 +9,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_DEEP_OVERLAP, STATUS_SIZE
-from .kernels.reduce import REDUCTION_GROUP
+from .kernels.reduce import reduction_group
 
 INT_MAX = int(np.iinfo(np.int32).max)
 
@@ -125,7 +125,8 @@ class State:
     and the ``previous_*`` copies the next build carries history from.
     Walls: ``wall_position`` (n . x on the wall [m]), ``wall_velocity`` (along the normal
     [m/s]), ``wall_force`` (total normal force from the disks [N/m]), ``wall_contacts``,
-    ``wall_shear`` (N*W tangential histories), ``wall_particle_force`` (N*W).
+    ``wall_shear`` (N*W tangential histories, disk-major), ``wall_particle_force`` (W*N,
+    wall-major: one contiguous column per wall).
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_force`` (on disk b, vec2), ``bond_break_step``,
     ``bond_break_time`` [s], ``bond_break_position`` [m], ``bond_break_mode``.
@@ -147,6 +148,10 @@ class State:
         self.force = wp.zeros(n, dtype=vec, device=device)
         self.torque = wp.zeros(n, dtype=dtype, device=device)
         self.position_at_build = wp.zeros(n, dtype=vec, device=device)
+        # reactions handed from lower to higher disks by the CPU's half-pair force kernel
+        half = device.is_cpu
+        self.reaction_force = wp.zeros(n if half else 0, dtype=vec, device=device)
+        self.reaction_torque = wp.zeros(n if half else 0, dtype=dtype, device=device)
         loaded = scene.has_external_load or model.generic
         self.external_force = array(scene.external_force if loaded else np.zeros((0, 2)), vec)
         self.external_torque = array(scene.external_torque if loaded else np.zeros(0))
@@ -163,9 +168,10 @@ class State:
         self.wall_particle_force = wp.zeros(n * w, dtype=dtype, device=device)
         # partial sums of the wall-force reduction, one array per level (mhwarp.kernels.reduce)
         self.wall_levels = []
+        self.reduction_group = reduction_group(device)
         length = n
         while w and length > 1:
-            length = -(-length // REDUCTION_GROUP)
+            length = -(-length // self.reduction_group)
             if length == 1:
                 break
             self.wall_levels.append((wp.zeros(w * length, dtype=dtype, device=device),

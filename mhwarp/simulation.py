@@ -270,7 +270,8 @@ class Simulation:
         g = m.generic
         self._k_forces = make_particle_forces(
             m.dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
-            scene.contact.damping_ratio > 0.0 or g, self.local_damping > 0.0 or g, scene.has_external_load or g)
+            scene.contact.damping_ratio > 0.0 or g, self.local_damping > 0.0 or g, scene.has_external_load or g,
+            half_pairs=self.device.is_cpu)
         self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
                          "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0 or g,
                          "viscous_damping": scene.contact.damping_ratio > 0.0 or g,
@@ -403,7 +404,7 @@ class Simulation:
             s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
             s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.external_force,
-            s.external_torque, s.force, s.torque])
+            s.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
         if m.wall_count:
             self._sum_wall_forces()
 
@@ -412,12 +413,12 @@ class Simulation:
         m, s = self.model, self.state_data
         w = m.wall_count
         values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count
-        row_stride, column_stride, first = w, 1, 1
+        row_stride, column_stride, first = 1, m.particle_count, 1
         outputs = s.wall_levels + [(s.wall_force, s.wall_contacts)]
         for out_values, out_counts in outputs:
             out_length = out_values.shape[0] // w
             self._launch(self._k_column_sum, (w, out_length), [
-                s.status, length, row_stride, column_stride, first, values, counts, out_length,
+                s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts, out_length,
                 out_values, out_counts])
             values, counts, length = out_values, out_counts, out_length
             row_stride, column_stride, first = 1, out_length, 0

@@ -62,12 +62,17 @@ def test_rows_sorted_and_symmetric(device, rng):
     sim = mhwarp.Simulation(gas_scene(rng), device=device)
     sim.run(500)
     index, count, shear = sim.neighbor_rows()
+    if sim.device.is_cpu:
+        # the CPU's half-pair kernel keeps a pair's history in the lower disk's row only
+        from mhwarp.checkpoint import symmetrize_history
+        shear = symmetrize_history(index, count, shear)
     lookup = {}
     for i in range(len(count)):
         row = index[i, :count[i]]
         assert np.all(np.diff(row) > 0)
         for k, j in enumerate(row):
             lookup[(i, int(j))] = shear[i, k]
+    assert any(value != 0 for value in lookup.values())
     for (i, j), value in lookup.items():
         assert lookup[(j, i)] == value  # both rows hold bitwise the same history
 
