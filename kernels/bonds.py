@@ -58,7 +58,11 @@ def make_bond_kernels(dtype):
         rt = tensile_strength[e]
         rc = compressive_strength[e]
         rsb = envelope_strength(fn, rt, rc, shear_coefficient[e], shear_exponent[e])
-        rrb = envelope_strength(fn, rt, rc, rolling_coefficient[e], rolling_exponent[e])
+        if rolling_exponent[e] == shear_exponent[e]:
+            # Eq. 5b is Eq. 5a scaled by f_r L_r ell / (f_s L_s) when n = m (MH: 0.38 both)
+            rrb = rsb * (rolling_coefficient[e] / shear_coefficient[e])
+        else:
+            rrb = envelope_strength(fn, rt, rc, rolling_coefficient[e], rolling_exponent[e])
         mode = bond_failure_mode(fn, fs, m, rt, rc, rsb, rrb)
         normal_force[e] = fn
         shear_force[e] = fs
