@@ -53,7 +53,7 @@ def save(sim, path, extra=None):
                      "gravity", "external_force", "external_torque"):
             g.create_dataset(name, data=getattr(scene, name))
         g.attrs["precision"] = scene.precision
-        g.attrs["local_damping"] = scene.local_damping
+        g.attrs["local_damping"] = sim.local_damping  # as set for the current stage
         g.attrs["has_external_load"] = scene.has_external_load
         c = scene.contact
         g.attrs["contact"] = json.dumps([c.normal_stiffness, c.shear_stiffness, c.friction, c.damping_ratio])

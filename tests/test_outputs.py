@@ -192,3 +192,20 @@ def test_cli_resume_finishes_the_run(device, tmp_path):
     assert resumed.step_count == 900
     resumed.run(100)
     assert np.array_equal(resumed.state().position, straight.state().position)
+
+
+def test_checkpoint_keeps_stage_settings(device, tmp_path):
+    """Damping, dt and wall control changed during a run survive a checkpoint."""
+    scene = bonded_box_scene(speed=0.2)
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
+    sim.set_local_damping(0.7)
+    sim.set_dt(5.0e-8)
+    sim.set_wall_servo(3, 2.0e4)
+    sim.run(200)
+    path = sim.save_checkpoint(tmp_path / "stage.h5")
+    sim.run(300)
+    resumed = mhwarp.Simulation.from_checkpoint(path, device=device)
+    assert resumed.local_damping == 0.7 and resumed.dt == 5.0e-8 and resumed.features["local_damping"]
+    resumed.run(300)
+    assert np.array_equal(resumed.state().position, sim.state().position)
+    assert np.array_equal(resumed.wall_state().position, sim.wall_state().position)
