@@ -198,6 +198,7 @@ def load(path, device=None):
                                               f"expected {array.shape[0]}")
                     array.assign(wp.array(data, dtype=array.dtype, device=sim.device))
             sim.step_count = int(settings["step_count"])
+            sim._refresh_wall_modes()
             extra = json.loads(f["extra"].attrs["json"])
         except (KeyError, OSError, ValueError) as error:
             raise CheckpointError(f"checkpoint {path} is truncated or corrupt: {error}") from None

@@ -167,6 +167,7 @@ class Simulation:
         (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
          self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic)
         self.local_damping = scene.local_damping
+        self._servo_walls = bool(m.wall_count and np.any(m.wall_mode.numpy() == 1))
         self._select_force_kernel()
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
         self._k_end_step = make_wall_kernels(dtype)
@@ -308,6 +309,15 @@ class Simulation:
                 data = array.numpy()
                 data[wall] = value
                 array.assign(wp.array(data, dtype=array.dtype, device=self.device))
+        self._refresh_wall_modes()
+
+    def _refresh_wall_modes(self):
+        """Whether some wall is servo-controlled (its force is then summed every step)."""
+        m = self.model
+        servo = bool(m.wall_count and np.any(m.wall_mode.numpy() == 1))
+        if servo != self._servo_walls:
+            self._servo_walls = servo
+            self._graph = None
 
     def set_wall_velocity(self, wall, speed):
         """Drive ``wall`` at ``speed`` [m/s] along its inward normal from now on."""
@@ -405,7 +415,8 @@ class Simulation:
             m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
             s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, s.external_force,
             s.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
-        if m.wall_count:
+        if self._servo_walls:
+            # a servo needs its wall force every step; otherwise it is summed when asked for
             self._sum_wall_forces()
 
     def _sum_wall_forces(self):
@@ -700,6 +711,8 @@ class Simulation:
         """Walls: position (n . x [m]), velocity [m/s], force (normal force from the disks
         [N/m]) and contacts (count) at the last force evaluation, after which each wall
         moved by velocity * dt."""
+        if self.model.wall_count and not self._servo_walls:
+            self._sum_wall_forces()  # from the disk forces of the last evaluation
         s = self.state_data
         return SimpleNamespace(position=s.wall_position.numpy().astype(np.float64),
                                velocity=s.wall_velocity.numpy().astype(np.float64),

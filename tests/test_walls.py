@@ -50,3 +50,24 @@ def test_driven_wall_moves_at_its_speed(device):
     walls = sim.wall_state()
     np.testing.assert_allclose(-walls.position[3], 0.1 - 0.2 * 1e-3, rtol=0, atol=1e-12)
     np.testing.assert_allclose(walls.position[:3], [0.0, -0.1, 0.0], atol=0)
+
+
+def test_wall_forces_without_servo_are_summed_when_asked(device):
+    """Fixed walls: no per-step reduction, yet wall_state() reports the same forces."""
+    rng = np.random.default_rng(4)
+    box = 0.1
+    position, radius = random_disks(rng, 100, box, 0.003, 0.0045)
+    scene = mhwarp.Scene(position=position, radius=radius, velocity=rng.normal(0.0, 2.0, size=(100, 2)))
+    scene.walls = mhwarp.Walls.box(0.0, box, 0.0, box)
+    sim = mhwarp.Simulation(scene, device=device)
+    assert not sim._servo_walls
+    hits = 0
+    for _ in range(20):
+        sim.run(100)
+        walls = sim.wall_state()
+        force, contacts = host_wall_forces(sim, scene)
+        tolerance = np.maximum(contacts, 1) * scene.walls.stiffness * 2 * box * np.finfo(np.float32).eps
+        assert np.all(np.abs(walls.force - force) <= tolerance)
+        assert np.array_equal(walls.contacts, contacts)
+        hits += int(contacts.sum())
+    assert hits > 0
