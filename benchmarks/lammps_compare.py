@@ -14,6 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -88,17 +89,24 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[6000, 24000])
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     rows = []
     for count in args.sizes:
         scene = dense_packing(count)
-        sim = mhwarp.Simulation(scene, device="cpu")
-        sim.run(100)
-        seconds = time_steps(sim.run, args.steps, "cpu", repeats=1)
-        ke_mhwarp = sim.kinetic_energy()
-        lmp_seconds, ke_lammps, version = run_lammps(scene, sim.dt, sim.skin, args.steps, 100)
+        # this machine's speed drifts by tens of percent: alternate the two codes and keep
+        # the median of each
+        ours, theirs = [], []
+        for _ in range(args.repeats):
+            sim = mhwarp.Simulation(scene, device="cpu")
+            sim.run(100)
+            ours.append(time_steps(sim.run, args.steps, "cpu", repeats=1))
+            ke_mhwarp = sim.kinetic_energy()
+            lmp_seconds, ke_lammps, version = run_lammps(scene, sim.dt, sim.skin, args.steps, 100)
+            theirs.append(lmp_seconds)
+        seconds, lmp_seconds = float(np.median(ours)), float(np.median(theirs))
         rows.append({"particles": count, "steps": args.steps, "mhwarp_particle_steps_per_s": count * args.steps / seconds,
                      "lammps_particle_steps_per_s": count * args.steps / lmp_seconds,
                      "ratio": lmp_seconds / seconds, "kinetic_energy_mhwarp": ke_mhwarp,
@@ -109,7 +117,7 @@ def main(argv=None):
                ("LAMMPS particle-steps/s", "lammps_particle_steps_per_s", "{:.3e}"),
                ("mhwarp / LAMMPS", "ratio", "{:.2f}"), ("KE mhwarp [J/m]", "kinetic_energy_mhwarp", "{:.4e}"),
                ("KE LAMMPS [J]", "kinetic_energy_lammps", "{:.4e}")]
-    note = (f"Both on one core of this machine, run side by side in one script; LAMMPS {rows[0]['lammps_version']} "
+    note = (f"Both on one core of this machine, alternated {args.repeats} times in one script (medians); LAMMPS {rows[0]['lammps_version']} "
             "serial (Debian package), gran/hooke/history, same packing, dt, skin and stiffnesses; kinetic "
             "energies after the run as a check that both simulate the same system.")
     print(write_results("lammps-cpu", rows, columns, {"title": "mhwarp against LAMMPS on the CPU",
