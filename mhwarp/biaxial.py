@@ -304,6 +304,7 @@ class Shear(Stage):
                          f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}")
             if k % checkpoint_records == 0:
                 pipeline.checkpoint(sim, self.name, progress)
+                pipeline.write_results(status="running")
         rate = (total_steps * len(sim.scene.radius)) / max(time.perf_counter() - started, 1e-9)
         pipeline.summary["shear"] = {"steps": total_steps, "dt": sim.dt, "inertial_number": inertial,
                                      "seconds": time.perf_counter() - started, "particle_steps_per_s": rate,
@@ -405,7 +406,10 @@ class Pipeline:
             self.last_frame = index
             self.vtk.write(sim.step_count, sim.time, sim.state(), sim.scene.radius, sim.bond_state())
 
-    def write_results(self):
+    def write_results(self, status="complete"):
+        """results.h5 (records so far, summary) and, when complete, summary.json and plots.
+        Also written at each shear checkpoint with status 'running', so a long run can be
+        followed (and a killed one keeps its records)."""
         from .output import Results
         from .analysis import plot_run
 
@@ -418,7 +422,9 @@ class Pipeline:
                 continue
             for step, t, value in zip(steps, self.records["time"], values):
                 results.record(name, step, t, value, UNITS.get(name, "1"))
-        results.flush(status="complete")
+        results.flush(status=status)
+        if status != "complete":
+            return
         (self.output_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
         plot_run(self.records, self.output_dir, title=f"S_Hb = {c.bonding_saturation:.0%}, "
                  f"sigma3 = {c.confining_stress / 1e6:g} MPa")

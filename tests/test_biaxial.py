@@ -52,6 +52,30 @@ def test_pipeline_runs_all_stages(small_run):
     np.testing.assert_allclose(sigma3, config.confining_stress, rtol=0.05)
 
 
+def test_records_are_on_disk_while_shearing(tmp_path):
+    """A run stopped inside the shear stage leaves results.h5 with the records so far."""
+    import mhwarp.biaxial as biaxial
+
+    config = load_scene(None, **SMALL)
+    pipeline = Pipeline(config, tmp_path, device="cpu", log=None)
+    original = biaxial.Pipeline.write_results
+
+    def stop_after_first_running_write(self, status="complete"):
+        original(self, status)
+        if status == "running":
+            raise KeyboardInterrupt  # the user stops the run inside the shear stage
+    biaxial.Pipeline.write_results = stop_after_first_running_write
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            pipeline.run()
+    finally:
+        biaxial.Pipeline.write_results = original
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert f.attrs["status"] == "running"
+        strain = f["observables/axial_strain/value"][()]
+    assert 0 < strain[-1] < config.final_axial_strain
+
+
 def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
     config, out, summary = small_run
     again = resume(out / "checkpoints" / "bond.h5", log=None)
