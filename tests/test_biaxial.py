@@ -74,6 +74,12 @@ def test_records_are_on_disk_while_shearing(tmp_path):
         assert f.attrs["status"] == "running"
         strain = f["observables/axial_strain/value"][()]
     assert 0 < strain[-1] < config.final_axial_strain
+    # resuming inside the shear stage finishes the run as if it had never stopped
+    finished = resume(tmp_path / "checkpoints" / "shear.h5", log=None)
+    uninterrupted = Pipeline(config, tmp_path / "straight", device="cpu", log=None).run()
+    np.testing.assert_equal(finished["results"], uninterrupted["results"])
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert f.attrs["status"] == "complete"
 
 
 def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
