@@ -142,6 +142,14 @@ def main(argv=None):
         parser.print_help()
         return 2
     from .errors import SceneError
+    if getattr(args, "device", None):
+        from .simulation import resolve_device
+        _quiet_warp()
+        try:
+            resolve_device(args.device)
+        except ValueError as error:
+            print(f"mhwarp: {error}", file=sys.stderr)
+            return 2
     try:
         return args.func(args)
     except SceneError as error:

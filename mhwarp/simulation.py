@@ -63,6 +63,16 @@ def critical_time_step(scene):
     return dt, what
 
 
+def resolve_device(device):
+    """The Warp device named ``device``, or a ValueError that lists the available ones."""
+    try:
+        return wp.get_device(device)
+    except (ValueError, RuntimeError):
+        available = ", ".join(str(d) for d in wp.get_devices())
+        raise ValueError(f"device {device!r} is not available here (available: {available}); "
+                         f"use one of those, e.g. --device cpu") from None
+
+
 def _divisor_at_most(number, limit):
     """Largest divisor of ``number`` not above ``limit``."""
     return max(d for d in range(1, min(number, limit) + 1) if number % d == 0)
@@ -119,7 +129,7 @@ class Simulation:
                  output_dir=None, output_every=None,
                  vtk_format="pvd", checkpoint_every=None, seed=None, parameters=None, _resume=False):
         self.scene = scene
-        self.device = wp.get_device(device)
+        self.device = resolve_device(device)
         self.critical_dt, self.critical_dt_reason = critical_time_step(scene)
         if dt is None:
             dt = 0.1 * self.critical_dt

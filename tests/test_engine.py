@@ -131,3 +131,11 @@ def test_devices_agree_with_cpu_reference(device, name, precision):
     scale = np.max(np.abs(ref["position"]))
     assert difference <= 10 * growth + 100 * eps * scale, (difference, growth)
     assert np.array_equal(runs[0].bond_state().intact, ref["intact"])
+
+
+def test_unknown_device_is_a_clear_error():
+    scene = mhwarp.Scene(position=[[0.0, 0.0]], radius=[0.003])
+    with pytest.raises(ValueError, match="'cuda:7' is not available here"):
+        mhwarp.Simulation(scene, device="cuda:7")
+    from mhwarp.cli import main
+    assert main(["run", "--device", "cuda:7"]) == 2
