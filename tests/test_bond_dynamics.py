@@ -236,3 +236,24 @@ def test_scene_without_bonds_compiles_no_bond_code(device):
     sim = mhwarp.Simulation(scene, device=device)
     assert sim.features["bonds"] is False and sim._k_bonds is None
     assert sim.model.bond_count == 0 and sim.state_data.neighbor_bond.size == 0
+
+
+def test_bond_at_a_sliding_contact_drops_its_history(device):
+    """A bond formed at a contact with tangential history takes the contact's forces over;
+    the contact's own history is cleared, so after a break it starts from zero."""
+    scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R - 4e-6, 0.0]], radius=[R, R], precision="float64",
+                         velocity=[[0.0, 0.0], [0.0, 2e-3]], density=[2650.0e8, 2650.0])
+    sliding = mhwarp.Simulation(scene, dt=1e-7, device=device)
+    sliding.run(200)
+    contact = sliding.contact_state()
+    assert contact.pairs.tolist() == [[0, 1]] and contact.shear_force[0] != 0.0
+    bonds = mhwarp.Bonds(pairs=contact.pairs, beta=1.0, hydrate=H, initial_normal_force=contact.normal_force,
+                         initial_shear_force=contact.shear_force)
+    bonded = mhwarp.Simulation(sliding.scene_now(bonds=bonds), dt=1e-7, device=device)
+    bonded.carry_contacts_from(sliding)
+    b = bonded.bond_state()
+    assert b.normal_force[0] == pytest.approx(contact.normal_force[0], rel=1e-9)
+    assert b.shear_force[0] == contact.shear_force[0]
+    bonded.run(10)
+    index, count, shear = bonded.neighbor_rows()
+    assert count[0] == 1 and index[0, 0] == 1 and shear[0, 0] == 0.0
