@@ -6,7 +6,7 @@ files are written here directly (no VTK needed to write them); h5py is imported 
 a results file is written.
 
 Layout of ``output_dir``:
-- ``particles.pvd`` + ``particles/frame_NNNNNN.vtp``: disks as points with ``radius``,
+- ``particles.pvd`` + ``particles/frame_<step, 9 digits>.vtp``: disks as points with ``radius``,
   ``id``, ``velocity``, ``angular_velocity``, ``intact_bonds``;
 - ``bonds.pvd`` + ``bonds/frame_NNNNNN.vtp``: bonds as line cells with ``intact``,
   ``break_step``, ``break_time``, ``break_mode``, ``normal_force`` (compression +),
