@@ -2,6 +2,8 @@
 # GPU visit, after .device-warp/1/install.sh and `source /tmp/mhvenv/bin/activate`.
 #   bash benchmarks/device_session.sh tests   # CUDA test suite, then throughput benchmarks
 #   bash benchmarks/device_session.sh jobs    # the default job and the paper's campaign on the GPU
+#   bash benchmarks/device_session.sh more    # tests, bonded throughput, a 1M-disk specimen
+#   bash benchmarks/device_session.sh rest    # bonded float32/64, specialisation, 100M disks, 1M specimen
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
@@ -21,6 +23,18 @@ more)
   python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --bonded \
     --precision float32 --out "$out" --name throughput-cuda-bonded-float32 --no-baseline 2>&1 | tail -n 3
   timeout 90 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
+  ;;
+rest)
+  # what the budget of 2026-12-14 did not reach (issues #4 and #6)
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 16000000 --bonded \
+    --precision float32 --out "$out" --name throughput-cuda-bonded-float32 2>&1 | tail -n 5
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 --bonded \
+    --precision float64 --out "$out" --name throughput-cuda-bonded-float64 --no-baseline 2>&1 | tail -n 3
+  python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --generic --no-baseline \
+    --out "$out" --name specialization-cuda 2>&1 | tail -n 3
+  python benchmarks/throughput.py --device cuda:0 --sizes 100000000 --no-baseline --steps 50 \
+    --out "$out" --name throughput-cuda-100M 2>&1 | tail -n 2
+  python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
   ;;
 jobs)
   SECONDS=0
