@@ -20,12 +20,6 @@ def perp(v: Any):
 
 
 @wp.func
-def cross2(a: Any, b: Any):
-    """z component of the cross product of two 2D vectors."""
-    return a[0] * b[1] - a[1] * b[0]
-
-
-@wp.func
 def tangential_slip_rate(va: Any, vb: Any, wa: Any, wb: Any, lever_a: Any, lever_b: Any, t: Any):
     """Rate of tangential displacement of b relative to a at the contact point [m/s].
 

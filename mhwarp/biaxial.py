@@ -319,13 +319,14 @@ class Shear(Stage):
         eps_l = (width0 - width) / width0
         contacts = sim.contact_state()
         n = len(sim.scene.radius)
+        bonds = sim.bond_state() if sim.model.bond_count else None
         row = {"step": sim.step_count, "time": sim.time, "axial_strain": eps_a, "lateral_strain": eps_l,
                "volumetric_strain": eps_a + eps_l, "sigma1": axial, "sigma3": lateral, "q": axial - lateral,
                "p": 0.5 * (axial + lateral), "kinetic_energy": sim.kinetic_energy(),
-               "unbalanced_force_ratio": sim.unbalanced_force_ratio(), "inertial_number": inertial,
+               "unbalanced_force_ratio": sim.unbalanced_force_ratio(contacts), "inertial_number": inertial,
                "coordination_contacts": 2 * len(contacts.pairs) / n, "width": width, "height": height}
-        if sim.model.bond_count:
-            b = sim.bond_state()
+        if bonds is not None:
+            b = bonds
             row["intact_bonds"] = float(np.count_nonzero(b.intact))
             for mode, label in ((1, "tension"), (2, "compression"), (3, "shear"), (4, "rolling")):
                 row[f"broken_{label}"] = float(np.count_nonzero(b.break_mode == mode))

@@ -163,7 +163,6 @@ class Simulation:
         self.graph_steps = _divisor_at_most(math.gcd(*intervals), int(graph_steps)) if intervals else int(graph_steps)
         self.seed = seed
         self.parameters = dict(parameters or {})
-        self.observers = []         # callables(sim) run at each output, e.g. to record observables
         self.checkpoint_extra = {}  # caller data stored with each checkpoint
         self.vtk_format = vtk_format
 
@@ -225,11 +224,6 @@ class Simulation:
         if not resume:
             self._write_output()
 
-    @property
-    def results(self):
-        """The run's :class:`mhwarp.output.Results` (None without output_dir)."""
-        return self._results
-
     def _write_output(self):
         state, bonds = self.state(), self.bond_state()
         if self._vtk is not None:
@@ -248,8 +242,6 @@ class Simulation:
                          [np.count_nonzero(bonds.break_mode == k) for k in (1, 2, 3, 4)],
                          "1 (tension, compression, shear, rolling)")
                 r.set_breaks(bonds)
-            for observer in self.observers:
-                observer(self)
             r.flush()
 
     def save_checkpoint(self, path=None, extra=None):
@@ -699,15 +691,16 @@ class Simulation:
                                normal_force=self.scene.contact.normal_stiffness * overlap[touching],
                                shear_force=fs[touching])
 
-    def unbalanced_force_ratio(self):
+    def unbalanced_force_ratio(self, contacts=None):
         """Mean resultant force on the disks over the mean contact normal force (the usual
-        quasi-static criterion). The local damping is taken out of the stored force."""
+        quasi-static criterion). The local damping is taken out of the stored force.
+        ``contacts``: a contact_state() already taken at this step (saves recomputing it)."""
         st = self.state()
         force = st.force
         if self.local_damping > 0.0:
             factor = 1.0 - self.local_damping * np.sign(force) * np.sign(st.velocity)
             force = force / factor
-        contacts = self.contact_state()
+        contacts = self.contact_state() if contacts is None else contacts
         forces = [contacts.normal_force]
         if self.model.bond_count:
             b = self.bond_state()

@@ -139,3 +139,15 @@ def test_unknown_device_is_a_clear_error():
         mhwarp.Simulation(scene, device="cuda:7")
     from mhwarp.cli import main
     assert main(["run", "--device", "cuda:7"]) == 2
+
+
+def test_unspecialised_kernels_give_the_same_run(device, rng):
+    """specialize=False compiles every optional term in; for a scene that uses none of them
+    the terms add exact zeros, so the run is bitwise the same (what the benchmark compares)."""
+    scene = gas_scene(rng, count=150)
+    a = mhwarp.Simulation(scene, device=device)
+    b = mhwarp.Simulation(scene, device=device, specialize=False)
+    assert not a.features["bonds"] and b.features["bonds"] and b.features["local_damping"]
+    a.run(600)
+    b.run(600)
+    assert np.array_equal(a.state().position, b.state().position)
