@@ -46,7 +46,7 @@ class BiaxialConfig:
     layers: int = 5
     under_compaction: float = 0.1          # bottom layer looser by this fraction
     generation_void_ratio: float = 0.225   # layer target; consolidation densifies a little more
-    generation_wall_speed: float = 2.0     # m/s
+    generation_strain_rate: float = 7.5    # 1/s: top wall speed limit per metre of loose layer
     generation_stress: float = 5.0e5       # Pa: the most the top wall pushes a layer with
     generation_dt_fraction: float = 0.25
     generation_max_steps: int = 200_000
@@ -59,7 +59,9 @@ class BiaxialConfig:
     precision: str = "float32"
     # consolidation
     confining_stress: float = 1.0e6        # Pa
-    consolidation_friction: float = 0.1    # friction while consolidating: sets the density reached
+    consolidation_friction: float = 0.1    # friction while the specimen densifies toward the target
+    consolidation_lock_margin: float = 0.003  # first try: shearing friction on at target + this
+    consolidation_attempts: int = 4         # secant corrections of that threshold
     consolidation_dt_fraction: float = 0.25
     stress_tolerance: float = 0.01         # relative
     unbalanced_force_tolerance: float = 0.01
@@ -94,7 +96,7 @@ class BiaxialConfig:
                            ("aspect_ratio", "(height/width)"), ("target_void_ratio", "(dimensionless)"),
                            ("generation_void_ratio", "(dimensionless)"), ("normal_stiffness", "N/m"),
                            ("shear_stiffness", "N/m"), ("confining_stress", "Pa"), ("strain_rate", "1/s"),
-                           ("final_axial_strain", "(dimensionless)"), ("generation_wall_speed", "m/s"),
+                           ("final_axial_strain", "(dimensionless)"), ("generation_strain_rate", "1/s"),
                            ("generation_stress", "Pa"),
                            ("record_every_strain", "(dimensionless)"), ("checkpoint_every_strain", "(dimensionless)"),
                            ("frame_every_strain", "(dimensionless)")):
@@ -120,6 +122,15 @@ class BiaxialConfig:
             raise SceneError("friction", f"{self.friction} < 0", "give a friction coefficient >= 0")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
+        if not 0.0 <= self.consolidation_friction:
+            raise SceneError("consolidation_friction", f"{self.consolidation_friction} < 0",
+                             "give a friction coefficient >= 0 (0.1 by default)")
+        if not abs(self.consolidation_lock_margin) <= 0.05:
+            raise SceneError("consolidation_lock_margin", f"{self.consolidation_lock_margin} is outside [-0.05, 0.05]",
+                             "give a small void-ratio margin (the densification left after friction is raised)")
+        if not isinstance(self.consolidation_attempts, int) or self.consolidation_attempts < 1:
+            raise SceneError("consolidation_attempts", f"{self.consolidation_attempts!r} is not an integer >= 1",
+                             "give the number of consolidation attempts (4 by default)")
         if self.layers < 1:
             raise SceneError("layers", f"{self.layers} < 1", "give at least one layer")
         # the hydrate regressions must give a positive modulus and strengths
@@ -172,11 +183,76 @@ class Generate(Stage):
 
 
 class Consolidate(Stage):
+    """Isotropic consolidation to ``confining_stress`` with four servo walls, to force
+    balance at ``target_void_ratio``.
+
+    The density is controlled in closed loop. The disks first slide with the low
+    ``consolidation_friction``; once the void ratio has come down to a lock threshold the
+    shearing friction is switched on, which stops the rearrangement, and the walls bring
+    the stress to the target (the contacts still compress: 0.0035 in void ratio at 1 MPa,
+    0.015 at 2 MPa) and hold it until force balance. The threshold starts at
+    ``target_void_ratio + consolidation_lock_margin`` and is corrected by the secant method,
+    each attempt restarting from the generated specimen, until the balanced void ratio is
+    within a quarter of ``void_ratio_tolerance`` (at most ``consolidation_attempts``). A
+    fixed friction would give a void ratio that depends on the specimen size through the
+    looser zone along the walls (friction 0.1: 0.204 at 6,000 disks, 0.196 at 24,000).
+    """
+
     name = "consolidate"
 
     def run(self, pipeline, sim):
         c = pipeline.config
         started = time.perf_counter()
+        generated = void_ratio(sim.scene.radius, np.prod(box_dimensions(sim)))
+        if generated < c.target_void_ratio:
+            pipeline.summary["warnings"].append(
+                f"the generated specimen (void ratio {generated:.4f}) is already denser than the target "
+                f"{c.target_void_ratio}: raise generation_void_ratio")
+        lock_at = c.target_void_ratio + c.consolidation_lock_margin
+        tried = []  # (lock threshold, balanced void ratio)
+        best = None
+        # an attempt may use its share of consolidation_max_steps (creeping packings are
+        # left for the next threshold)
+        share = max(1000, c.consolidation_max_steps // c.consolidation_attempts)
+        for attempt in range(c.consolidation_attempts):
+            nxt, report = self.consolidate(pipeline, sim, lock_at, share)
+            e, locked = report["void_ratio"], report["locked_at_void_ratio"]
+            tried.append((lock_at, e))
+            self.log(pipeline, f"attempt {attempt + 1}: friction raised at void ratio {lock_at:.4f} -> "
+                     f"{'balanced' if report['balanced'] else 'not balanced'} at {e:.4f} (target "
+                     f"{c.target_void_ratio})")
+            if report["balanced"] and (best is None or abs(e - c.target_void_ratio)
+                                       < abs(best[1]["void_ratio"] - c.target_void_ratio)):
+                best = (nxt, report)
+            if best is not None and (abs(e - c.target_void_ratio) <= 0.25 * c.void_ratio_tolerance
+                                     or lock_at >= generated or (locked is not None and locked > lock_at + 0.002)):
+                break  # on target, or no threshold can do better (looser than generated; denser than reachable)
+            slope = 1.0
+            if len(tried) > 1 and tried[-1][0] != tried[-2][0]:
+                slope = (tried[-1][1] - tried[-2][1]) / (tried[-1][0] - tried[-2][0])
+            lock_at = min(lock_at + (c.target_void_ratio - e) / min(max(slope, 0.2), 2.0), generated)
+        if best is None:
+            raise RuntimeError(f"consolidation did not reach force balance in {c.consolidation_attempts} attempts of "
+                               f"{share} steps (stress error {report['stress_error']:.3%}, unbalanced force ratio "
+                               f"{report['unbalanced_force_ratio']:.2e}); raise consolidation_max_steps")
+        nxt, report = best
+        report["attempts"] = [{"lock_void_ratio": t, "void_ratio": v} for t, v in tried]
+        report["seconds"] = time.perf_counter() - started
+        pipeline.summary["consolidation"] = report
+        e = report["void_ratio"]
+        self.log(pipeline, f"{report['steps']} steps: void ratio {e:.4f} (target {c.target_void_ratio}), layers "
+                 f"{np.round(report['layer_void_ratios'], 4).tolist()}, unbalanced force ratio "
+                 f"{report['unbalanced_force_ratio']:.2e}")
+        if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
+            pipeline.summary["warnings"].append(
+                f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
+                f"{c.void_ratio_tolerance}: adjust generation_void_ratio or consolidation_friction")
+        return nxt
+
+    def consolidate(self, pipeline, sim, lock_at, max_steps):
+        """One consolidation of the generated ``sim`` (left as it is), the friction raised
+        at void ratio ``lock_at``, for at most ``max_steps``; returns (Simulation, report)."""
+        c = pipeline.config
         scene = sim.scene_now()
         scene.contact = LinearContact(c.normal_stiffness, c.shear_stiffness, c.consolidation_friction)
         scene.local_damping = c.local_damping
@@ -185,37 +261,44 @@ class Consolidate(Stage):
         nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
         for wall in range(4):
             nxt.set_wall_servo(wall, c.confining_stress)
-        steps = 0
+        radius = nxt.scene.radius
+        locked_step, locked_e, friction = None, None, c.consolidation_friction
+        e = void_ratio(radius, np.prod(box_dimensions(nxt)))
+        steps, ratio, balanced = 0, float("nan"), False
         while True:
-            nxt.run(1000)
-            steps += 1000
+            if locked_step is None and e <= lock_at:
+                locked_step, locked_e, friction = steps, e, c.friction
+                nxt.set_friction(friction)
+            check = 100 if locked_step is None else 500  # finely while the density is still falling
+            nxt.run(check)
+            steps += check
+            e = void_ratio(radius, np.prod(box_dimensions(nxt)))
             lateral, axial = wall_stresses(nxt)
             error = max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
             if error < c.stress_tolerance:
                 ratio = nxt.unbalanced_force_ratio()
                 if ratio < c.unbalanced_force_tolerance:
-                    break
-            if steps % 10000 == 0:
-                self.log(pipeline, f"step {steps}: stress error {error:.3%}")
-            if steps >= c.consolidation_max_steps:
-                raise RuntimeError(f"consolidation did not reach force balance in {steps} steps "
-                                   f"(stress error {error:.3%}); raise consolidation_max_steps")
+                    if locked_step is not None:
+                        balanced = True
+                        break
+                    if friction > 0.0:
+                        # balanced at low friction but looser than the threshold: frictionless
+                        friction = 0.0
+                        nxt.set_friction(friction)
+                    else:
+                        lock_at = e  # as dense as this stress makes it: lock here
+            if steps % 10000 < check:
+                self.log(pipeline, f"step {steps}: stress error {error:.3%}, void ratio {e:.4f}")
+            if steps >= max_steps:
+                ratio = nxt.unbalanced_force_ratio()
+                break
         width, height = box_dimensions(nxt)
-        st = nxt.state()
-        e = void_ratio(nxt.scene.radius, width * height)
         w = nxt.wall_state().position
-        layers = layer_void_ratios(st.position, nxt.scene.radius, w[LEFT], -w[RIGHT], w[BOTTOM], -w[TOP], c.layers)
-        report = {"steps": steps, "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
-                  "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
-                  "layer_spread": float(layers.max() - layers.min()), "seconds": time.perf_counter() - started}
-        pipeline.summary["consolidation"] = report
-        self.log(pipeline, f"{steps} steps: void ratio {e:.4f} (target {c.target_void_ratio}), layers "
-                 f"{np.round(layers, 4).tolist()}, unbalanced force ratio {ratio:.2e}")
-        if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
-            pipeline.summary["warnings"].append(
-                f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
-                f"{c.void_ratio_tolerance}: adjust generation_void_ratio")
-        return nxt
+        layers = layer_void_ratios(nxt.state().position, radius, w[LEFT], -w[RIGHT], w[BOTTOM], -w[TOP], c.layers)
+        return nxt, {"steps": steps, "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
+                     "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
+                     "layer_spread": float(layers.max() - layers.min()), "friction_raised_at_step": locked_step,
+                     "locked_at_void_ratio": locked_e, "balanced": balanced}
 
 
 class Bond(Stage):

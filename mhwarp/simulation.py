@@ -26,6 +26,7 @@ from .kernels.integrate import make_integrator
 from .kernels.reduce import make_column_sum
 from .kernels.walls import make_wall_kernels
 from .model import INT_MAX, Model
+from .scene import LinearContact
 
 
 
@@ -289,6 +290,13 @@ class Simulation:
             raise ValueError(f"local damping alpha = {alpha} must lie in [0, 1)")
         self.local_damping = float(alpha)
         self._select_force_kernel()
+
+    def set_friction(self, friction):
+        """Coulomb friction coefficient of the disk-disk contacts for the next steps (the
+        tangential history is kept; a contact above the new cap slips at its next step)."""
+        c = self.scene.contact
+        self.scene.contact = LinearContact(c.normal_stiffness, c.shear_stiffness, float(friction), c.damping_ratio)
+        self._graph = None
 
     def set_dt(self, dt, allow_unstable=False):
         """Change the time step [s] (checked against the critical step like at creation)."""

@@ -92,10 +92,12 @@ def generate(config, device="cpu", log=sys.stderr):
         scene.contact = contact
         scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=config.normal_stiffness)
         top_target += np.sum(np.pi * radius[members] ** 2) * (1.0 + targets[k]) / width
-        scene.walls.set_servo(3, config.generation_stress, max_speed=config.generation_wall_speed)
+        # the same compaction rate at any size: the wall speed limit scales with the layer
+        # (2 m/s for the 0.27 m loose layers of the default 6,000-disk specimen)
+        scene.walls.set_servo(3, config.generation_stress, max_speed=config.generation_strain_rate * (top - y0))
         sim = Simulation(scene, dt=None, device=device)
         sim.set_dt(config.generation_dt_fraction * sim.critical_dt)
-        # the top wall pushes with at most generation_stress, at most at generation_wall_speed,
+        # the top wall pushes with at most generation_stress, at most at the speed limit,
         # until the layers below it have the target height (or cannot be compacted further)
         steps = 0
         pushing = 0

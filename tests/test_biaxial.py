@@ -145,3 +145,45 @@ def test_default_specimen_meets_the_void_ratio(tmp_path):
     assert len(cons["layer_void_ratios"]) == config.layers and cons["layer_spread"] < 0.03
     assert summary["bonding"]["bond_count"] > 10000
     assert summary["results"]["peak_q"] > 2e6
+
+
+@pytest.fixture(scope="module")
+def generated_400(tmp_path_factory, module_device):
+    from mhwarp.biaxial import STAGES
+
+    config = load_scene(None, particle_count=400, layers=2)
+    pipeline = Pipeline(config, tmp_path_factory.mktemp("gen400"), device=module_device, log=None)
+    return config, STAGES[0].run(pipeline, None)
+
+
+@pytest.mark.parametrize("target", [0.22, 0.215])
+def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_400, tmp_path, target):
+    """The friction is raised at a void-ratio threshold corrected by the secant method until
+    the balanced specimen is within a quarter of the tolerance of the target (with a fixed
+    friction of 0.1 this 400-disk specimen balances at 0.221 whatever the target)."""
+    import dataclasses
+
+    from mhwarp.biaxial import STAGES
+
+    config, generated = generated_400
+    config = dataclasses.replace(config, target_void_ratio=target)
+    pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
+    STAGES[1].run(pipeline, generated)
+    cons = pipeline.summary["consolidation"]
+    assert abs(cons["void_ratio"] - target) <= 0.25 * config.void_ratio_tolerance
+    assert cons["balanced"] and cons["unbalanced_force_ratio"] < config.unbalanced_force_tolerance
+    assert cons["attempts"][0]["lock_void_ratio"] == pytest.approx(target + config.consolidation_lock_margin)
+    assert not pipeline.summary["warnings"]
+
+
+def test_consolidation_warns_when_the_target_is_out_of_reach(generated_400, tmp_path):
+    import dataclasses
+
+    from mhwarp.biaxial import STAGES
+
+    config, generated = generated_400
+    config = dataclasses.replace(config, target_void_ratio=0.30)
+    pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
+    STAGES[1].run(pipeline, generated)
+    warnings = " ".join(pipeline.summary["warnings"])
+    assert "already denser than the target 0.3" in warnings and "off the target 0.3" in warnings

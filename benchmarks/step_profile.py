@@ -1,0 +1,79 @@
+"""Where the time of one step goes on a small specimen: per-kernel device time (events
+around each launch, graphs off) against the wall time of a step replayed from the graph.
+
+    python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded
+
+On a GPU, a step of a small specimen costs the sum of its kernels' latencies plus the
+gaps between dependent graph nodes; the difference between the two columns is those gaps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import dense_packing, device_name, time_steps, write_results  # noqa: E402
+
+import mhwarp  # noqa: E402
+
+
+def profile(count, device, bonded, steps):
+    scene = dense_packing(count, bonded=bonded, speed=0.002 if bonded else 0.05)
+    sim = mhwarp.Simulation(scene, device=device)
+    sim.run(2 * sim.graph_steps)
+    graph_seconds = time_steps(sim.run, steps, device)
+    plain = mhwarp.Simulation(scene, device=device, use_graph=False)
+    plain.run(20)
+    wp.synchronize_device(device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    plain.run(steps)
+    results = wp.timing_end()
+    per_kernel = defaultdict(lambda: [0, 0.0])
+    for r in results:
+        name = r.name.removeprefix("forward kernel ")
+        stem, _, tail = name.rpartition("_")
+        if stem and all(ch in "0123456789abcdef" for ch in tail):
+            name = stem  # drop the module hash
+        per_kernel[name][0] += 1
+        per_kernel[name][1] += r.elapsed * 1e-3  # ms -> s
+    rows = [{"kernel": k, "launches_per_step": n / steps, "us_per_step": 1e6 * t / steps}
+            for k, (n, t) in sorted(per_kernel.items(), key=lambda kv: -kv[1][1])]
+    kernel_us = sum(r["us_per_step"] for r in rows)
+    launches = sum(r["launches_per_step"] for r in rows)
+    summary = {"kernel": "all kernels (sum)", "launches_per_step": launches, "us_per_step": kernel_us}
+    graph = {"kernel": "graph replay, wall time per step", "launches_per_step": None,
+             "us_per_step": 1e6 * graph_seconds / steps}
+    return [summary, graph] + rows, steps / graph_seconds
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--particles", type=int, default=6000)
+    parser.add_argument("--bonded", action="store_true")
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    wp.config.log_level = wp.LOG_WARNING
+    if not wp.get_device(args.device).is_cuda:
+        parser.error("kernel timing needs a CUDA device")
+    rows, rate = profile(args.particles, args.device, args.bonded, args.steps)
+    for r in rows:
+        launches = "" if r["launches_per_step"] is None else f"{r['launches_per_step']:6.2f} launches/step"
+        print(f"{r['kernel']:40s} {launches:20s} {r['us_per_step']:8.2f} us/step")
+    print(f"{rate:.0f} steps/s from the graph")
+    columns = [("kernel", "kernel", "{}"), ("launches per step", "launches_per_step", "{:.2f}"),
+               ("us per step", "us_per_step", "{:.2f}")]
+    name = f"step-profile-{args.particles}{'-bonded' if args.bonded else ''}"
+    print(write_results(name, rows, columns, {"title": f"Time of one step, {args.particles:,} disks"
+                        f"{' (bonded)' if args.bonded else ''}: kernels against graph replay",
+                        "device": device_name(args.device), "steps_per_s": rate}, args.out))
+
+
+if __name__ == "__main__":
+    main()
