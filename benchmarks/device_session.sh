@@ -4,6 +4,10 @@
 #   bash benchmarks/device_session.sh jobs    # the default job and the paper's campaign on the GPU
 #   bash benchmarks/device_session.sh more    # tests, bonded throughput, a 1M-disk specimen
 #   bash benchmarks/device_session.sh rest    # bonded float32/64, specialisation, 100M disks, 1M specimen
+#   second visit, in three calls (each under 10 minutes):
+#   bash benchmarks/device_session.sh t       # CUDA tests
+#   bash benchmarks/device_session.sh b       # bonded float32/64, specialisation, step profiles
+#   bash benchmarks/device_session.sh s       # 1M-disk specimen, 100M disks, the default job
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
@@ -35,6 +39,30 @@ rest)
   python benchmarks/throughput.py --device cuda:0 --sizes 100000000 --no-baseline --steps 50 \
     --out "$out" --name throughput-cuda-100M 2>&1 | tail -n 2
   python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" 2>&1 | tail -n 9
+  ;;
+t)
+  timeout 420 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > "$out/pytest-cuda.txt" 2>&1
+  echo "pytest rc=$?"; tail -n 12 "$out/pytest-cuda.txt"
+  ;;
+b)
+  timeout 200 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 16000000 --bonded \
+    --precision float32 --out "$out" --name throughput-cuda-bonded-float32 2>&1 | tail -n 5
+  timeout 90 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
+    --precision float64 --out "$out" --name throughput-cuda-bonded-float64 --no-baseline 2>&1 | tail -n 4
+  timeout 90 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --generic --no-baseline \
+    --out "$out" --name specialization-cuda 2>&1 | tail -n 3
+  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out "$out" 2>&1 | tail -n 14
+  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --out "$out" 2>&1 | tail -n 3
+  ;;
+s)
+  timeout 330 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out "$out" > "$out/specimen-1M.log" 2>&1
+  echo "specimen rc=$?"; grep -v Module "$out/specimen-1M.log" | tail -n 16
+  timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 100000000 --no-baseline --steps 50 \
+    --out "$out" --name throughput-cuda-100M 2>&1 | tail -n 2
+  SECONDS=0
+  timeout 100 mhwarp run --device cuda:0 --output /tmp/default > /tmp/default.log 2>&1; echo "default rc=$?"
+  echo "default job seconds: $SECONDS" | tee "$out/default-time.txt"
+  grep -v Module /tmp/default.log | tail -n 4
   ;;
 jobs)
   SECONDS=0

@@ -40,12 +40,15 @@ def sample_diameters(count, diameter_min, diameter_max, rng, gradation=None):
 
 
 def loose_layer(radius, width, y0, rng):
-    """Disks of ``radius`` on a square lattice of pitch 2.1 r_max in [0, width], from height y0."""
+    """Disks of ``radius`` on a square lattice of pitch 2.1 r_max in [0, width], from height
+    y0, each moved by up to 2 % of the pitch in x and y (so that no straight columns form;
+    the gaps stay open)."""
     pitch = 2.1 * radius.max()
     columns = max(1, int(width // pitch))
     k = np.arange(len(radius))
-    x = (k % columns + 0.5) * pitch + rng.uniform(-0.02, 0.02, size=len(k)) * pitch
-    y = y0 + (k // columns + 0.5) * pitch
+    jitter = rng.uniform(-0.02, 0.02, size=(2, len(k))) * pitch
+    x = (k % columns + 0.5) * pitch + jitter[0]
+    y = y0 + (k // columns + 0.5) * pitch + jitter[1]
     return np.stack([x, y], axis=1), y0 + (len(k) // columns + 1) * pitch
 
 
@@ -93,22 +96,27 @@ def generate(config, device="cpu", log=sys.stderr):
         scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=config.normal_stiffness)
         top_target += np.sum(np.pi * radius[members] ** 2) * (1.0 + targets[k]) / width
         # the same compaction rate at any size: the wall speed limit scales with the layer
-        # (2 m/s for the 0.27 m loose layers of the default 6,000-disk specimen)
-        scene.walls.set_servo(3, config.generation_stress, max_speed=config.generation_strain_rate * (top - y0))
+        # (2 m/s for the 0.27 m loose layers of the default 6,000-disk specimen), up to the
+        # speed whose dynamic stress rho_s v^2 is 5 % of the pushing stress
+        speed = min(config.generation_strain_rate * (top - y0),
+                    math.sqrt(0.05 * config.generation_stress / config.grain_density))
+        scene.walls.set_servo(3, config.generation_stress, max_speed=speed)
         sim = Simulation(scene, dt=None, device=device)
         sim.set_dt(config.generation_dt_fraction * sim.critical_dt)
         # the top wall pushes with at most generation_stress, at most at the speed limit,
         # until the layers below it have the target height (or cannot be compacted further)
         steps = 0
         pushing = 0
+        height = -sim.wall_state().position[3]
         while True:
             sim.run(200)
             steps += 200
             walls = sim.wall_state()
-            height = -walls.position[3]
+            before, height = height, -walls.position[3]
             # the layer is as compact as generation_stress makes it once the wall has pushed
-            # with ~that stress for a while (the servo only creeps after that)
-            pushing = pushing + 1 if walls.force[3] / width > 0.9 * config.generation_stress else 0
+            # with ~that stress while hardly moving (creeping) for a while
+            creeping = before - height < 0.05 * speed * 200 * sim.dt
+            pushing = pushing + 1 if walls.force[3] / width > 0.9 * config.generation_stress and creeping else 0
             if height <= top_target or pushing >= 5 or steps > config.generation_max_steps:
                 break
         sim.set_wall_velocity(3, 0.0)
