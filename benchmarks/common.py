@@ -77,11 +77,14 @@ def device_name(device):
 
 
 def commit():
+    """The commit measured: MHWARP_COMMIT when set (a device copy may carry a stale .git), else git's."""
+    if os.environ.get("MHWARP_COMMIT"):
+        return os.environ["MHWARP_COMMIT"]
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               cwd=Path(__file__).parent, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("MHWARP_COMMIT", "unknown")
+        return "unknown"
 
 
 def write_results(name, rows, columns, meta, out_dir=None):
