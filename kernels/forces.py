@@ -14,7 +14,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_OVERFLOW
+from . import STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
 from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate,
                    viscous_normal_force)
 
@@ -48,6 +48,9 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
+        if i == 0:
+            # for the fused integrator's finiteness check (no thread here reads either)
+            status[wp.static(STATUS_STEP_AT_FORCES)] = status[wp.static(STATUS_STEP)]
         zero = dtype(0.0)
         f = vec(zero, zero)
         tq = zero

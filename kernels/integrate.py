@@ -1,20 +1,26 @@
 """Velocity-Verlet integration of translation and rotation.
 
 A step is ``kick_drift`` (half kick with F(t), drift to t+dt), forces at t+dt, then
-``kick`` (second half kick). ``kick_drift`` also raises the rebuild flag when a disk has
-moved more than half the skin since the last build; ``kick`` records the first non-finite
-state (step and lowest disk index) for the host to report.
+``kick`` (second half kick) and the walls' update. ``kick_drift`` also raises the rebuild
+flag when a disk has moved more than half the skin since the last build; ``kick`` records
+the first non-finite state (step and lowest disk index) for the host to report.
+
+Inside a captured run of steps, ``kick_walls_kick_drift`` does the second half kick and the
+walls of one step and the first half kick and drift of the next in one pass over the disks
+(the same operations in the same order, so the same bits as the separate kernels): two
+kernels fewer per step, and one pass less over the disk state.
 """
 
 import functools
 
 import warp as wp
 
-from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
+from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
+from .walls import make_wall_kernels
 
 
 @functools.cache
-def make_integrator(dtype, has_gravity: bool):
+def _integrator_funcs(dtype, has_gravity: bool):
     vec = wp.types.vector(2, dtype)
 
     @wp.func
@@ -25,6 +31,35 @@ def make_integrator(dtype, has_gravity: bool):
         if wp.static(has_gravity):
             acceleration = acceleration + gravity
         return velocity + half * acceleration, angular_velocity + half * torque * inverse_inertia
+
+    @wp.func
+    def drift(i: int, dt: dtype, half_skin: dtype, v: vec, w: dtype, position: wp.array(dtype=vec),
+              angle: wp.array(dtype=dtype), position_at_build: wp.array(dtype=vec),
+              rebuild_flag: wp.array(dtype=wp.int32)):
+        """Move disk i over dt; raise the rebuild flag past half the skin."""
+        x = position[i] + dt * v
+        position[i] = x
+        angle[i] = angle[i] + dt * w
+        if wp.length(x - position_at_build[i]) > half_skin:
+            rebuild_flag[0] = 1
+
+    @wp.func
+    def check_finite(status: wp.array(dtype=wp.int32), i: int, step: int, x: vec, v: vec, w: dtype):
+        """Record the first non-finite state: earlier steps win, within a step the lowest index."""
+        # one test for all: a NaN or an infinity anywhere makes the sum non-finite (a
+        # non-finite force has just made v non-finite)
+        if not wp.isfinite(x[0] + x[1] + v[0] + v[1] + w):
+            if status[wp.static(STATUS_BAD_STEP)] >= step:
+                wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
+                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
+
+    return half_kick, drift, check_finite
+
+
+@functools.cache
+def make_integrator(dtype, has_gravity: bool):
+    vec = wp.types.vector(2, dtype)
+    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
 
     @wp.kernel(module="unique")
     def kick_drift(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32),
@@ -40,13 +75,9 @@ def make_integrator(dtype, has_gravity: bool):
             return
         v, w = half_kick(velocity[i], angular_velocity[i], force[i], torque[i], inverse_mass[i],
                          inverse_inertia[i], gravity, dtype(0.5) * dt)
-        x = position[i] + dt * v
         velocity[i] = v
         angular_velocity[i] = w
-        position[i] = x
-        angle[i] = angle[i] + dt * w
-        if wp.length(x - position_at_build[i]) > half_skin:
-            rebuild_flag[0] = 1
+        drift(i, dt, half_skin, v, w, position, angle, position_at_build, rebuild_flag)
 
     @wp.kernel(module="unique")
     def kick(status: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
@@ -61,14 +92,47 @@ def make_integrator(dtype, has_gravity: bool):
                          inverse_inertia[i], gravity, dtype(0.5) * dt)
         velocity[i] = v
         angular_velocity[i] = w
-        x = position[i]
-        # one test for all: a NaN or an infinity anywhere makes the sum non-finite (a
-        # non-finite force has just made v non-finite)
-        if not wp.isfinite(x[0] + x[1] + v[0] + v[1] + w):
-            step = status[wp.static(STATUS_STEP)] + 1
-            # earlier steps win; within the step, the lowest index
-            if status[wp.static(STATUS_BAD_STEP)] >= step:
-                wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
-                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
+        check_finite(status, i, status[wp.static(STATUS_STEP)] + 1, position[i], v, w)
 
     return kick_drift, kick
+
+
+@functools.cache
+def make_fused_step(dtype, has_gravity: bool):
+    """The kernel that ends one step and starts the next (see the module docstring)."""
+    vec = wp.types.vector(2, dtype)
+    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
+    advance_walls = make_wall_kernels(dtype)[1]
+
+    @wp.kernel(module="unique")
+    def kick_walls_kick_drift(
+            status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
+            half_skin: dtype, inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
+            force: wp.array(dtype=vec), torque: wp.array(dtype=dtype), position: wp.array(dtype=vec),
+            velocity: wp.array(dtype=vec), angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
+            position_at_build: wp.array(dtype=vec),
+            wall_count: int, wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
+            wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
+            wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+            wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
+            wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
+        i = wp.tid()
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        if i == 0:
+            # thread 0 alone moves the walls and counts the step; no disk reads them here
+            advance_walls(status, dt, wall_count, wall_mode, wall_target_stress, wall_length_walls,
+                          wall_fixed_length, wall_stiffness, servo_relaxation, servo_max_speed, wall_force,
+                          wall_contacts, wall_position, wall_velocity)
+        half = dtype(0.5) * dt
+        f = force[i]
+        tq = torque[i]
+        v, w = half_kick(velocity[i], angular_velocity[i], f, tq, inverse_mass[i], inverse_inertia[i], gravity, half)
+        # the step count as the forces kernel saw it (thread 0 may have counted this step already)
+        check_finite(status, i, status[wp.static(STATUS_STEP_AT_FORCES)] + 1, position[i], v, w)
+        v, w = half_kick(v, w, f, tq, inverse_mass[i], inverse_inertia[i], gravity, half)
+        velocity[i] = v
+        angular_velocity[i] = w
+        drift(i, dt, half_skin, v, w, position, angle, position_at_build, rebuild_flag)
+
+    return kick_walls_kick_drift

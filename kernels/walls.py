@@ -17,15 +17,16 @@ WALL_SERVO = 1     # servo-controlled toward a target stress
 
 @functools.cache
 def make_wall_kernels(dtype):
-    @wp.kernel(module="unique")
-    def end_step(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
-                 wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
-                 wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
-                 wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
-                 wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
-                 wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
-        if status[wp.static(STATUS_OVERFLOW)] != 0:
-            return
+    """(end_step kernel, advance_walls func): the func is shared with the fused integrator."""
+
+    @wp.func
+    def advance_walls(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
+                      wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
+                      wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
+                      wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+                      wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
+                      wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
+        """Servo speeds, wall motion over dt, and one more completed step."""
         for w in range(wall_count):
             if wall_mode[w] == wp.static(WALL_SERVO):
                 pair = wall_length_walls[w]
@@ -39,4 +40,17 @@ def make_wall_kernels(dtype):
             wall_position[w] = wall_position[w] + wall_velocity[w] * dt
         status[wp.static(STATUS_STEP)] = status[wp.static(STATUS_STEP)] + 1
 
-    return end_step
+    @wp.kernel(module="unique")
+    def end_step(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
+                 wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
+                 wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
+                 wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+                 wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
+                 wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        advance_walls(status, dt, wall_count, wall_mode, wall_target_stress, wall_length_walls, wall_fixed_length,
+                      wall_stiffness, servo_relaxation, servo_max_speed, wall_force, wall_contacts, wall_position,
+                      wall_velocity)
+
+    return end_step, advance_walls

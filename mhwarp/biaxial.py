@@ -47,8 +47,10 @@ class BiaxialConfig:
     under_compaction: float = 0.1          # bottom layer looser by this fraction
     generation_void_ratio: float = 0.225   # layer target; consolidation densifies a little more
     generation_strain_rate: float = 7.5    # 1/s: top wall speed limit per metre of loose layer
-    generation_stress: float = 5.0e5       # Pa: the most the top wall pushes a layer with
+    generation_stress: float = 5.0e5       # Pa: the most the top wall pushes a layer with...
+    generation_stress_height: float = 0.3  # m: ...up to this loose height, in proportion above
     generation_dt_fraction: float = 0.25
+    generation_local_damping: float | None = None  # Cundall alpha while compacting (None: by layer height)
     generation_max_steps: int = 200_000
     generation_relax_steps: int = 2000
     # contacts (Eq. 3, paper values)
@@ -97,7 +99,7 @@ class BiaxialConfig:
                            ("generation_void_ratio", "(dimensionless)"), ("normal_stiffness", "N/m"),
                            ("shear_stiffness", "N/m"), ("confining_stress", "Pa"), ("strain_rate", "1/s"),
                            ("final_axial_strain", "(dimensionless)"), ("generation_strain_rate", "1/s"),
-                           ("generation_stress", "Pa"),
+                           ("generation_stress", "Pa"), ("generation_stress_height", "m"),
                            ("record_every_strain", "(dimensionless)"), ("checkpoint_every_strain", "(dimensionless)"),
                            ("frame_every_strain", "(dimensionless)")):
             positive(name, unit)
@@ -120,6 +122,9 @@ class BiaxialConfig:
             raise SceneError("precision", f"{self.precision!r}", "use 'float32' or 'float64'")
         if not 0.0 <= self.friction:
             raise SceneError("friction", f"{self.friction} < 0", "give a friction coefficient >= 0")
+        if self.generation_local_damping is not None and not 0.0 <= self.generation_local_damping < 1.0:
+            raise SceneError("generation_local_damping", f"{self.generation_local_damping} is outside [0, 1)",
+                             "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.consolidation_friction:
@@ -230,6 +235,8 @@ class Consolidate(Stage):
             slope = 1.0
             if len(tried) > 1 and tried[-1][0] != tried[-2][0]:
                 slope = (tried[-1][1] - tried[-2][1]) / (tried[-1][0] - tried[-2][0])
+            if locked is None:
+                break  # never got to the threshold: another threshold changes nothing
             lock_at = min(lock_at + (c.target_void_ratio - e) / min(max(slope, 0.2), 2.0), generated)
         if best is None:
             raise RuntimeError(f"consolidation did not reach force balance in {c.consolidation_attempts} attempts of "
@@ -272,18 +279,19 @@ class Consolidate(Stage):
             check = 100 if locked_step is None else 500  # finely while the density is still falling
             nxt.run(check)
             steps += check
-            e = void_ratio(radius, np.prod(box_dimensions(nxt)))
+            previous, e = e, void_ratio(radius, np.prod(box_dimensions(nxt)))
             lateral, axial = wall_stresses(nxt)
             error = max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
             if error < c.stress_tolerance:
-                ratio = nxt.unbalanced_force_ratio()
-                if ratio < c.unbalanced_force_tolerance:
-                    if locked_step is not None:
+                if locked_step is not None:
+                    ratio = nxt.unbalanced_force_ratio()
+                    if ratio < c.unbalanced_force_tolerance:
                         balanced = True
                         break
+                elif previous - e < 1e-5:
+                    # at the stress but no longer densifying, looser than the threshold
                     if friction > 0.0:
-                        # balanced at low friction but looser than the threshold: frictionless
-                        friction = 0.0
+                        friction = 0.0  # let the disks slide freely
                         nxt.set_friction(friction)
                     else:
                         lock_at = e  # as dense as this stress makes it: lock here

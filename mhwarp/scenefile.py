@@ -21,7 +21,9 @@ SECTIONS = {
                  "grain_density": "kg/m^3", "aspect_ratio": "height/width", "target_void_ratio": "planar void ratio",
                  "void_ratio_tolerance": "planar void ratio", "layers": "layers", "under_compaction": "fraction",
                  "generation_void_ratio": "planar void ratio", "generation_strain_rate": "1/s",
-                 "generation_stress": "Pa", "generation_dt_fraction": "of dt_crit",
+                 "generation_stress": "Pa", "generation_stress_height": "m",
+                 "generation_dt_fraction": "of dt_crit",
+                 "generation_local_damping": "Cundall alpha",
                  "generation_max_steps": "steps", "generation_relax_steps": "steps"},
     "contact": {"normal_stiffness": "N/m", "shear_stiffness": "N/m", "friction": "coefficient",
                 "local_damping": "Cundall alpha", "precision": "'float32' or 'float64'"},
@@ -85,7 +87,7 @@ def _check_type(section, key, value):
     if "int" == expected or expected == int:
         if not isinstance(value, int) or isinstance(value, bool):
             raise SceneError(where, f"{value!r} is not an integer", f"give an integer ({unit})")
-    elif expected in ("float", float):
+    elif expected in ("float", float, "float | None"):
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise SceneError(where, f"{value!r} is not a number", f"give a number in {unit}")
         if not math.isfinite(value):

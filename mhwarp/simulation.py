@@ -22,7 +22,7 @@ from .kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS
 from .kernels.bonds import make_bond_kernels
 from .kernels.broadphase import make_broadphase
 from .kernels.forces import make_particle_forces
-from .kernels.integrate import make_integrator
+from .kernels.integrate import make_fused_step, make_integrator
 from .kernels.reduce import make_column_sum
 from .kernels.walls import make_wall_kernels
 from .model import INT_MAX, Model
@@ -180,7 +180,8 @@ class Simulation:
         self._servo_walls = bool(m.wall_count and np.any(m.wall_mode.numpy() == 1))
         self._select_force_kernel()
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
-        self._k_end_step = make_wall_kernels(dtype)
+        self._k_fused = make_fused_step(dtype, self._has_gravity)
+        self._k_end_step = make_wall_kernels(dtype)[0]
         self._k_column_sum = make_column_sum(dtype)
         self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
 
@@ -444,28 +445,46 @@ class Simulation:
             values, counts, length = out_values, out_counts, out_length
             row_stride, column_stride, first = 1, out_length, 0
 
-    def _finish_step(self):
+    def _wall_inputs(self):
         m, s = self.model, self.state_data
         dtype = self._dtype
-        self._forces(self.dt)
-        self._launch(self._k_kick, m.particle_count, [
-            s.status, dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
-            s.force, s.torque, s.position, s.velocity, s.angular_velocity])
-        self._launch(self._k_end_step, 1, [
-            s.status, dtype(self.dt), m.wall_count, m.wall_mode, m.wall_target_stress, m.wall_length_walls,
-            m.wall_fixed_length, m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed),
-            s.wall_force, s.wall_contacts, s.wall_position, s.wall_velocity])
+        return [m.wall_count, m.wall_mode, m.wall_target_stress, m.wall_length_walls, m.wall_fixed_length,
+                m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed), s.wall_force,
+                s.wall_contacts, s.wall_position, s.wall_velocity]
 
-    def _step(self):
+    def _kick_drift_inputs(self):
         m, s = self.model, self.state_data
         dtype = self._dtype
         half_skin = -1.0 if self.rebuild_policy == "always" else 0.5 * self.skin
-        self._launch(self._k_kick_drift, m.particle_count, [
-            s.status, s.rebuild_flag, dtype(self.dt), self._gravity, dtype(half_skin), m.inverse_mass,
-            m.inverse_inertia, s.force, s.torque, s.position, s.velocity, s.angle, s.angular_velocity,
-            s.position_at_build])
-        wp.capture_if(s.rebuild_flag, on_true=self._rebuild)
+        return [s.status, s.rebuild_flag, dtype(self.dt), self._gravity, dtype(half_skin), m.inverse_mass,
+                m.inverse_inertia, s.force, s.torque, s.position, s.velocity, s.angle, s.angular_velocity,
+                s.position_at_build]
+
+    def _finish_step(self):
+        m, s = self.model, self.state_data
+        self._forces(self.dt)
+        self._launch(self._k_kick, m.particle_count, [
+            s.status, self._dtype(self.dt), self._gravity, m.inverse_mass, m.inverse_inertia,
+            s.force, s.torque, s.position, s.velocity, s.angular_velocity])
+        self._launch(self._k_end_step, 1, [s.status, self._dtype(self.dt)] + self._wall_inputs())
+
+    def _step(self):
+        self._launch(self._k_kick_drift, self.model.particle_count, self._kick_drift_inputs())
+        wp.capture_if(self.state_data.rebuild_flag, on_true=self._rebuild)
         self._finish_step()
+
+    def _steps(self, count):
+        """``count`` steps as one sequence of launches (to capture): between two force
+        evaluations one fused kernel ends a step and starts the next."""
+        n = self.model.particle_count
+        self._launch(self._k_kick_drift, n, self._kick_drift_inputs())
+        for k in range(count):
+            wp.capture_if(self.state_data.rebuild_flag, on_true=self._rebuild)
+            if k == count - 1:
+                self._finish_step()
+            else:
+                self._forces(self.dt)
+                self._launch(self._k_fused, n, self._kick_drift_inputs() + self._wall_inputs())
 
     # -- host control -----------------------------------------------------------------------
     def _status(self):
@@ -528,8 +547,7 @@ class Simulation:
         graph = self._graph.get(chunk)
         if graph is None:
             with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
-                for _ in range(chunk):
-                    self._step()
+                self._steps(chunk)
             graph = self._graph[chunk] = capture.graph
         wp.capture_launch(graph)
 

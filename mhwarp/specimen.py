@@ -84,26 +84,36 @@ def generate(config, device="cpu", log=sys.stderr):
     contact = LinearContact(config.normal_stiffness, config.shear_stiffness, friction=0.0)
     position = np.zeros((0, 2))
     top_target = 0.0
+    mean_radius = float(np.mean(radius))
     sim = None
     for k, members in enumerate(share):
         y0 = 0.0 if k == 0 else float(np.max(position[:, 1] + radius[: len(position)]))
         new, top = loose_layer(radius[members], width, y0, rng)
         position = np.concatenate([position, new])
         count = len(position)
+        # Cundall damping resists every moving disk in proportion to the force it carries, so
+        # a tall loose column compacts slowly under alpha = 0.7 (a 3.4 m layer took 87,000
+        # steps, the next one 136,000); layers over 1 m get 0.3 (38,000 and 39,000 steps)
+        alpha = config.generation_local_damping
+        if alpha is None:
+            alpha = 0.7 if top - y0 <= 1.0 else 0.3
         scene = Scene(position=position, radius=radius[:count], density=config.grain_density,
-                      precision=config.precision, local_damping=0.7)
+                      precision=config.precision, local_damping=alpha)
         scene.contact = contact
         scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=config.normal_stiffness)
         top_target += np.sum(np.pi * radius[members] ** 2) * (1.0 + targets[k]) / width
-        # the same compaction rate at any size: the wall speed limit scales with the layer
-        # (2 m/s for the 0.27 m loose layers of the default 6,000-disk specimen), up to the
-        # speed whose dynamic stress rho_s v^2 is 5 % of the pushing stress
-        speed = min(config.generation_strain_rate * (top - y0),
-                    math.sqrt(0.05 * config.generation_stress / config.grain_density))
-        scene.walls.set_servo(3, config.generation_stress, max_speed=speed)
+        # Taller layers resist the wall more at a given speed (the servo then slows down and a
+        # layer of 1 m took 180,000 steps at 0.5 MPa), so the pushing stress grows with the
+        # loose height above generation_stress_height; and the wall speed limit scales with
+        # the layer (2 m/s for the 0.27 m loose layers of the default 6,000-disk specimen),
+        # up to the speed whose dynamic stress rho_s v^2 is 5 % of the pushing stress.
+        loose_height = top - y0
+        stress = config.generation_stress * max(1.0, loose_height / config.generation_stress_height)
+        speed = min(config.generation_strain_rate * loose_height, math.sqrt(0.05 * stress / config.grain_density))
+        scene.walls.set_servo(3, stress, max_speed=speed)
         sim = Simulation(scene, dt=None, device=device)
         sim.set_dt(config.generation_dt_fraction * sim.critical_dt)
-        # the top wall pushes with at most generation_stress, at most at the speed limit,
+        # the top wall pushes with at most that stress, at most at the speed limit,
         # until the layers below it have the target height (or cannot be compacted further)
         steps = 0
         pushing = 0
@@ -115,8 +125,8 @@ def generate(config, device="cpu", log=sys.stderr):
             before, height = height, -walls.position[3]
             # the layer is as compact as generation_stress makes it once the wall has pushed
             # with ~that stress while hardly moving (creeping) for a while
-            creeping = before - height < 0.05 * speed * 200 * sim.dt
-            pushing = pushing + 1 if walls.force[3] / width > 0.9 * config.generation_stress and creeping else 0
+            creeping = before - height < 1e-3 * mean_radius
+            pushing = pushing + 1 if walls.force[3] / width > 0.9 * stress and creeping else 0
             if height <= top_target or pushing >= 5 or steps > config.generation_max_steps:
                 break
         sim.set_wall_velocity(3, 0.0)

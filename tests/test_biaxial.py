@@ -148,24 +148,24 @@ def test_default_specimen_meets_the_void_ratio(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def generated_400(tmp_path_factory, module_device):
+def generated_1000(tmp_path_factory, module_device):
     from mhwarp.biaxial import STAGES
 
-    config = load_scene(None, particle_count=400, layers=2)
-    pipeline = Pipeline(config, tmp_path_factory.mktemp("gen400"), device=module_device, log=None)
+    config = load_scene(None, particle_count=1000, layers=2)
+    pipeline = Pipeline(config, tmp_path_factory.mktemp("gen1000"), device=module_device, log=None)
     return config, STAGES[0].run(pipeline, None)
 
 
-@pytest.mark.parametrize("target", [0.22, 0.215])
-def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_400, tmp_path, target):
+@pytest.mark.parametrize("target", [0.215, 0.21])
+def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_path, target):
     """The friction is raised at a void-ratio threshold corrected by the secant method until
     the balanced specimen is within a quarter of the tolerance of the target (with a fixed
-    friction of 0.1 this 400-disk specimen balances at 0.221 whatever the target)."""
+    friction the two targets would give one void ratio)."""
     import dataclasses
 
     from mhwarp.biaxial import STAGES
 
-    config, generated = generated_400
+    config, generated = generated_1000
     config = dataclasses.replace(config, target_void_ratio=target)
     pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
     STAGES[1].run(pipeline, generated)
@@ -176,12 +176,12 @@ def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_400, tmp_pat
     assert not pipeline.summary["warnings"]
 
 
-def test_consolidation_warns_when_the_target_is_out_of_reach(generated_400, tmp_path):
+def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):
     import dataclasses
 
     from mhwarp.biaxial import STAGES
 
-    config, generated = generated_400
+    config, generated = generated_1000
     config = dataclasses.replace(config, target_void_ratio=0.30)
     pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
     STAGES[1].run(pipeline, generated)

@@ -12,7 +12,7 @@ SMALL = dict(layers=2, record_every_strain=0.0005, checkpoint_every_strain=0.002
 def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
     summaries, failures = run_campaign(
         None, tmp_path, saturations=[0.0, 0.24], pressures=[0.5e6, 1.0e6], workers=2, device=device,
-        particle_count=120, final_axial_strain=0.004, log=None, overrides=SMALL,
+        particle_count=150, final_axial_strain=0.004, log=None, overrides=SMALL,
         run_overrides={"S00_p0.5MPa": {"consolidation_max_steps": 1000, "stress_tolerance": 1e-9}})
     assert set(summaries) == {"S00_p1MPa", "S24_p0.5MPa", "S24_p1MPa"}
     assert list(failures) == ["S00_p0.5MPa"] and "consolidation did not reach" in failures["S00_p0.5MPa"]
