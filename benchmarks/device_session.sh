@@ -8,6 +8,8 @@
 #   bash benchmarks/device_session.sh t       # CUDA tests
 #   bash benchmarks/device_session.sh b       # bonded float32/64, specialisation, step profiles
 #   bash benchmarks/device_session.sh s       # 1M-disk specimen, 100M disks, the default job
+#   bash benchmarks/device_session.sh final   # one call: 1M specimen, throughput, profile, default job, tests
+#                                             # (everything in $OUT/results.tgz: few files come back)
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
@@ -63,6 +65,22 @@ s)
   timeout 100 mhwarp run --device cuda:0 --output /tmp/default > /tmp/default.log 2>&1; echo "default rc=$?"
   echo "default job seconds: $SECONDS" | tee "$out/default-time.txt"
   grep -v Module /tmp/default.log | tail -n 4
+  ;;
+final)
+  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
+  pack() { tar czf "$out/results.tgz" -C $res .; }
+  timeout 300 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res > $res/specimen-1M.log 2>&1
+  echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 12; pack
+  timeout 100 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded --no-baseline \
+    --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4
+  timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --no-baseline \
+    --precision float32 --out $res --name throughput-cuda-float32-fused 2>&1 | tail -n 3; pack
+  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out $res 2>&1 | tail -n 9
+  SECONDS=0
+  timeout 60 mhwarp run --device cuda:0 --output /tmp/default > $res/default.log 2>&1; echo "default rc=$?"
+  echo "default job seconds: $SECONDS" | tee $res/default-time.txt; grep -v Module $res/default.log | tail -n 2; pack
+  timeout 150 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
+  echo "pytest rc=$?"; tail -n 4 $res/pytest-cuda.txt; pack
   ;;
 jobs)
   SECONDS=0
