@@ -151,3 +151,27 @@ def test_unspecialised_kernels_give_the_same_run(device, rng):
     a.run(600)
     b.run(600)
     assert np.array_equal(a.state().position, b.state().position)
+
+
+@pytest.mark.parametrize("name", ["gas", "lattice"])
+def test_fused_captured_steps_equal_separate_kernels(device, name):
+    """Inside a captured run one kernel ends a step and starts the next; launched one by one
+    the step uses the separate kernels. Same operations in the same order: the same bits
+    (positions, velocities, wall positions under a servo, bond state)."""
+    from reference_scenes import reference_scene
+
+    runs = []
+    for use_graph in (True, False):
+        scene = reference_scene(name, "float32")
+        sim = mhwarp.Simulation(scene, device=device, use_graph=use_graph)
+        if sim.model.wall_count:
+            sim.set_wall_servo(3, 2.0e4)
+        sim.run(237)  # chunks of 50 and a remainder
+        runs.append(sim)
+    a, b = runs
+    assert a.step_count == b.step_count == 237
+    np.testing.assert_array_equal(a.state().position, b.state().position)
+    np.testing.assert_array_equal(a.state().velocity, b.state().velocity)
+    np.testing.assert_array_equal(a.state().angular_velocity, b.state().angular_velocity)
+    np.testing.assert_array_equal(a.wall_state().position, b.wall_state().position)
+    np.testing.assert_array_equal(a.bond_state().intact, b.bond_state().intact)
