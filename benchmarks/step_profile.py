@@ -72,7 +72,10 @@ def main(argv=None):
     name = f"step-profile-{args.particles}{'-bonded' if args.bonded else ''}"
     print(write_results(name, rows, columns, {"title": f"Time of one step, {args.particles:,} disks"
                         f"{' (bonded)' if args.bonded else ''}: kernels against graph replay",
-                        "device": device_name(args.device), "steps_per_s": rate}, args.out))
+                        "device": device_name(args.device), "steps_per_s": rate,
+                        "note": "Kernel times: steps launched one by one (separate integrator and wall kernels, "
+                                "events around each launch). Graph replay: the captured run, where one fused "
+                                "kernel ends a step and starts the next."}, args.out))
 
 
 if __name__ == "__main__":
