@@ -85,6 +85,7 @@ def generate(config, device="cpu", log=sys.stderr):
     position = np.zeros((0, 2))
     top_target = 0.0
     mean_radius = float(np.mean(radius))
+    done = []  # per layer: how it was compacted
     sim = None
     for k, members in enumerate(share):
         y0 = 0.0 if k == 0 else float(np.max(position[:, 1] + radius[: len(position)]))
@@ -129,15 +130,19 @@ def generate(config, device="cpu", log=sys.stderr):
             pushing = pushing + 1 if walls.force[3] / width > 0.9 * stress and creeping else 0
             if height <= top_target or pushing >= 5 or steps > config.generation_max_steps:
                 break
+        stop = "height" if height <= top_target else "pushed" if pushing >= 5 else "max_steps"
         sim.set_wall_velocity(3, 0.0)
         sim.run(config.generation_relax_steps)
         position = sim.state().position
+        e_now = void_ratio(radius[:count], width * (-sim.wall_state().position[3]))
+        done.append({"disks": count, "void_ratio": e_now, "target": targets[k], "steps": steps, "stop": stop,
+                     "loose_height": loose_height, "stress": stress, "wall_speed_limit": speed,
+                     "local_damping": alpha})
         if log:
-            e_now = void_ratio(radius[:count], width * (-sim.wall_state().position[3]))
             print(f"  [generate] layer {k + 1}/{layers}: {count} disks, void ratio {e_now:.4f} "
                   f"(layer target {targets[k]:.4f}), {steps} steps", file=log, flush=True)
     walls = sim.wall_state()
     height = -walls.position[3]
     report = {"width": width, "height": height, "void_ratio": void_ratio(radius, width * height),
-              "layer_targets": targets}
+              "layer_targets": targets, "layers": done}
     return sim, report
