@@ -65,6 +65,7 @@ class BiaxialConfig:
     consolidation_lock_margin: float = 0.003  # first try: shearing friction on at target + this
     consolidation_attempts: int = 4         # secant corrections of that threshold
     consolidation_dt_fraction: float = 0.25
+    consolidation_local_damping: float | None = None  # Cundall alpha (None: local_damping, 0.3 over 2 m tall)
     stress_tolerance: float = 0.01         # relative
     unbalanced_force_tolerance: float = 0.01
     consolidation_max_steps: int = 300_000
@@ -124,6 +125,9 @@ class BiaxialConfig:
             raise SceneError("friction", f"{self.friction} < 0", "give a friction coefficient >= 0")
         if self.generation_local_damping is not None and not 0.0 <= self.generation_local_damping < 1.0:
             raise SceneError("generation_local_damping", f"{self.generation_local_damping} is outside [0, 1)",
+                             "give Cundall's alpha, e.g. 0.7")
+        if self.consolidation_local_damping is not None and not 0.0 <= self.consolidation_local_damping < 1.0:
+            raise SceneError("consolidation_local_damping", f"{self.consolidation_local_damping} is outside [0, 1)",
                              "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
@@ -262,7 +266,12 @@ class Consolidate(Stage):
         c = pipeline.config
         scene = sim.scene_now()
         scene.contact = LinearContact(c.normal_stiffness, c.shear_stiffness, c.consolidation_friction)
-        scene.local_damping = c.local_damping
+        # heavy Cundall damping makes tall specimens creep toward balance: 7,200 disks 4 m tall
+        # were still short of it after 40,000 steps with alpha 0.7, balanced in 14,700 with 0.3
+        alpha = c.consolidation_local_damping
+        if alpha is None:
+            alpha = c.local_damping if box_dimensions(sim)[1] <= 2.0 else min(c.local_damping, 0.3)
+        scene.local_damping = alpha
         nxt = Simulation(scene, device=pipeline.device)
         nxt.carry_contacts_from(sim)
         nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
@@ -306,7 +315,8 @@ class Consolidate(Stage):
         return nxt, {"steps": steps, "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
                      "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
                      "layer_spread": float(layers.max() - layers.min()), "friction_raised_at_step": locked_step,
-                     "locked_at_void_ratio": locked_e, "balanced": balanced}
+                     "locked_at_void_ratio": locked_e, "balanced": balanced,
+                     "local_damping": alpha}
 
 
 class Bond(Stage):

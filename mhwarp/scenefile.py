@@ -29,7 +29,7 @@ SECTIONS = {
                 "local_damping": "Cundall alpha", "precision": "'float32' or 'float64'"},
     "consolidation": {"confining_stress": "Pa", "consolidation_friction": "coefficient",
                       "consolidation_lock_margin": "planar void ratio", "consolidation_attempts": "attempts",
-                      "consolidation_dt_fraction": "of dt_crit", "stress_tolerance": "relative",
+                      "consolidation_dt_fraction": "of dt_crit", "consolidation_local_damping": "Cundall alpha", "stress_tolerance": "relative",
                       "unbalanced_force_tolerance": "ratio", "consolidation_max_steps": "steps"},
     "bonds": {"bonding_saturation": "S_Hb fraction", "pore_filling_saturation": "S_Hp fraction",
               "pore_pressure": "Pa", "temperature": "degC", "hydrate_density": "kg/m^3",

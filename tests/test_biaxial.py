@@ -191,16 +191,22 @@ def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp
 
 def test_tall_layers_are_compacted_to_their_targets(tmp_path, device):
     """Layers over 1 m of loose height (as in a million-disk specimen) get more pushing
-    stress and less damping, and still reach their height targets: a narrow, tall 1,200-disk
-    specimen whose two loose layers are 1.4 m high ends as dense as the default one."""
+    stress and less damping, and still reach their height targets; a specimen over 2 m tall
+    is consolidated with less damping, and comes to balance. A narrow 1,200-disk specimen
+    2.3 m tall, whose two loose layers are 2 m high, is generated as dense as the default one."""
     from mhwarp.biaxial import STAGES
 
-    config = load_scene(None, particle_count=1200, aspect_ratio=40.0, layers=2)
+    config = load_scene(None, particle_count=1200, aspect_ratio=80.0, layers=2)
     pipeline = Pipeline(config, tmp_path, device=device, log=None)
-    STAGES[0].run(pipeline, None)
+    sim = STAGES[0].run(pipeline, None)
     report = pipeline.summary["generation"]
     for layer in report["layers"]:
         assert layer["loose_height"] > 1.0 and layer["local_damping"] == 0.3
         assert layer["stress"] > config.generation_stress * 3
         assert layer["stop"] == "height" and layer["steps"] < config.generation_max_steps
-    assert abs(report["void_ratio"] - 0.236) < 0.01
+    assert abs(report["void_ratio"] - 0.236) < 0.01 and report["height"] > 2.0
+    STAGES[1].run(pipeline, sim)
+    cons = pipeline.summary["consolidation"]
+    # (three disks wide, the specimen is mostly wall zone: its void ratio is not the point)
+    assert cons["local_damping"] == 0.3 and cons["balanced"]
+    assert cons["unbalanced_force_ratio"] < config.unbalanced_force_tolerance
