@@ -52,12 +52,12 @@ def test_pipeline_runs_all_stages(small_run):
     np.testing.assert_allclose(sigma3, config.confining_stress, rtol=0.05)
 
 
-def test_records_are_on_disk_while_shearing(tmp_path):
+def test_records_are_on_disk_while_shearing(tmp_path, device):
     """A run stopped inside the shear stage leaves results.h5 with the records so far."""
     import mhwarp.biaxial as biaxial
 
     config = load_scene(None, **SMALL)
-    pipeline = Pipeline(config, tmp_path, device="cpu", log=None)
+    pipeline = Pipeline(config, tmp_path, device=device, log=None)
     original = biaxial.Pipeline.write_results
 
     def stop_after_first_running_write(self, status="complete"):
@@ -76,7 +76,7 @@ def test_records_are_on_disk_while_shearing(tmp_path):
     assert 0 < strain[-1] < config.final_axial_strain
     # resuming inside the shear stage finishes the run as if it had never stopped
     finished = resume(tmp_path / "checkpoints" / "shear.h5", log=None)
-    uninterrupted = Pipeline(config, tmp_path / "straight", device="cpu", log=None).run()
+    uninterrupted = Pipeline(config, tmp_path / "straight", device=device, log=None).run()
     np.testing.assert_equal(finished["results"], uninterrupted["results"])
     with h5py.File(tmp_path / "results.h5", "r") as f:
         assert f.attrs["status"] == "complete"
