@@ -66,31 +66,26 @@ s)
   echo "default job seconds: $SECONDS" | tee "$out/default-time.txt"
   grep -v Module /tmp/default.log | tail -n 4
   ;;
-final)
+final|last)
+  # final: 1M specimen, throughput, profile, default job, CUDA tests; last: the first three, shorter
   res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
   pack() { tar czf "$out/results.tgz" -C $res .; }
-  timeout 300 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res > $res/specimen-1M.log 2>&1
+  if [ "$1" = final ]; then limits=(300 100 60); else limits=(200 60 30); fi
+  timeout ${limits[0]} python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
+    > $res/specimen-1M.log 2>&1
   echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 12; pack
-  timeout 100 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded --no-baseline \
-    --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4
+  timeout ${limits[1]} python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded \
+    --no-baseline --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4; pack
+  timeout ${limits[2]} python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out $res 2>&1 \
+    | tail -n 9; pack
+  [ "$1" = last ] && exit 0
   timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --no-baseline \
-    --precision float32 --out $res --name throughput-cuda-float32-fused 2>&1 | tail -n 3; pack
-  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out $res 2>&1 | tail -n 9
+    --precision float32 --out $res --name throughput-cuda-float32-fused 2>&1 | tail -n 3
   SECONDS=0
   timeout 60 mhwarp run --device cuda:0 --output /tmp/default > $res/default.log 2>&1; echo "default rc=$?"
   echo "default job seconds: $SECONDS" | tee $res/default-time.txt; grep -v Module $res/default.log | tail -n 2; pack
   timeout 150 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
   echo "pytest rc=$?"; tail -n 4 $res/pytest-cuda.txt; pack
-  ;;
-last)
-  # what a short remaining budget allows: the 1M specimen, bonded throughput, the step profile
-  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
-  pack() { tar czf "$out/results.tgz" -C $res .; }
-  timeout 200 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res > $res/specimen-1M.log 2>&1
-  echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 9; pack
-  timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded --no-baseline \
-    --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4; pack
-  timeout 30 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out $res 2>&1 | tail -n 2; pack
   ;;
 jobs)
   SECONDS=0

@@ -41,8 +41,8 @@ def sample_diameters(count, diameter_min, diameter_max, rng, gradation=None):
 
 def loose_layer(radius, width, y0, rng):
     """Disks of ``radius`` on a square lattice of pitch 2.1 r_max in [0, width], from height
-    y0, each moved by up to 2 % of the pitch in x and y (so that no straight columns form;
-    the gaps stay open)."""
+    y0, each moved by up to 2 % of the pitch in x and y (less than the smallest gap, so no
+    two disks touch)."""
     pitch = 2.1 * radius.max()
     columns = max(1, int(width // pitch))
     k = np.arange(len(radius))

@@ -1,6 +1,8 @@
 """The biaxial pipeline end to end on a small specimen, scene-file validation, resume."""
 
 
+import math
+
 import h5py
 import numpy as np
 import pytest
@@ -156,19 +158,25 @@ def generated_1000(tmp_path_factory, module_device):
     return config, STAGES[0].run(pipeline, None)
 
 
+def consolidated(generated, out, **changes):
+    """Consolidate the generated specimen with config ``changes``; returns (config, pipeline)."""
+    import dataclasses
+
+    from mhwarp.biaxial import STAGES
+
+    config, sim = generated
+    config = dataclasses.replace(config, **changes)
+    pipeline = Pipeline(config, out, device=str(sim.device), log=None)
+    STAGES[1].run(pipeline, sim)
+    return config, pipeline
+
+
 @pytest.mark.parametrize("target", [0.215, 0.21])
 def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_path, target):
     """The friction is raised at a void-ratio threshold corrected by the secant method until
     the balanced specimen is within a quarter of the tolerance of the target (with a fixed
     friction the two targets would give one void ratio)."""
-    import dataclasses
-
-    from mhwarp.biaxial import STAGES
-
-    config, generated = generated_1000
-    config = dataclasses.replace(config, target_void_ratio=target)
-    pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
-    STAGES[1].run(pipeline, generated)
+    config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=target)
     cons = pipeline.summary["consolidation"]
     assert abs(cons["void_ratio"] - target) <= 0.25 * config.void_ratio_tolerance
     assert cons["balanced"] and cons["unbalanced_force_ratio"] < config.unbalanced_force_tolerance
@@ -177,14 +185,7 @@ def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_pa
 
 
 def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):
-    import dataclasses
-
-    from mhwarp.biaxial import STAGES
-
-    config, generated = generated_1000
-    config = dataclasses.replace(config, target_void_ratio=0.30)
-    pipeline = Pipeline(config, tmp_path, device=str(generated.device), log=None)
-    STAGES[1].run(pipeline, generated)
+    _, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.30)
     warnings = " ".join(pipeline.summary["warnings"])
     assert "already denser than the target 0.3" in warnings and "off the target 0.3" in warnings
 
@@ -204,9 +205,27 @@ def test_tall_layers_are_compacted_to_their_targets(tmp_path, device):
         assert layer["loose_height"] > 1.0 and layer["local_damping"] == 0.3
         assert layer["stress"] > config.generation_stress * 3
         assert layer["stop"] == "height" and layer["steps"] < config.generation_max_steps
+        # the speed limit is the dynamic one here (the strain-rate limit would be ~15 m/s)
+        dynamic = math.sqrt(0.05 * layer["stress"] / config.grain_density)
+        assert layer["wall_speed_limit"] == pytest.approx(dynamic)
+        assert dynamic < config.generation_strain_rate * layer["loose_height"]
     assert abs(report["void_ratio"] - 0.236) < 0.01 and report["height"] > 2.0
     STAGES[1].run(pipeline, sim)
     cons = pipeline.summary["consolidation"]
     # (three disks wide, the specimen is mostly wall zone: its void ratio is not the point)
     assert cons["local_damping"] == 0.3 and cons["balanced"]
     assert cons["unbalanced_force_ratio"] < config.unbalanced_force_tolerance
+
+
+def test_a_layer_still_compacting_is_not_taken_for_done(tmp_path, device):
+    """Without the size rules a tall layer is pushed at the full generation stress while its
+    wall still moves: it must not count as "as compact as it gets" (the rule that only looked
+    at the stress stopped the first layer after 112,600 steps at void ratio 0.75)."""
+    from mhwarp.biaxial import STAGES
+
+    config = load_scene(None, particle_count=1200, aspect_ratio=80.0, layers=2, generation_stress_height=100.0,
+                        generation_local_damping=0.7, generation_max_steps=120_000)
+    pipeline = Pipeline(config, tmp_path, device=device, log=None)
+    STAGES[0].run(pipeline, None)
+    first = pipeline.summary["generation"]["layers"][0]
+    assert first["stop"] == "max_steps" and first["stress"] == config.generation_stress
