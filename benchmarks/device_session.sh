@@ -10,6 +10,7 @@
 #   bash benchmarks/device_session.sh s       # 1M-disk specimen, 100M disks, the default job
 #   bash benchmarks/device_session.sh final   # one call: 1M specimen, throughput, profile, default job, tests
 #                                             # (everything in $OUT/results.tgz: few files come back)
+#   bash benchmarks/device_session.sh v       # one call: bonded float64/32 beside the baseline, CUDA tests
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
@@ -86,6 +87,17 @@ final|last)
   echo "default job seconds: $SECONDS" | tee $res/default-time.txt; grep -v Module $res/default.log | tail -n 2; pack
   timeout 150 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
   echo "pytest rc=$?"; tail -n 4 $res/pytest-cuda.txt; pack
+  ;;
+v)
+  # one call: CUDA tests, bonded float64 and float32 (fused kernel) each beside the naive baseline
+  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
+  pack() { tar czf "$out/results.tgz" -C $res .; }
+  timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
+    --precision float64 --out $res --name throughput-cuda-bonded-float64 2>&1 | tail -n 4; pack
+  timeout 170 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded \
+    --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4; pack
+  timeout 240 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
+  echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
   ;;
 jobs)
   SECONDS=0
