@@ -8,7 +8,10 @@ the first non-finite state (step and lowest disk index) for the host to report.
 Inside a captured run of steps, ``kick_walls_kick_drift`` does the second half kick and the
 walls of one step and the first half kick and drift of the next in one pass over the disks
 (the same operations in the same order, so the same bits as the separate kernels): two
-kernels fewer per step, and one pass less over the disk state.
+kernels fewer per step, and one pass less over the disk state. These kernels are compiled
+without floating-point contraction (``EXACT``): CUDA would otherwise fuse multiply-adds
+differently in the fused and the separate kernels, and the two paths would differ in the
+last bit.
 """
 
 import functools
@@ -16,7 +19,7 @@ import functools
 import warp as wp
 
 from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
-from .walls import make_wall_kernels
+from .walls import EXACT, make_wall_kernels
 
 
 @functools.cache
@@ -61,7 +64,7 @@ def make_integrator(dtype, has_gravity: bool):
     vec = wp.types.vector(2, dtype)
     half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", module_options=EXACT)
     def kick_drift(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32),
                    dt: dtype, gravity: vec,
                    half_skin: dtype,
@@ -79,7 +82,7 @@ def make_integrator(dtype, has_gravity: bool):
         angular_velocity[i] = w
         drift(i, dt, half_skin, v, w, position, angle, position_at_build, rebuild_flag)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", module_options=EXACT)
     def kick(status: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
              inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
              force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
@@ -104,7 +107,7 @@ def make_fused_step(dtype, has_gravity: bool):
     half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
     advance_walls = make_wall_kernels(dtype)[1]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", module_options=EXACT)
     def kick_walls_kick_drift(
             status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
             half_skin: dtype, inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),

@@ -14,6 +14,10 @@ from .laws import servo_velocity
 WALL_VELOCITY = 0  # driven at a set speed along its normal
 WALL_SERVO = 1     # servo-controlled toward a target stress
 
+# module options of the kernels that end a step: no multiply-add contraction, so that the
+# fused integrator kernel and the separate ones round alike on every device
+EXACT = {"fuse_fp": False}
+
 
 @functools.cache
 def make_wall_kernels(dtype):
@@ -40,7 +44,7 @@ def make_wall_kernels(dtype):
             wall_position[w] = wall_position[w] + wall_velocity[w] * dt
         status[wp.static(STATUS_STEP)] = status[wp.static(STATUS_STEP)] + 1
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", module_options=EXACT)
     def end_step(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
                  wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
                  wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
