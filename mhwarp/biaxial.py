@@ -51,6 +51,7 @@ class BiaxialConfig:
     generation_stress_height: float = 0.3  # m: ...up to this loose height, in proportion above
     generation_dt_fraction: float = 0.25
     generation_local_damping: float | None = None  # Cundall alpha while compacting (None: by layer height)
+    generation_friction: float = 0.2       # disk-disk friction while the layers are compacted
     generation_max_steps: int = 200_000
     generation_relax_steps: int = 2000
     # contacts (Eq. 3, paper values)
@@ -131,6 +132,9 @@ class BiaxialConfig:
                              "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
+        if not 0.0 <= self.generation_friction:
+            raise SceneError("generation_friction", f"{self.generation_friction} < 0",
+                             "give a friction coefficient >= 0")
         if not 0.0 <= self.consolidation_friction:
             raise SceneError("consolidation_friction", f"{self.consolidation_friction} < 0",
                              "give a friction coefficient >= 0 (0.1 by default)")

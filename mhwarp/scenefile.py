@@ -23,7 +23,7 @@ SECTIONS = {
                  "generation_void_ratio": "planar void ratio", "generation_strain_rate": "1/s",
                  "generation_stress": "Pa", "generation_stress_height": "m",
                  "generation_dt_fraction": "of dt_crit",
-                 "generation_local_damping": "Cundall alpha",
+                 "generation_local_damping": "Cundall alpha", "generation_friction": "coefficient",
                  "generation_max_steps": "steps", "generation_relax_steps": "steps"},
     "contact": {"normal_stiffness": "N/m", "shear_stiffness": "N/m", "friction": "coefficient",
                 "local_damping": "Cundall alpha", "precision": "'float32' or 'float64'"},

@@ -3,8 +3,13 @@
 void ratio, the lower layers deliberately looser (under-compacted) because compacting the
 upper ones densifies them, so that the final specimen is uniform.
 
-Generation runs frictionless (the disks must be able to rearrange to reach a dense state);
-friction is switched on from consolidation on. Units SI.
+The layers are compacted with a low friction (``generation_friction``, 0.2), not
+frictionless: a wall pushing frictionless disks drives a compaction front that leaves the
+upper part of each layer near random close packing (void ratio 0.18-0.20), which no later
+friction loosens and which grows with the layer, so the consolidated void ratio fell with
+the specimen size (shearing friction throughout: 0.216, 0.205 and 0.195 at 6,000, 24,000 and
+100,000 disks). With 0.2 the front is looser (0.227, 0.220, 0.214) while every layer still
+reaches its target height. Units SI.
 """
 
 from __future__ import annotations
@@ -81,7 +86,7 @@ def generate(config, device="cpu", log=sys.stderr):
     # under-compaction: layer k (0 = bottom) targets e_g (1 + U (L-1-k)/(L-1))
     under = [config.under_compaction * (layers - 1 - k) / max(layers - 1, 1) for k in range(layers)]
     targets = [config.generation_void_ratio * (1.0 + u) for u in under]
-    contact = LinearContact(config.normal_stiffness, config.shear_stiffness, friction=0.0)
+    contact = LinearContact(config.normal_stiffness, config.shear_stiffness, friction=config.generation_friction)
     position = np.zeros((0, 2))
     top_target = 0.0
     mean_radius = float(np.mean(radius))

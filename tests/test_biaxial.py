@@ -194,10 +194,11 @@ def test_tall_layers_are_compacted_to_their_targets(tmp_path, device):
     """Layers over 1 m of loose height (as in a million-disk specimen) get more pushing
     stress and less damping, and still reach their height targets; a specimen over 2 m tall
     is consolidated with less damping, and comes to balance. A narrow 1,200-disk specimen
-    2.3 m tall, whose two loose layers are 2 m high, is generated as dense as the default one."""
+    2.3 m tall, whose two loose layers are 2 m high, is generated as dense as the default one
+    (frictionless: three disks wide, a column with friction jams in arches before its target)."""
     from mhwarp.biaxial import STAGES
 
-    config = load_scene(None, particle_count=1200, aspect_ratio=80.0, layers=2)
+    config = load_scene(None, particle_count=1200, aspect_ratio=80.0, layers=2, generation_friction=0.0)
     pipeline = Pipeline(config, tmp_path, device=device, log=None)
     sim = STAGES[0].run(pipeline, None)
     report = pipeline.summary["generation"]
@@ -224,7 +225,7 @@ def test_a_layer_still_compacting_is_not_taken_for_done(tmp_path, device):
     from mhwarp.biaxial import STAGES
 
     config = load_scene(None, particle_count=1200, aspect_ratio=80.0, layers=2, generation_stress_height=100.0,
-                        generation_local_damping=0.7, generation_max_steps=120_000)
+                        generation_local_damping=0.7, generation_max_steps=120_000, generation_friction=0.0)
     pipeline = Pipeline(config, tmp_path, device=device, log=None)
     STAGES[0].run(pipeline, None)
     first = pipeline.summary["generation"]["layers"][0]

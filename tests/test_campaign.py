@@ -5,8 +5,10 @@ import numpy as np
 
 from mhwarp.campaign import run_campaign
 
+# 150 disks: with the default generation friction the 0.5 MPa specimen of this seed keeps an
+# unbalanced-force ratio of 0.04 (a few disks); frictionless generation balances it
 SMALL = dict(layers=2, record_every_strain=0.0005, checkpoint_every_strain=0.002, frame_every_strain=0.002,
-             output_vtk=False)
+             output_vtk=False, generation_friction=0.0)
 
 
 def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
