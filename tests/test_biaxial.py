@@ -230,3 +230,31 @@ def test_a_layer_still_compacting_is_not_taken_for_done(tmp_path, device):
     STAGES[0].run(pipeline, None)
     first = pipeline.summary["generation"]["layers"][0]
     assert first["stop"] == "max_steps" and first["stress"] == config.generation_stress
+
+
+def test_friction_in_generation_keeps_the_layers_from_densifying(generated_1000, tmp_path):
+    """A wall pushing frictionless disks leaves a compaction front near random close packing
+    that the shearing friction cannot loosen afterwards; layers compacted with the default
+    generation friction stay looser once consolidated with the shearing friction throughout."""
+    from mhwarp.biaxial import STAGES, box_dimensions
+    from mhwarp.scene import LinearContact
+    from mhwarp.simulation import Simulation
+    from mhwarp.specimen import void_ratio
+
+    config, generated = generated_1000
+    assert config.generation_friction == 0.2
+    frictionless = load_scene(None, particle_count=1000, layers=2, generation_friction=0.0)
+    pipeline = Pipeline(frictionless, tmp_path, device=str(generated.device), log=None)
+    results = []
+    for sim in (generated, STAGES[0].run(pipeline, None)):
+        scene = sim.scene_now()
+        scene.contact = LinearContact(config.normal_stiffness, config.shear_stiffness, config.friction)
+        scene.local_damping = config.local_damping
+        nxt = Simulation(scene, device=sim.device)
+        nxt.set_dt(config.consolidation_dt_fraction * nxt.critical_dt)
+        for wall in range(4):
+            nxt.set_wall_servo(wall, config.confining_stress)
+        nxt.run(6000)
+        results.append(void_ratio(nxt.scene.radius, np.prod(box_dimensions(nxt))))
+    with_friction, without = results
+    assert with_friction > without + 0.01, results
