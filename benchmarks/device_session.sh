@@ -11,7 +11,7 @@
 #   bash benchmarks/device_session.sh final   # one call: 1M specimen, throughput, profile, default job, tests
 #                                             # (everything in $OUT/results.tgz: few files come back)
 #   bash benchmarks/device_session.sh v       # one call: bonded float64/32 beside the baseline, CUDA tests
-#   bash benchmarks/device_session.sh m1      # the 1M-disk specimen; then m2: CUDA tests, the default job
+#   bash benchmarks/device_session.sh m1      # the 1M-disk specimen, CUDA engine tests; then m2: all CUDA tests, default job
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
@@ -105,9 +105,12 @@ m1|m2)
   res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
   pack() { tar czf "$out/results.tgz" -C $res .; }
   if [ "$1" = m1 ]; then
-    timeout 560 python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
+    timeout ${SPECIMEN_LIMIT:-450} python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
       > $res/specimen-1M.log 2>&1
-    echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 14; pack; exit 0
+    echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 14; pack
+    timeout 90 python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider -p no:logging \
+      > $res/pytest-cuda-engine.txt 2>&1
+    echo "pytest engine rc=$?"; tail -n 3 $res/pytest-cuda-engine.txt; pack; exit 0
   fi
   timeout 240 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
   echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
