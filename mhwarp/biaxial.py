@@ -207,8 +207,8 @@ class Consolidate(Stage):
     ``target_void_ratio + consolidation_lock_margin`` and is corrected by the secant method,
     each attempt restarting from the generated specimen, until the balanced void ratio is
     within a quarter of ``void_ratio_tolerance`` (at most ``consolidation_attempts``). A
-    fixed friction would give a void ratio that depends on the specimen size through the
-    looser zone along the walls (friction 0.1: 0.204 at 6,000 disks, 0.196 at 24,000).
+    fixed friction would give a void ratio that depends on the specimen size (the shearing
+    friction throughout: 0.2274, 0.2196, 0.2137 at 6,000, 24,000, 100,000 disks).
     """
 
     name = "consolidate"
