@@ -105,12 +105,12 @@ m1|m2)
   res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
   pack() { tar czf "$out/results.tgz" -C $res .; }
   if [ "$1" = m1 ]; then
+    timeout 60 python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider -p no:logging \
+      -k "fused or agree or deterministic" > $res/pytest-cuda-engine.txt 2>&1
+    echo "pytest engine rc=$?"; tail -n 3 $res/pytest-cuda-engine.txt; pack
     timeout ${SPECIMEN_LIMIT:-450} python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
       > $res/specimen-1M.log 2>&1
-    echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 14; pack
-    timeout 90 python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider -p no:logging \
-      > $res/pytest-cuda-engine.txt 2>&1
-    echo "pytest engine rc=$?"; tail -n 3 $res/pytest-cuda-engine.txt; pack; exit 0
+    echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 14; pack; exit 0
   fi
   timeout 240 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
   echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
