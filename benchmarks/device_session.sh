@@ -16,6 +16,13 @@ set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/card.txt"
+# the packed modes (final, last, v, m1, m2) gather their files in one tarball: few files come back
+res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
+pack() { tar czf "$out/results.tgz" -C $res .; }
+cuda_tests() {  # the CUDA test suite within $1 seconds
+  timeout "$1" python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
+  echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
+}
 case ${1:-tests} in
 tests)
   python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > "$out/pytest-cuda.txt" 2>&1
@@ -70,8 +77,6 @@ s)
   ;;
 final|last)
   # final: 1M specimen, throughput, profile, default job, CUDA tests; last: the first three, shorter
-  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
-  pack() { tar czf "$out/results.tgz" -C $res .; }
   if [ "$1" = final ]; then limits=(300 100 60); else limits=(200 60 30); fi
   timeout ${limits[0]} python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
     > $res/specimen-1M.log 2>&1
@@ -86,24 +91,18 @@ final|last)
   SECONDS=0
   timeout 60 mhwarp run --device cuda:0 --output /tmp/default > $res/default.log 2>&1; echo "default rc=$?"
   echo "default job seconds: $SECONDS" | tee $res/default-time.txt; grep -v Module $res/default.log | tail -n 2; pack
-  timeout 150 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
-  echo "pytest rc=$?"; tail -n 4 $res/pytest-cuda.txt; pack
+  cuda_tests 150
   ;;
 v)
   # one call: CUDA tests, bonded float64 and float32 (fused kernel) each beside the naive baseline
-  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
-  pack() { tar czf "$out/results.tgz" -C $res .; }
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
     --precision float64 --out $res --name throughput-cuda-bonded-float64 2>&1 | tail -n 4; pack
   timeout 170 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 16000000 --bonded \
     --precision float32 --out $res --name throughput-cuda-bonded-float32-fused 2>&1 | tail -n 4; pack
-  timeout 240 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
-  echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
+  cuda_tests 240
   ;;
 m1|m2)
   # m1: the 1M-disk specimen (generation and consolidation); m2: CUDA tests and the default job
-  res=/tmp/res; mkdir -p $res; cp "$out/card.txt" $res/
-  pack() { tar czf "$out/results.tgz" -C $res .; }
   if [ "$1" = m1 ]; then
     timeout 60 python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider -p no:logging \
       -k "fused or agree or deterministic" > $res/pytest-cuda-engine.txt 2>&1
@@ -112,8 +111,7 @@ m1|m2)
       > $res/specimen-1M.log 2>&1
     echo "specimen rc=$?"; grep -v Module $res/specimen-1M.log | tail -n 14; pack; exit 0
   fi
-  timeout 240 python -m pytest -q tests --device cuda:0 -p no:cacheprovider -p no:logging > $res/pytest-cuda.txt 2>&1
-  echo "pytest rc=$?"; tail -n 6 $res/pytest-cuda.txt; pack
+  cuda_tests 240
   SECONDS=0
   timeout 90 mhwarp run --device cuda:0 --output /tmp/default > $res/default.log 2>&1; echo "default rc=$?"
   echo "default job seconds: $SECONDS" | tee $res/default-time.txt; grep -v Module $res/default.log | tail -n 3; pack

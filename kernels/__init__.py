@@ -19,6 +19,11 @@ STATUS_DEEP_OVERLAP = 7   # lowest disk overlapping a neighbour by more than the
 STATUS_STEP_AT_FORCES = 8  # completed steps when the forces of the step under way were computed
 STATUS_SIZE = 9
 
+# Module options of the kernels that end a step (integrator, walls): no multiply-add
+# contraction, so that the fused integrator kernel and the separate ones round alike on
+# every device (CUDA contracts them differently otherwise).
+EXACT = {"fuse_fp": False}
+
 # Bond break modes (bond_state().break_mode).
 BREAK_NONE = 0
 BREAK_TENSION = 1

@@ -18,8 +18,8 @@ import functools
 
 import warp as wp
 
-from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
-from .walls import EXACT, make_wall_kernels
+from . import EXACT, STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
+from .walls import make_wall_kernels
 
 
 @functools.cache

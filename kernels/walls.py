@@ -8,15 +8,11 @@ import functools
 
 import warp as wp
 
-from . import STATUS_OVERFLOW, STATUS_STEP
+from . import EXACT, STATUS_OVERFLOW, STATUS_STEP
 from .laws import servo_velocity
 
 WALL_VELOCITY = 0  # driven at a set speed along its normal
 WALL_SERVO = 1     # servo-controlled toward a target stress
-
-# module options of the kernels that end a step: no multiply-add contraction, so that the
-# fused integrator kernel and the separate ones round alike on every device
-EXACT = {"fuse_fp": False}
 
 
 @functools.cache

@@ -122,8 +122,9 @@ class BiaxialConfig:
                              f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
         if self.precision not in ("float32", "float64"):
             raise SceneError("precision", f"{self.precision!r}", "use 'float32' or 'float64'")
-        if not 0.0 <= self.friction:
-            raise SceneError("friction", f"{self.friction} < 0", "give a friction coefficient >= 0")
+        for name in ("friction", "generation_friction", "consolidation_friction"):
+            if not 0.0 <= getattr(self, name):
+                raise SceneError(name, f"{getattr(self, name)} < 0", "give a friction coefficient >= 0")
         if self.generation_local_damping is not None and not 0.0 <= self.generation_local_damping < 1.0:
             raise SceneError("generation_local_damping", f"{self.generation_local_damping} is outside [0, 1)",
                              "give Cundall's alpha, e.g. 0.7")
@@ -132,12 +133,6 @@ class BiaxialConfig:
                              "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
-        if not 0.0 <= self.generation_friction:
-            raise SceneError("generation_friction", f"{self.generation_friction} < 0",
-                             "give a friction coefficient >= 0")
-        if not 0.0 <= self.consolidation_friction:
-            raise SceneError("consolidation_friction", f"{self.consolidation_friction} < 0",
-                             "give a friction coefficient >= 0 (0.1 by default)")
         if not abs(self.consolidation_lock_margin) <= 0.05:
             raise SceneError("consolidation_lock_margin", f"{self.consolidation_lock_margin} is outside [-0.05, 0.05]",
                              "give a small void-ratio margin (the densification left after friction is raised)")

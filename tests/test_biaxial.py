@@ -110,6 +110,8 @@ def test_scene_file_errors_name_the_field():
         config_from_toml("[specimen\n")
     with pytest.raises(SceneError, match="diameter_min"):
         config_from_toml("[specimen]\ndiameter_min = -0.006\n")
+    with pytest.raises(SceneError, match="specimen.generation_friction.*>= 0"):
+        config_from_toml("[specimen]\ngeneration_friction = -0.2\n")
     config = config_from_toml(DEFAULT_SCENE)
     assert config.particle_count == 6000 and config.bonding_saturation == 0.24
 
