@@ -2,6 +2,10 @@
 for a large specimen.
 
     python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000
+
+The generated specimen is checkpointed in /tmp/specimen-N/checkpoints/generate.h5 with its
+generation time; ``--resume`` starts from that checkpoint (a run stopped by a time limit
+during the consolidation does not generate again).
 """
 
 import argparse
@@ -17,6 +21,7 @@ from common import device_name, write_results  # noqa: E402
 
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
 from mhwarp.scenefile import load_scene  # noqa: E402
+from mhwarp.simulation import Simulation  # noqa: E402
 
 
 def main(argv=None):
@@ -24,19 +29,32 @@ def main(argv=None):
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--particles", type=int, nargs="+", default=[6000])
     parser.add_argument("--out", default=None)
+    parser.add_argument("--resume", action="store_true", help="start from the generated specimen's checkpoint")
+    parser.add_argument("--consolidation-max-steps", type=int, default=None,
+                        help="the scene's consolidation_max_steps (steps of all attempts together)")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     rows = []
     for count in args.particles:
-        config = load_scene(None, particle_count=count)
+        overrides = {"particle_count": count}
+        if args.consolidation_max_steps is not None:
+            overrides["consolidation_max_steps"] = args.consolidation_max_steps
+        config = load_scene(None, **overrides)
         pipeline = Pipeline(config, f"/tmp/specimen-{count}", device=args.device)
+        generate_checkpoint = pipeline.output_dir / "checkpoints" / "generate.h5"
+        if args.resume and generate_checkpoint.exists():
+            sim = Simulation.from_checkpoint(generate_checkpoint, device=args.device)
+            pipeline.summary = sim.checkpoint_extra["summary"]
+            print(f"resumed from {generate_checkpoint}", flush=True)
+        else:
+            sim = STAGES[0].run(pipeline, None)
+            pipeline.checkpoint(sim, STAGES[0].name)
+        generated = pipeline.summary["generation"]["seconds"]
         started = time.perf_counter()
-        sim = STAGES[0].run(pipeline, None)
-        generated = time.perf_counter() - started
         sim = STAGES[1].run(pipeline, sim)
-        total = time.perf_counter() - started
         c = pipeline.summary["consolidation"]
-        rows.append({"particles": count, "generation_seconds": generated, "consolidation_seconds": total - generated,
+        rows.append({"particles": count, "generation_seconds": generated,
+                     "consolidation_seconds": time.perf_counter() - started,
                      "void_ratio": c["void_ratio"], "layer_spread": c["layer_spread"],
                      "width": c["width"], "height": c["height"], "steps": c["steps"]})
         print(json.dumps(rows[-1]), flush=True)
