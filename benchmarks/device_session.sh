@@ -11,7 +11,7 @@
 #   bash benchmarks/device_session.sh final   # one call: 1M specimen, throughput, profile, default job, tests
 #                                             # (everything in $OUT/results.tgz: few files come back)
 #   bash benchmarks/device_session.sh v       # one call: bonded float64/32 beside the baseline, CUDA tests
-#   bash benchmarks/device_session.sh m1      # CUDA engine tests, the 1M-disk specimen; m1r: its consolidation again
+#   bash benchmarks/device_session.sh m1      # the 1M-disk specimen, CUDA engine tests; m1r: its consolidation again
 #                                             # from the generation checkpoint; m2: all CUDA tests, default job
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
@@ -103,21 +103,17 @@ v)
   cuda_tests 240
   ;;
 m1|m1r|m2)
-  # m1: CUDA engine tests, the 1M-disk specimen (generation and consolidation); m1r: the same
+  # m1: the 1M-disk specimen (generation and consolidation), CUDA engine tests; m1r: the same
   # specimen's consolidation again from its generation checkpoint (a warm machine, after m1
   # ran out of time); m2: CUDA tests and the default job
   if [ "$1" != m2 ]; then
-    resume=""
-    if [ "$1" = m1 ]; then
-      timeout 60 python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider -p no:logging \
-        -k "fused or agree or deterministic" > $res/pytest-cuda-engine.txt 2>&1
-      echo "pytest engine rc=$?"; tail -n 3 $res/pytest-cuda-engine.txt; pack
-    else
-      resume=--resume
-    fi
+    resume=""; [ "$1" = m1r ] && resume=--resume
     timeout ${SPECIMEN_LIMIT:-450} python benchmarks/specimen_scale.py --device cuda:0 --particles 1000000 --out $res \
       --consolidation-max-steps ${MAX_STEPS:-600000} $resume > $res/specimen-1M$resume.log 2>&1
-    echo "specimen rc=$?"; grep -v Module $res/specimen-1M$resume.log | tail -n 14; pack; exit 0
+    echo "specimen rc=$?"; grep -v Module $res/specimen-1M$resume.log | tail -n 14; pack
+    timeout ${TESTS_LIMIT:-60} python -m pytest -q tests/test_engine.py --device cuda:0 -p no:cacheprovider \
+      -p no:logging -k "fused or agree or deterministic" > $res/pytest-cuda-engine.txt 2>&1
+    echo "pytest engine rc=$?"; tail -n 3 $res/pytest-cuda-engine.txt; pack; exit 0
   fi
   cuda_tests 240
   SECONDS=0
