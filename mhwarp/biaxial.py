@@ -228,7 +228,7 @@ class Consolidate(Stage):
             tried.append((lock_at, e))
             self.log(pipeline, f"attempt {attempt + 1}: friction raised at void ratio {lock_at:.4f} -> "
                      f"{'balanced' if report['balanced'] else 'not balanced'} at {e:.4f} (target "
-                     f"{c.target_void_ratio})")
+                     f"{c.target_void_ratio}; unbalanced force ratio {report['unbalanced_force_ratio']:.2e})")
             if report["balanced"] and (best is None or abs(e - c.target_void_ratio)
                                        < abs(best[1]["void_ratio"] - c.target_void_ratio)):
                 best = (nxt, report)
@@ -304,7 +304,9 @@ class Consolidate(Stage):
                     else:
                         lock_at = e  # as dense as this stress makes it: lock here
             if steps % 10000 < check:
-                self.log(pipeline, f"step {steps}: stress error {error:.3%}, void ratio {e:.4f}")
+                # the ratio is measured once the friction is raised and the stress is reached
+                measured = "" if math.isnan(ratio) else f", unbalanced force ratio {ratio:.2e}"
+                self.log(pipeline, f"step {steps}: stress error {error:.3%}, void ratio {e:.4f}{measured}")
             if steps >= max_steps:
                 ratio = nxt.unbalanced_force_ratio()
                 break
