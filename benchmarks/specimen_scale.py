@@ -47,6 +47,8 @@ def main(argv=None):
             pipeline.summary = sim.checkpoint_extra["summary"]
             print(f"resumed from {generate_checkpoint}", flush=True)
         else:
+            if args.resume:
+                print(f"no {generate_checkpoint}: generating", flush=True)
             sim = STAGES[0].run(pipeline, None)
             pipeline.checkpoint(sim, STAGES[0].name)
         generated = pipeline.summary["generation"]["seconds"]
