@@ -17,16 +17,20 @@ from .laws import bond_failure_mode, envelope_strength, perp, tangential_slip_ra
 
 
 @functools.cache
-def make_bond_kernels(dtype):
+def make_bond_kernels(dtype, pdtype=None):
+    """The bond kernel over ``dtype`` forces and ``pdtype`` positions and rest lengths
+    (default ``dtype``): the stretch d_0 - d is taken in the position dtype."""
+    pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
+    pvec = wp.types.vector(2, pdtype)
 
     @wp.kernel(module="unique")
     def bond_forces(
         status: wp.array(dtype=wp.int32), dt: dtype,
-        position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+        position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
         angular_velocity: wp.array(dtype=dtype), radius: wp.array(dtype=dtype),
         bond_a: wp.array(dtype=wp.int32), bond_b: wp.array(dtype=wp.int32),
-        rest_length: wp.array(dtype=dtype), normal_stiffness: wp.array(dtype=dtype),
+        rest_length: wp.array(dtype=pdtype), normal_stiffness: wp.array(dtype=dtype),
         shear_stiffness: wp.array(dtype=dtype), rolling_stiffness: wp.array(dtype=dtype),
         tensile_strength: wp.array(dtype=dtype), compressive_strength: wp.array(dtype=dtype),
         shear_coefficient: wp.array(dtype=dtype), shear_exponent: wp.array(dtype=dtype),
@@ -35,7 +39,7 @@ def make_bond_kernels(dtype):
         shear_force: wp.array(dtype=dtype), moment: wp.array(dtype=dtype),
         force: wp.array(dtype=vec),
         break_step: wp.array(dtype=wp.int32), break_time: wp.array(dtype=dtype),
-        break_position: wp.array(dtype=vec), break_mode: wp.array(dtype=wp.int32),
+        break_position: wp.array(dtype=pvec), break_mode: wp.array(dtype=wp.int32),
     ):
         e = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
@@ -46,11 +50,11 @@ def make_bond_kernels(dtype):
         b = bond_b[e]
         xab = position[b] - position[a]
         d = wp.length(xab)
-        n = xab / d
+        n = vec(xab / d)
         t = perp(n)
         ra = radius[a]
         rb = radius[b]
-        fn = normal_stiffness[e] * (rest_length[e] - d)
+        fn = normal_stiffness[e] * dtype(rest_length[e] - d)
         slip = tangential_slip_rate(velocity[a], velocity[b], angular_velocity[a],
                                     angular_velocity[b], ra, rb, t)
         fs = shear_force[e] - shear_stiffness[e] * slip * dt
@@ -72,7 +76,7 @@ def make_bond_kernels(dtype):
             intact[e] = 0
             break_step[e] = step
             break_time[e] = dtype(step) * dt
-            break_position[e] = position[a] + n * (d * ra / (ra + rb))
+            break_position[e] = position[a] + (xab / d) * (d * pdtype(ra) / pdtype(ra + rb))
             break_mode[e] = mode
             force[e] = vec(dtype(0.0), dtype(0.0))
         else:

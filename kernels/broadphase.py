@@ -13,6 +13,7 @@ rows and carried across rebuilds by looking the pair up in the previous (sorted)
 """
 
 import functools
+from typing import Any
 
 import warp as wp
 
@@ -20,12 +21,13 @@ from . import STATUS_CELL_MAX, STATUS_DEEP_OVERLAP, STATUS_MAX_COUNT, STATUS_OVE
 
 
 @wp.func
-def cell_coordinate(x: float, cell_size: float):
-    # clamped so that far-away or non-finite positions still hash to some cell
+def cell_coordinate(x: Any, cell_size: Any):
+    # in the position dtype; clamped so that far-away or non-finite positions still hash
+    # to some cell
     c = x / cell_size
     if not wp.isfinite(c):
-        c = 0.0
-    return int(wp.floor(wp.clamp(c, -1.0e9, 1.0e9)))
+        c = type(x)(0.0)
+    return int(wp.floor(wp.clamp(c, type(x)(-1.0e9), type(x)(1.0e9))))
 
 
 @wp.func
@@ -36,8 +38,10 @@ def cell_hash(cx: int, cy: int, grid_dim: int):
 
 
 @functools.cache
-def make_broadphase(dtype, has_bonds: bool):
-    vec = wp.types.vector(2, dtype)
+def make_broadphase(dtype, has_bonds: bool, pdtype=None):
+    """Kernels over ``dtype`` histories and ``pdtype`` positions (default: ``dtype``)."""
+    pdtype = dtype if pdtype is None else pdtype
+    vec = wp.types.vector(2, pdtype)
 
     @wp.kernel(module="unique")
     def begin_rebuild(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32)):
@@ -73,13 +77,13 @@ def make_broadphase(dtype, has_bonds: bool):
 
     @wp.kernel(module="unique")
     def bin_particles(status: wp.array(dtype=wp.int32), position: wp.array(dtype=vec),
-                      cell_size: float, grid_dim: int, cell_capacity: int,
+                      cell_size: pdtype, grid_dim: int, cell_capacity: int,
                       cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         x = position[i]
-        c = cell_hash(cell_coordinate(float(x[0]), cell_size), cell_coordinate(float(x[1]), cell_size), grid_dim)
+        c = cell_hash(cell_coordinate(x[0], cell_size), cell_coordinate(x[1], cell_size), grid_dim)
         slot = wp.atomic_add(cell_count, c, 1)
         if slot < cell_capacity:
             cell_particles[c * cell_capacity + slot] = i
@@ -90,7 +94,7 @@ def make_broadphase(dtype, has_bonds: bool):
     @wp.kernel(module="unique")
     def build_list(status: wp.array(dtype=wp.int32), capacity: int,
                    position: wp.array(dtype=vec), radius: wp.array(dtype=dtype), skin: dtype,
-                   deep_overlap: dtype, cell_size: float, grid_dim: int, cell_capacity: int,
+                   deep_overlap: dtype, cell_size: pdtype, grid_dim: int, cell_capacity: int,
                    cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32),
                    old_index: wp.array(dtype=wp.int32), old_count: wp.array(dtype=wp.int32),
                    old_shear: wp.array(dtype=dtype),
@@ -103,8 +107,8 @@ def make_broadphase(dtype, has_bonds: bool):
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         xi = position[i]
-        cx = cell_coordinate(float(xi[0]), cell_size)
-        cy = cell_coordinate(float(xi[1]), cell_size)
+        cx = cell_coordinate(xi[0], cell_size)
+        cy = cell_coordinate(xi[1], cell_size)
         n = int(0)
         for dy in range(-1, 2):
             for dx in range(-1, 2):
@@ -117,11 +121,12 @@ def make_broadphase(dtype, has_bonds: bool):
                         a = wp.min(i, j)
                         b = wp.max(i, j)
                         d = wp.length(position[b] - position[a])
+                        reach = pdtype(radius[a]) + pdtype(radius[b])
                         # an overlap deeper than deep_overlap * the smaller radius (or
                         # coincident centres) is bad input when the host checks it
-                        if radius[a] + radius[b] - d > deep_overlap * wp.min(radius[a], radius[b]):
+                        if reach - d > pdtype(deep_overlap) * pdtype(wp.min(radius[a], radius[b])):
                             wp.atomic_min(status, wp.static(STATUS_DEEP_OVERLAP), i)
-                        if d < radius[a] + radius[b] + skin:
+                        if d < reach + pdtype(skin):
                             if n < capacity:
                                 # insertion into the ascending row
                                 k = n

@@ -21,20 +21,30 @@ from .laws import (coulomb_cap, linear_normal_force, local_damping, perp, tangen
 
 @functools.cache
 def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds: bool,
-                         viscous: bool, local: bool, external: bool, half_pairs: bool = False):
+                         viscous: bool, local: bool, external: bool, half_pairs: bool = False,
+                         pdtype=None, bond_parallel: bool = True):
+    """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
+
+    Lengths (centre distance, overlap, wall gap) are taken in the position dtype and only
+    their small results rounded to ``dtype``. ``bond_parallel``: the contact of a bonded
+    pair acts beside its intact bond (stress-free bonds); otherwise the bond takes the
+    contact over while intact (the contact is skipped and its history cleared).
+    """
+    pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
+    pvec = wp.types.vector(2, pdtype)
 
     @wp.kernel(module="unique")
     def particle_forces(
         status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
-        position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+        position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
         angular_velocity: wp.array(dtype=dtype), radius: wp.array(dtype=dtype),
         mass: wp.array(dtype=dtype),
         normal_stiffness: dtype, shear_stiffness: dtype, friction: dtype,
         damping_ratio: dtype, local_damping_alpha: dtype,
         index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
         shear: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
-        wall_count: int, wall_normal: wp.array(dtype=vec), wall_position: wp.array(dtype=dtype),
+        wall_count: int, wall_normal: wp.array(dtype=vec), wall_position: wp.array(dtype=pdtype),
         wall_stiffness: wp.array(dtype=dtype), wall_friction_coef: wp.array(dtype=dtype),
         wall_shear: wp.array(dtype=dtype), wall_particle_force: wp.array(dtype=dtype),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
@@ -71,7 +81,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
             if wp.static(half_pairs):
                 if j < i:
                     continue
-            if wp.static(has_bonds):
+            if wp.static(has_bonds and not bond_parallel):
                 b = slot_bond[slot]
                 if b >= 0:
                     if bond_intact[b] != 0:
@@ -85,11 +95,11 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
             d = wp.length(xab)
             ra = radius[a]
             rb = radius[b]
-            overlap = ra + rb - d
+            overlap = dtype(pdtype(ra) + pdtype(rb) - d)
             if overlap <= zero:
                 shear[slot] = zero  # contact lost: no tangential history
                 continue
-            n = xab / d
+            n = vec(xab / d)
             t = perp(n)
             va = velocity[a]
             vb = velocity[b]
@@ -116,7 +126,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
             particle_count = position.shape[0]
             for w in range(wall_count):
                 nw = wall_normal[w]
-                overlap = ri - (wp.dot(nw, xi) - wall_position[w])
+                overlap = dtype(pdtype(ri) - (wp.dot(pvec(nw), xi) - wall_position[w]))
                 wslot = i * wall_count + w      # friction history, per disk
                 fslot = w * particle_count + i  # wall force, one contiguous column per wall
                 if overlap > zero:

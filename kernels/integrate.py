@@ -23,8 +23,9 @@ from .walls import make_wall_kernels
 
 
 @functools.cache
-def _integrator_funcs(dtype, has_gravity: bool):
+def _integrator_funcs(dtype, has_gravity: bool, pdtype):
     vec = wp.types.vector(2, dtype)
+    pvec = wp.types.vector(2, pdtype)
 
     @wp.func
     def half_kick(velocity: vec, angular_velocity: dtype, force: vec, torque: dtype, inverse_mass: dtype,
@@ -36,22 +37,23 @@ def _integrator_funcs(dtype, has_gravity: bool):
         return velocity + half * acceleration, angular_velocity + half * torque * inverse_inertia
 
     @wp.func
-    def drift(i: int, dt: dtype, half_skin: dtype, v: vec, w: dtype, position: wp.array(dtype=vec),
-              angle: wp.array(dtype=dtype), position_at_build: wp.array(dtype=vec),
+    def drift(i: int, dt: dtype, half_skin: dtype, v: vec, w: dtype, position: wp.array(dtype=pvec),
+              angle: wp.array(dtype=dtype), position_at_build: wp.array(dtype=pvec),
               rebuild_flag: wp.array(dtype=wp.int32)):
-        """Move disk i over dt; raise the rebuild flag past half the skin."""
-        x = position[i] + dt * v
+        """Move disk i over dt (the step dt v, in the state dtype, added in the position
+        dtype); raise the rebuild flag past half the skin."""
+        x = position[i] + pvec(dt * v)
         position[i] = x
         angle[i] = angle[i] + dt * w
-        if wp.length(x - position_at_build[i]) > half_skin:
+        if wp.length(x - position_at_build[i]) > pdtype(half_skin):
             rebuild_flag[0] = 1
 
     @wp.func
-    def check_finite(status: wp.array(dtype=wp.int32), i: int, step: int, x: vec, v: vec, w: dtype):
+    def check_finite(status: wp.array(dtype=wp.int32), i: int, step: int, x: pvec, v: vec, w: dtype):
         """Record the first non-finite state: earlier steps win, within a step the lowest index."""
         # one test for all: a NaN or an infinity anywhere makes the sum non-finite (a
         # non-finite force has just made v non-finite)
-        if not wp.isfinite(x[0] + x[1] + v[0] + v[1] + w):
+        if not wp.isfinite(dtype(x[0] + x[1]) + v[0] + v[1] + w):
             if status[wp.static(STATUS_BAD_STEP)] >= step:
                 wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
                 wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
@@ -60,9 +62,12 @@ def _integrator_funcs(dtype, has_gravity: bool):
 
 
 @functools.cache
-def make_integrator(dtype, has_gravity: bool):
+def make_integrator(dtype, has_gravity: bool, pdtype=None):
+    """(kick_drift, kick) over ``dtype`` state and ``pdtype`` positions (default ``dtype``)."""
+    pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
-    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
+    pvec = wp.types.vector(2, pdtype)
+    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity, pdtype)
 
     @wp.kernel(module="unique", module_options=EXACT)
     def kick_drift(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32),
@@ -70,9 +75,9 @@ def make_integrator(dtype, has_gravity: bool):
                    half_skin: dtype,
                    inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
                    force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
-                   position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+                   position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
                    angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
-                   position_at_build: wp.array(dtype=vec)):
+                   position_at_build: wp.array(dtype=pvec)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
@@ -86,7 +91,7 @@ def make_integrator(dtype, has_gravity: bool):
     def kick(status: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
              inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
              force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
-             position: wp.array(dtype=vec), velocity: wp.array(dtype=vec),
+             position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
              angular_velocity: wp.array(dtype=dtype)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
@@ -101,24 +106,28 @@ def make_integrator(dtype, has_gravity: bool):
 
 
 @functools.cache
-def make_fused_step(dtype, has_gravity: bool):
+def make_fused_step(dtype, has_gravity: bool, pdtype=None):
     """The kernel that ends one step and starts the next (see the module docstring)."""
+    pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
-    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity)
-    advance_walls = make_wall_kernels(dtype)[1]
+    pvec = wp.types.vector(2, pdtype)
+    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity, pdtype)
+    advance_walls = make_wall_kernels(dtype, pdtype)[1]
 
     @wp.kernel(module="unique", module_options=EXACT)
     def kick_walls_kick_drift(
             status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32), dt: dtype, gravity: vec,
             half_skin: dtype, inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
-            force: wp.array(dtype=vec), torque: wp.array(dtype=dtype), position: wp.array(dtype=vec),
+            force: wp.array(dtype=vec), torque: wp.array(dtype=dtype), position: wp.array(dtype=pvec),
             velocity: wp.array(dtype=vec), angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
-            position_at_build: wp.array(dtype=vec),
+            position_at_build: wp.array(dtype=pvec),
             wall_count: int, wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
             wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
             wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
             wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
-            wall_position: wp.array(dtype=dtype), wall_velocity: wp.array(dtype=dtype)):
+            wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
+            wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=dtype),
+            wall_ramp_rate: wp.array(dtype=dtype)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
@@ -126,7 +135,8 @@ def make_fused_step(dtype, has_gravity: bool):
             # thread 0 alone moves the walls and counts the step; no disk reads them here
             advance_walls(status, dt, wall_count, wall_mode, wall_target_stress, wall_length_walls,
                           wall_fixed_length, wall_stiffness, servo_relaxation, servo_max_speed, wall_force,
-                          wall_contacts, wall_position, wall_velocity)
+                          wall_contacts, wall_position, wall_velocity, wall_target_velocity,
+                          wall_ramp, wall_ramp_rate)
         half = dtype(0.5) * dt
         f = force[i]
         tq = torque[i]

@@ -8,7 +8,8 @@ from .bonds import CEMENT, Bonds, Calibration, beta_for_saturation, bond_propert
 from .errors import NonFiniteStateError, SceneError, StabilityError
 from .hydrate import HydrateState
 from .scene import LinearContact, Scene, Walls
-from .simulation import Simulation, critical_time_step
+from .simulation import Simulation
+from .timestep import critical_time_step
 
 __version__ = "0.1.0"
 

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .bonds import Bonds, beta_for_saturation, bonding_saturation
+from .bonds import BOND_FORMATIONS, Bonds, beta_for_saturation, bonding_saturation
 from .errors import SceneError
 from .hydrate import HydrateState
-from .scene import LinearContact
+from .scene import PRECISIONS, LinearContact
 from .simulation import Simulation
 from .specimen import generate, layer_void_ratios, void_ratio
 
@@ -49,7 +49,7 @@ class BiaxialConfig:
     generation_strain_rate: float = 7.5    # 1/s: top wall speed limit per metre of loose layer
     generation_stress: float = 5.0e5       # Pa: the most the top wall pushes a layer with...
     generation_stress_height: float = 0.3  # m: ...up to this loose height, in proportion above
-    generation_dt_fraction: float = 0.25
+    generation_dt_fraction: float = 0.8   # of dt_crit (mhwarp.timestep); at most 1
     generation_local_damping: float | None = None  # Cundall alpha while compacting (None: by layer height)
     generation_friction: float = 0.2       # disk-disk friction while the layers are compacted
     generation_max_steps: int = 200_000
@@ -59,13 +59,13 @@ class BiaxialConfig:
     shear_stiffness: float = 2.0e8         # N/m
     friction: float = 0.5
     local_damping: float = 0.7
-    precision: str = "float32"
+    precision: str = "mixed"               # float64 positions, float32 forces (mhwarp.scene)
     # consolidation
     confining_stress: float = 1.0e6        # Pa
     consolidation_friction: float = 0.1    # friction while the specimen densifies toward the target
     consolidation_lock_margin: float = 0.003  # first try: shearing friction on at target + this
     consolidation_attempts: int = 4         # secant corrections of that threshold
-    consolidation_dt_fraction: float = 0.25
+    consolidation_dt_fraction: float = 0.8
     consolidation_local_damping: float | None = None  # Cundall alpha (None: local_damping, 0.3 over 2 m tall)
     stress_tolerance: float = 0.01         # relative
     unbalanced_force_tolerance: float = 0.01
@@ -77,11 +77,14 @@ class BiaxialConfig:
     temperature: float = 5.0               # degC
     hydrate_density: float = 900.0         # kg/m^3
     rolling_length: str = "width"
+    bond_formation: str = "parallel"       # stress-free bonds beside their contacts, or "takeover"
     bond_gap_tolerance: float = 0.0        # m: bond pairs whose gap is at most this
     # shear
     strain_rate: float = 1.0               # 1/s, axial
+    shear_ramp_strain: float = 0.002       # the walls reach their speed over this axial strain
     final_axial_strain: float = 0.15
-    shear_dt_fraction: float = 0.2
+    shear_dt_fraction: float = 0.8
+    shear_local_damping: float | None = None  # Cundall alpha while shearing (None: as consolidated)
     max_inertial_number: float = 1.0e-3
     record_every_strain: float = 0.001
     checkpoint_every_strain: float = 0.01
@@ -120,8 +123,21 @@ class BiaxialConfig:
         if not 0.0 <= self.pore_filling_saturation < 1.0 or self.bonding_saturation + self.pore_filling_saturation >= 1.0:
             raise SceneError("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} with S_Hb = "
                              f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
-        if self.precision not in ("float32", "float64"):
-            raise SceneError("precision", f"{self.precision!r}", "use 'float32' or 'float64'")
+        if self.precision not in PRECISIONS:
+            raise SceneError("precision", f"{self.precision!r} is not one of {PRECISIONS}",
+                             "use 'mixed' (default), 'float32' or 'float64'")
+        for name in ("generation_dt_fraction", "consolidation_dt_fraction", "shear_dt_fraction"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 < value <= 1.0:
+                raise SceneError(name, f"{value!r} is outside (0, 1]: above 1 of the critical step (the highest "
+                                 "mode of a disk with six neighbours, rotation included) the step is unstable",
+                                 "give a fraction of dt_crit in (0, 1], e.g. 0.8")
+        if not isinstance(self.shear_ramp_strain, (int, float)) or not 0.0 <= self.shear_ramp_strain < self.final_axial_strain:
+            raise SceneError("shear_ramp_strain", f"{self.shear_ramp_strain!r} is outside [0, final_axial_strain)",
+                             "give the axial strain over which the walls reach their speed, e.g. 0.002")
+        if self.bond_formation not in BOND_FORMATIONS:
+            raise SceneError("bond_formation", f"{self.bond_formation!r} is not one of {BOND_FORMATIONS}",
+                             "use 'parallel' (stress-free bonds beside their contacts) or 'takeover'")
         for name in ("friction", "generation_friction", "consolidation_friction"):
             if not 0.0 <= getattr(self, name):
                 raise SceneError(name, f"{getattr(self, name)} < 0", "give a friction coefficient >= 0")
@@ -130,6 +146,9 @@ class BiaxialConfig:
                              "give Cundall's alpha, e.g. 0.7")
         if self.consolidation_local_damping is not None and not 0.0 <= self.consolidation_local_damping < 1.0:
             raise SceneError("consolidation_local_damping", f"{self.consolidation_local_damping} is outside [0, 1)",
+                             "give Cundall's alpha, e.g. 0.7")
+        if self.shear_local_damping is not None and not 0.0 <= self.shear_local_damping < 1.0:
+            raise SceneError("shear_local_damping", f"{self.shear_local_damping} is outside [0, 1)",
                              "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
             raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
@@ -154,6 +173,12 @@ class BiaxialConfig:
 
     def to_dict(self):
         return dataclasses.asdict(self)
+
+
+def compression_wave_speed(scene):
+    """Speed of compression waves through the packing [m/s]: one mean diameter per
+    sqrt(m/K_n) of the mean disk (the long-wave speed of a chain of such disks)."""
+    return float(np.mean(2.0 * scene.radius)) * math.sqrt(scene.contact.normal_stiffness / float(np.mean(scene.mass)))
 
 
 def box_dimensions(sim):
@@ -342,11 +367,17 @@ class Bond(Stage):
         r = sim.scene.radius
         rbar = 2 * r[pairs[:, 0]] * r[pairs[:, 1]] / (r[pairs[:, 0]] + r[pairs[:, 1]])
         beta = beta_for_saturation(c.bonding_saturation, rbar, area, e)
+        if c.bond_formation == "parallel":
+            # stress-free: the contact keeps its force, the bond carries what comes after
+            initial = {}
+        else:
+            # the bond takes the contact over, starting at the contact's forces
+            initial = {"initial_normal_force": contacts.normal_force, "initial_shear_force": contacts.shear_force}
         bonds = Bonds(pairs=pairs, beta=beta, hydrate=c.hydrate, rolling_length=c.rolling_length,
-                      initial_normal_force=contacts.normal_force, initial_shear_force=contacts.shear_force)
+                      formation=c.bond_formation, **initial)
         scene = sim.scene_now(bonds=bonds)
         scene.contact = c.contact  # the shearing friction from here on
-        nxt = Simulation(scene, device=pipeline.device, allow_unstable=True)
+        nxt = Simulation(scene, device=pipeline.device)
         nxt.carry_contacts_from(sim)
         nxt.set_dt(c.shear_dt_fraction * nxt.critical_dt)
         props = nxt.model.bond_properties
@@ -372,23 +403,31 @@ class Shear(Stage):
         if progress is None:
             width0, height0 = box_dimensions(sim)
             progress = {"width0": width0, "height0": height0, "start_step": sim.step_count}
-            if sim.dt > c.shear_dt_fraction * sim.critical_dt:
-                sim.set_dt(c.shear_dt_fraction * sim.critical_dt)
+            sim.set_dt(c.shear_dt_fraction * sim.critical_dt)
+            if c.shear_local_damping is not None:
+                sim.set_local_damping(c.shear_local_damping)
         pipeline.progress = progress
         width0, height0 = progress["width0"], progress["height0"]
         speed = 0.5 * c.strain_rate * height0
-        sim.set_wall_velocity(BOTTOM, speed)
-        sim.set_wall_velocity(TOP, speed)
-        sim.set_wall_servo(LEFT, c.confining_stress)
-        sim.set_wall_servo(RIGHT, c.confining_stress)
         mean_diameter = float(np.mean(2 * sim.scene.radius))
         inertial = c.strain_rate * mean_diameter * math.sqrt(c.grain_density / c.confining_stress)
         if inertial > c.max_inertial_number:
             raise SceneError("strain_rate", f"{c.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
                              f"max_inertial_number = {c.max_inertial_number}",
                              "lower the strain rate (or raise max_inertial_number knowingly)")
+        if "ramp_step" not in progress:
+            # the driven walls start from rest and reach their speed over shear_ramp_strain
+            # (half that strain is applied meanwhile); a resumed run keeps its walls' state
+            ramp_time = c.shear_ramp_strain / c.strain_rate
+            sim.set_wall_velocity(BOTTOM, speed, ramp_time=ramp_time)
+            sim.set_wall_velocity(TOP, speed, ramp_time=ramp_time)
+            sim.set_wall_servo(LEFT, c.confining_stress)
+            sim.set_wall_servo(RIGHT, c.confining_stress)
+            progress["ramp_step"] = sim.step_count
+        wave_speed = compression_wave_speed(sim.scene)
         record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
-        total_steps = round(c.final_axial_strain / (c.strain_rate * sim.dt))
+        # the ramp applies half its strain: half a ramp more reaches final_axial_strain
+        total_steps = round((c.final_axial_strain + 0.5 * c.shear_ramp_strain) / (c.strain_rate * sim.dt))
         checkpoint_records = max(1, round(c.checkpoint_every_strain / c.record_every_strain))
         done = sim.step_count - progress["start_step"]
         records = pipeline.records
@@ -408,10 +447,30 @@ class Shear(Stage):
                 pipeline.checkpoint(sim, self.name, progress)
                 pipeline.write_results(status="running")
         rate = (total_steps * len(sim.scene.radius)) / max(time.perf_counter() - started, 1e-9)
-        pipeline.summary["shear"] = {"steps": total_steps, "dt": sim.dt, "inertial_number": inertial,
-                                     "seconds": time.perf_counter() - started, "particle_steps_per_s": rate,
-                                     "width0": width0, "height0": height0}
+        quasi_static = self.quasi_static(records, c, speed, wave_speed)
+        pipeline.summary["shear"] = {"steps": total_steps, "dt": sim.dt, "dt_fraction": sim.dt / sim.critical_dt,
+                                     "inertial_number": inertial, "seconds": time.perf_counter() - started,
+                                     "particle_steps_per_s": rate, "width0": width0, "height0": height0,
+                                     "ramp_strain": c.shear_ramp_strain, **quasi_static}
+        if quasi_static["unbalanced_force_ratio_mean"] > c.unbalanced_force_tolerance:
+            pipeline.summary["warnings"].append(
+                f"shear was not quasi-static: the mean unbalanced force ratio after the ramp was "
+                f"{quasi_static['unbalanced_force_ratio_mean']:.2e} (> {c.unbalanced_force_tolerance}); lower "
+                f"shear.strain_rate")
         return sim
+
+    @staticmethod
+    def quasi_static(records, config, speed, wave_speed):
+        """What tells a quasi-static shear: the unbalanced force ratio once the walls are at
+        speed (mean and largest), and the wall speed against the compression wave speed."""
+        strain = np.asarray(records.get("axial_strain", []))
+        ratio = np.asarray(records.get("unbalanced_force_ratio", []))
+        after = ratio[strain >= config.shear_ramp_strain]
+        if len(after) == 0:
+            after = ratio
+        return {"unbalanced_force_ratio_mean": float(np.mean(after)) if len(after) else float("nan"),
+                "unbalanced_force_ratio_max": float(np.max(after)) if len(after) else float("nan"),
+                "wall_speed": speed, "wave_speed": wave_speed, "wall_speed_over_wave_speed": speed / wave_speed}
 
     @staticmethod
     def measure(sim, width0, height0, inertial):

@@ -170,6 +170,9 @@ def envelope(normal_force, properties: BondProperties):
     return rsb, rrb
 
 
+BOND_FORMATIONS = ("parallel", "takeover")
+
+
 @dataclass
 class Bonds:
     """Hydrate bonds of a scene: disk pairs, one ``beta`` and the hydrate state.
@@ -177,8 +180,12 @@ class Bonds:
     pairs: (bond_count, 2) disk indices; beta: B / Rbar; thickness: t [m] or None for
     A_b / B; calibration: envelope record (CEMENT for MH); rolling_length: 'width' or
     'common_radius'. The bonds form in the scene's initial configuration; their forces
-    start at ``initial_normal_force`` and ``initial_shear_force`` [N/m] (default zero: a
-    bond formed at a loaded contact takes the contact's forces over, so nothing jumps).
+    start at ``initial_normal_force`` and ``initial_shear_force`` [N/m] (default zero).
+    formation: 'parallel' (default): the unbonded contact of a bonded pair keeps acting
+    beside the intact bond, which carries only what happens after bonding and is tested
+    for failure on its own forces (a stress-free bond, PFC's parallel-bond convention);
+    'takeover': the intact bond replaces the contact, so a bond formed at a loaded contact
+    should be given the contact's forces as its initial forces (nothing jumps).
     """
 
     pairs: np.ndarray
@@ -189,8 +196,11 @@ class Bonds:
     rolling_length: str = "width"
     initial_normal_force: np.ndarray | None = None
     initial_shear_force: np.ndarray | None = None
+    formation: str = "parallel"
 
     def __post_init__(self):
+        if self.formation not in BOND_FORMATIONS:
+            raise ValueError(f"Bonds.formation = {self.formation!r}: use one of {BOND_FORMATIONS}")
         pairs = np.asarray(self.pairs, dtype=np.int64).reshape(-1, 2)
         if np.any(pairs[:, 0] == pairs[:, 1]):
             raise ValueError("Bonds.pairs: a disk cannot be bonded to itself")

@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: float64 positions in 'mixed', wall ramps, bond formation
 
 
 class CheckpointError(RuntimeError):
@@ -72,6 +72,7 @@ def save(sim, path, extra=None):
             h, cal = b.hydrate, b.calibration
             bg.attrs["config"] = json.dumps({
                 "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
+                "formation": b.formation,
                 "hydrate": [h.pore_pressure, h.temperature, h.density],
                 "calibration": [cal.name, cal.shear_factor, cal.shear_slope, cal.shear_exponent,
                                 cal.rolling_factor, cal.rolling_slope, cal.rolling_exponent]})
@@ -135,8 +136,9 @@ def _open(path):
     return f
 
 
-def load(path, device=None):
-    """(Simulation, extra dict) restored from ``path``; bitwise the saved state."""
+def load(path, device=None, precision=None):
+    """(Simulation, extra dict) restored from ``path``; bitwise the saved state, or with
+    ``precision`` the saved state rounded to (or widened into) another precision."""
     from .bonds import Bonds, Calibration
     from .hydrate import HydrateState
     from .scene import LinearContact, Scene, Walls
@@ -148,7 +150,7 @@ def load(path, device=None):
             g = f["scene"]
             scene = Scene(position=g["position"][()], radius=g["radius"][()], density=g["density"][()],
                           velocity=g["velocity"][()], angular_velocity=g["angular_velocity"][()],
-                          angle=g["angle"][()], precision=str(g.attrs["precision"]),
+                          angle=g["angle"][()], precision=precision or str(g.attrs["precision"]),
                           gravity=tuple(g["gravity"][()]), local_damping=float(g.attrs["local_damping"]),
                           external_force=g["external_force"][()] if g.attrs["has_external_load"] else None,
                           external_torque=g["external_torque"][()] if g.attrs["has_external_load"] else None)
@@ -166,7 +168,7 @@ def load(path, device=None):
                 scene.bonds = Bonds(pairs=g["bonds"]["pairs"][()], beta=config["beta"],
                                     hydrate=HydrateState(*config["hydrate"]), thickness=config["thickness"],
                                     calibration=Calibration(*config["calibration"]),
-                                    rolling_length=config["rolling_length"],
+                                    rolling_length=config["rolling_length"], formation=config["formation"],
                                     initial_normal_force=g["bonds"]["initial_normal_force"][()],
                                     initial_shear_force=g["bonds"]["initial_shear_force"][()])
             settings = json.loads(f.attrs["settings"])

@@ -104,7 +104,7 @@ def main(argv=None):
     run.add_argument("--output", default="mhwarp-out", help="output folder (default ./mhwarp-out)")
     run.add_argument("--particles", type=int, help="override specimen.particle_count")
     run.add_argument("--final-strain", type=float, help="override shear.final_axial_strain")
-    run.add_argument("--precision", choices=["float32", "float64"])
+    run.add_argument("--precision", choices=["float32", "mixed", "float64"])
     common(run)
     run.set_defaults(func=cmd_run)
 

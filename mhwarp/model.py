@@ -15,8 +15,17 @@ INT_MAX = int(np.iinfo(np.int32).max)
 
 
 def warp_types(precision: str):
-    """(scalar dtype, 2-vector dtype) of a precision name."""
+    """(scalar dtype, 2-vector dtype) of the forces and state of a precision name."""
     dtype = wp.float64 if precision == "float64" else wp.float32
+    return dtype, wp.types.vector(2, dtype)
+
+
+def position_types(precision: str):
+    """(scalar dtype, 2-vector dtype) of positions: float64 in 'mixed' and 'float64', so
+    that a step of any size is added exactly anywhere in the box (float32 positions 30 m
+    from the origin are 2 um apart: smaller steps are lost, and contact and bond lengths
+    carry that rounding)."""
+    dtype = wp.float32 if precision == "float32" else wp.float64
     return dtype, wp.types.vector(2, dtype)
 
 
@@ -39,6 +48,7 @@ class Model:
         self.device = device
         self.generic = generic  # every optional term compiled in, for measuring specialisation
         self.dtype, self.vec = warp_types(scene.precision)
+        self.pdtype, self.pvec = position_types(scene.precision)
         dtype, vec = self.dtype, self.vec
         self.particle_count = scene.count
 
@@ -82,7 +92,9 @@ class Model:
         self.bond_pairs = pairs
         if self.bond_count:
             props = bonds.properties(scene.radius)
-            distance = np.linalg.norm(scene.position[pairs[:, 1]] - scene.position[pairs[:, 0]], axis=1)
+            # the distance of the positions as the device holds them
+            x = scene.position.astype(np.float32 if self.pdtype == wp.float32 else np.float64)
+            distance = np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1).astype(np.float64)
             # F_n = K_n (d0 - d) starts at the given initial normal force
             rest = distance + bonds.initial_normal_force / props.normal_stiffness
         else:
@@ -91,7 +103,7 @@ class Model:
         self.bond_properties = props
         self.bond_a = array(pairs[:, 0].astype(np.int32), wp.int32)
         self.bond_b = array(pairs[:, 1].astype(np.int32), wp.int32)
-        self.bond_rest_length = array(rest)
+        self.bond_rest_length = array(rest, self.pdtype)
         for name in ("normal_stiffness", "shear_stiffness", "rolling_stiffness", "tensile_strength",
                      "compressive_strength", "shear_coefficient", "shear_exponent",
                      "rolling_coefficient", "rolling_exponent"):
@@ -116,6 +128,9 @@ class Model:
 class State:
     """Time-varying data.
 
+    Positions (``position``, ``position_at_build``, ``wall_position``,
+    ``bond_break_position``) have the position dtype (float64 unless the precision is
+    'float32'); everything else the state dtype.
     Disks: ``position`` (N,) vec2 [m], ``velocity`` [m/s], ``angle`` [rad],
     ``angular_velocity`` [rad/s], ``force`` [N/m] and ``torque`` [N m/m] (total, damping
     included), ``position_at_build`` [m], ``external_force`` [N/m] and ``external_torque``
@@ -124,7 +139,8 @@ class State:
     ``neighbor_shear`` (tangential force history [N/m]), ``neighbor_bond`` (bond id or -1),
     and the ``previous_*`` copies the next build carries history from.
     Walls: ``wall_position`` (n . x on the wall [m]), ``wall_velocity`` (along the normal
-    [m/s]), ``wall_force`` (total normal force from the disks [N/m]), ``wall_contacts``,
+    [m/s]), ``wall_target_velocity`` [m/s], ``wall_ramp`` (progress of the speed ramp, 1 at
+    speed) and ``wall_ramp_rate`` [1/s], ``wall_force`` (total normal force from the disks [N/m]), ``wall_contacts``,
     ``wall_shear`` (N*W tangential histories, disk-major), ``wall_particle_force`` (W*N,
     wall-major: one contiguous column per wall).
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
@@ -136,18 +152,19 @@ class State:
 
     def __init__(self, model: Model, scene, capacity: int):
         device, dtype, vec = model.device, model.dtype, model.vec
+        pdtype, pvec = model.pdtype, model.pvec
         n, w, b = model.particle_count, model.wall_count, model.bond_count
 
         def array(values, dt=dtype):
             return wp.array(np.asarray(values), dtype=dt, device=device)
 
-        self.position = array(scene.position, vec)
+        self.position = array(scene.position, pvec)
         self.velocity = array(scene.velocity, vec)
         self.angle = array(scene.angle)
         self.angular_velocity = array(scene.angular_velocity)
         self.force = wp.zeros(n, dtype=vec, device=device)
         self.torque = wp.zeros(n, dtype=dtype, device=device)
-        self.position_at_build = wp.zeros(n, dtype=vec, device=device)
+        self.position_at_build = wp.zeros(n, dtype=pvec, device=device)
         # reactions handed from lower to higher disks by the CPU's half-pair force kernel
         half = device.is_cpu
         self.reaction_force = wp.zeros(n if half else 0, dtype=vec, device=device)
@@ -160,8 +177,12 @@ class State:
         self.allocate_neighbors(model, capacity)
 
         walls = scene.walls
-        self.wall_position = array(np.zeros(0) if walls is None else walls.position)
+        self.wall_position = array(np.zeros(0) if walls is None else walls.position, pdtype)
         self.wall_velocity = array(np.zeros(0) if walls is None else walls.velocity)
+        # speed ramps of driven walls (Simulation.set_wall_velocity): progress 1 = at speed
+        self.wall_target_velocity = array(np.zeros(0) if walls is None else walls.velocity)
+        self.wall_ramp = array(np.ones(w))
+        self.wall_ramp_rate = array(np.zeros(w))
         self.wall_force = wp.zeros(w, dtype=dtype, device=device)
         self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
         self.wall_shear = wp.zeros(n * w if model.has_wall_friction else 0, dtype=dtype, device=device)
@@ -185,7 +206,7 @@ class State:
         self.bond_force = wp.zeros(b, dtype=vec, device=device)
         self.bond_break_step = array(-np.ones(b, dtype=np.int32), wp.int32)
         self.bond_break_time = array(np.full(b, np.nan))
-        self.bond_break_position = array(np.full((b, 2), np.nan), vec)
+        self.bond_break_position = array(np.full((b, 2), np.nan), pvec)
         self.bond_break_mode = wp.zeros(b, dtype=wp.int32, device=device)
 
         status = np.zeros(STATUS_SIZE, dtype=np.int32)

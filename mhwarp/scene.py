@@ -13,7 +13,9 @@ import numpy as np
 
 from .errors import SceneError
 
-PRECISIONS = ("float32", "float64")
+# float32: everything in float32; mixed: positions (disks, walls, bond rest lengths) in
+# float64, forces and the rest of the state in float32; float64: everything in float64
+PRECISIONS = ("float32", "mixed", "float64")
 
 
 def _finite_array(name, value, shape_tail, dtype=np.float64):
@@ -132,7 +134,8 @@ class Scene:
 
     position: (N, 2) [m]; radius: (N,) [m]; density: grain density [kg/m^3] (scalar or
     (N,)); velocity (N, 2) [m/s]; angular_velocity (N,) [rad/s]; angle (N,) [rad];
-    precision: 'float32' (default) or 'float64'; gravity: (2,) [m/s^2];
+    precision: 'mixed' (default: float64 positions, float32 forces and state), 'float32'
+    or 'float64'; gravity: (2,) [m/s^2];
     local_damping: Cundall's alpha (0: off, 0.7 PFC's quasi-static default);
     external_force (N, 2) [N/m] and external_torque (N,) [N m/m]: constant loads on the
     disks (changeable during a run with Simulation.set_external_load).
@@ -141,7 +144,7 @@ class Scene:
     """
 
     def __init__(self, position, radius, density=2650.0, velocity=None, angular_velocity=None,
-                 angle=None, precision="float32", gravity=(0.0, 0.0), local_damping=0.0,
+                 angle=None, precision="mixed", gravity=(0.0, 0.0), local_damping=0.0,
                  external_force=None, external_torque=None):
         self.position = _finite_array("position", position, (2,))
         count = len(self.position)
@@ -168,7 +171,8 @@ class Scene:
                 raise SceneError(name, f"has {len(getattr(self, name))} entries for {count} disks",
                                  "give one entry per disk")
         if precision not in PRECISIONS:
-            raise SceneError("precision", f"{precision!r} is not one of {PRECISIONS}", "use 'float32' or 'float64'")
+            raise SceneError("precision", f"{precision!r} is not one of {PRECISIONS}",
+                             "use 'mixed' (default), 'float32' or 'float64'")
         self.precision = precision
         self.gravity = _finite_array("gravity", [gravity], (2,))[0]
         if not 0.0 <= float(local_damping) < 1.0:

@@ -26,15 +26,17 @@ SECTIONS = {
                  "generation_local_damping": "Cundall alpha", "generation_friction": "coefficient",
                  "generation_max_steps": "steps", "generation_relax_steps": "steps"},
     "contact": {"normal_stiffness": "N/m", "shear_stiffness": "N/m", "friction": "coefficient",
-                "local_damping": "Cundall alpha", "precision": "'float32' or 'float64'"},
+                "local_damping": "Cundall alpha", "precision": "'mixed', 'float32' or 'float64'"},
     "consolidation": {"confining_stress": "Pa", "consolidation_friction": "coefficient",
                       "consolidation_lock_margin": "planar void ratio", "consolidation_attempts": "attempts",
                       "consolidation_dt_fraction": "of dt_crit", "consolidation_local_damping": "Cundall alpha", "stress_tolerance": "relative",
                       "unbalanced_force_tolerance": "ratio", "consolidation_max_steps": "steps"},
     "bonds": {"bonding_saturation": "S_Hb fraction", "pore_filling_saturation": "S_Hp fraction",
               "pore_pressure": "Pa", "temperature": "degC", "hydrate_density": "kg/m^3",
-              "rolling_length": "'width' or 'common_radius'", "bond_gap_tolerance": "m"},
-    "shear": {"strain_rate": "1/s", "final_axial_strain": "strain", "shear_dt_fraction": "of dt_crit",
+              "rolling_length": "'width' or 'common_radius'", "bond_gap_tolerance": "m",
+              "bond_formation": "'parallel' or 'takeover'"},
+    "shear": {"strain_rate": "1/s", "shear_ramp_strain": "strain", "final_axial_strain": "strain", "shear_dt_fraction": "of dt_crit",
+              "shear_local_damping": "Cundall alpha",
               "max_inertial_number": "inertial number", "record_every_strain": "strain",
               "checkpoint_every_strain": "strain", "frame_every_strain": "strain"},
     "run": {"seed": "integer", "output_vtk": "true or false"},
@@ -57,7 +59,7 @@ normal_stiffness = 3.0e8       # N/m (K'_n)
 shear_stiffness = 2.0e8        # N/m (K'_s)
 friction = 0.5
 local_damping = 0.7            # Cundall alpha, quasi-static stages
-precision = "float32"
+precision = "mixed"            # float64 positions, float32 forces
 
 [consolidation]
 confining_stress = 1.0e6       # Pa

@@ -6,6 +6,7 @@ checked by the host once per chunk of steps for list overflow and non-finite sta
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time as _time
@@ -26,42 +27,8 @@ from .kernels.integrate import make_fused_step, make_integrator
 from .kernels.reduce import make_column_sum
 from .kernels.walls import make_wall_kernels
 from .model import INT_MAX, Model
-from .scene import LinearContact
+from .timestep import critical_time_step
 
-
-
-def critical_time_step(scene):
-    """Critical step of the stiffest spring on the lightest disk, and what sets it.
-
-    Translation: ``2 sqrt(m_min / k_max)`` over the contact, wall and bond normal and shear
-    springs; rotation: ``2 sqrt(I_min / K_m,max)`` over the bond rolling springs. This is
-    the single-spring bound of MODEL.md; a disk with several contacts is stiffer, so runs
-    use a fraction of it (0.1 by default).
-    Returns (dt_crit [s], description).
-    """
-    mass = scene.mass
-    springs = {"contact normal_stiffness": scene.contact.normal_stiffness,
-               "contact shear_stiffness": scene.contact.shear_stiffness}
-    if scene.walls is not None:
-        springs["wall stiffness"] = float(np.max(scene.walls.stiffness))
-    rotational = {}
-    if scene.bonds is not None and len(scene.bonds.pairs):
-        props = scene.bonds.properties(scene.radius)
-        springs["bond normal_stiffness"] = float(np.max(props.normal_stiffness))
-        springs["bond shear_stiffness"] = float(np.max(props.shear_stiffness))
-        rotational["bond rolling_stiffness"] = float(np.max(props.rolling_stiffness))
-    name, k_max = max(springs.items(), key=lambda item: item[1])
-    lightest = int(np.argmin(mass))
-    dt = 2.0 * math.sqrt(mass[lightest] / k_max)
-    what = f"{name} = {k_max:.4g} N/m on disk {lightest} of mass {mass[lightest]:.4g} kg/m"
-    if rotational:
-        rname, k_rot = max(rotational.items(), key=lambda item: item[1])
-        inertia = scene.inertia
-        dt_rot = 2.0 * math.sqrt(float(np.min(inertia)) / k_rot)
-        if dt_rot < dt:
-            dt = dt_rot
-            what = f"{rname} = {k_rot:.4g} N m/rad on inertia {np.min(inertia):.4g} kg m"
-    return dt, what
 
 
 def resolve_device(device):
@@ -110,7 +77,7 @@ def _scene_parameters(scene):
 class Simulation:
     """Run a scene on a device.
 
-    dt: time step [s] (default 0.1 of the critical step); device: 'cpu' or 'cuda:0';
+    dt: time step [s] (default 0.5 of the critical step, mhwarp.timestep); device: 'cpu' or 'cuda:0';
     skin: neighbour-list skin [m] (default 0.25 mean radius); rebuild: 'skin' (rebuild
     when a disk moved more than skin/2) or 'always'; allow_unstable: accept dt above the
     critical step; graph_steps: steps per CUDA graph replay and per host check;
@@ -133,16 +100,15 @@ class Simulation:
         self.device = resolve_device(device)
         self.critical_dt, self.critical_dt_reason = critical_time_step(scene)
         if dt is None:
-            dt = 0.1 * self.critical_dt
+            dt = 0.5 * self.critical_dt
         dt = float(dt)
         if not dt > 0.0 or not math.isfinite(dt):
             raise StabilityError(f"dt = {dt} s must be a positive number")
         if dt > self.critical_dt and not allow_unstable:
             raise StabilityError(
                 f"dt = {dt:.4g} s is {dt / self.critical_dt:.3g} times the critical step "
-                f"{self.critical_dt:.4g} s (2 sqrt(m/k) with {self.critical_dt_reason}); use "
-                f"dt <= {self.critical_dt:.4g} s (about {0.1 * self.critical_dt:.3g} s is safe with "
-                f"many contacts), or pass allow_unstable=True to run anyway")
+                f"{self.critical_dt:.4g} s ({self.critical_dt_reason}); use "
+                f"dt <= {self.critical_dt:.4g} s, or pass allow_unstable=True to run anyway")
         self.dt = dt
         if rebuild not in ("skin", "always"):
             raise ValueError(f"rebuild = {rebuild!r}: use 'skin' or 'always'")
@@ -170,26 +136,27 @@ class Simulation:
         self.model = Model(scene, self.device, generic=not specialize)
         self.state_data = self.model.state(scene, int(neighbor_capacity))
         m, s = self.model, self.state_data
-        dtype = m.dtype
+        dtype, pdtype = m.dtype, m.pdtype
         self._dtype = dtype
+        self._pdtype = pdtype
         self._gravity = m.vec(*scene.gravity)
         self._has_gravity = bool(np.any(scene.gravity != 0.0))
         (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
-         self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic)
+         self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic, pdtype)
         self.local_damping = scene.local_damping
         self._servo_walls = bool(m.wall_count and np.any(m.wall_mode.numpy() == 1))
         self._select_force_kernel()
-        self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity)
-        self._k_fused = make_fused_step(dtype, self._has_gravity)
-        self._k_end_step = make_wall_kernels(dtype)[0]
+        self._k_kick_drift, self._k_kick = make_integrator(dtype, self._has_gravity, pdtype)
+        self._k_fused = make_fused_step(dtype, self._has_gravity, pdtype)
+        self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
-        self._k_bonds = make_bond_kernels(dtype) if m.bond_count else None
+        self._k_bonds = make_bond_kernels(dtype, pdtype) if m.bond_count else None
 
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         self.grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
-        # (a hair over the largest cutoff, so float32 cell coordinates never miss a pair)
-        self._cell = float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-5)
+        # (a hair over the largest cutoff, so rounded cell coordinates never miss a pair)
+        self._cell = pdtype(float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-4))
         s.allocate_cells(m, self.grid_dim, int(cell_capacity))
         self._graph = None
         # CUDA graphs on GPUs; Warp's CPU capture (APIC) replays the same step loop without
@@ -257,11 +224,12 @@ class Simulation:
         return checkpoint.save(self, path, extra=dict(self.checkpoint_extra, **(extra or {})))
 
     @classmethod
-    def from_checkpoint(cls, path, device=None):
-        """Restore a Simulation from a checkpoint; its outputs continue in the same folder."""
+    def from_checkpoint(cls, path, device=None, precision=None):
+        """Restore a Simulation from a checkpoint; its outputs continue in the same folder.
+        ``precision``: continue in another precision (the state is converted)."""
         from . import checkpoint
 
-        sim, extra = checkpoint.load(path, device=device)
+        sim, extra = checkpoint.load(path, device=device, precision=precision)
         sim.checkpoint_extra = extra
         return sim
 
@@ -273,12 +241,14 @@ class Simulation:
     def _select_force_kernel(self):
         m, scene = self.model, self.scene
         g = m.generic
+        parallel = scene.bonds is None or scene.bonds.formation == "parallel"
         self._k_forces = make_particle_forces(
             m.dtype, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
             scene.contact.damping_ratio > 0.0 or g, self.local_damping > 0.0 or g, scene.has_external_load or g,
-            half_pairs=self.device.is_cpu)
+            half_pairs=self.device.is_cpu, pdtype=m.pdtype, bond_parallel=parallel)
         self.features = {"precision": scene.precision, "walls": m.wall_count > 0,
                          "wall_friction": m.has_wall_friction, "bonds": m.bond_count > 0 or g,
+                "bond_formation": scene.bonds.formation if m.bond_count else None,
                          "viscous_damping": scene.contact.damping_ratio > 0.0 or g,
                          "local_damping": self.local_damping > 0.0 or g, "gravity": self._has_gravity,
                          "external_load": scene.has_external_load or g}
@@ -295,8 +265,7 @@ class Simulation:
     def set_friction(self, friction):
         """Coulomb friction coefficient of the disk-disk contacts for the next steps (the
         tangential history is kept; a contact above the new cap slips at its next step)."""
-        c = self.scene.contact
-        self.scene.contact = LinearContact(c.normal_stiffness, c.shear_stiffness, float(friction), c.damping_ratio)
+        self.scene.contact = dataclasses.replace(self.scene.contact, friction=float(friction))
         self._graph = None
 
     def set_dt(self, dt, allow_unstable=False):
@@ -313,9 +282,12 @@ class Simulation:
             raise IndexError(f"wall {wall} does not exist: the scene has {self.model.wall_count} walls")
         return int(wall)
 
-    def _set_wall_arrays(self, wall, mode, velocity=None, stress=None):
+    def _set_wall_arrays(self, wall, mode, velocity=None, stress=None, target_velocity=None, ramp=None,
+                         ramp_rate=None):
         m, s = self.model, self.state_data
-        for array, value in ((m.wall_mode, mode), (s.wall_velocity, velocity), (m.wall_target_stress, stress)):
+        for array, value in ((m.wall_mode, mode), (s.wall_velocity, velocity), (m.wall_target_stress, stress),
+                             (s.wall_target_velocity, target_velocity), (s.wall_ramp, ramp),
+                             (s.wall_ramp_rate, ramp_rate)):
             if value is not None:
                 data = array.numpy()
                 data[wall] = value
@@ -330,9 +302,22 @@ class Simulation:
             self._servo_walls = servo
             self._graph = None
 
-    def set_wall_velocity(self, wall, speed):
-        """Drive ``wall`` at ``speed`` [m/s] along its inward normal from now on."""
-        self._set_wall_arrays(self._check_wall(wall), 0, velocity=float(speed))
+    def set_wall_velocity(self, wall, speed, ramp_time=0.0):
+        """Drive ``wall`` at ``speed`` [m/s] along its inward normal from now on; with
+        ``ramp_time`` [s] > 0 the wall starts from rest and reaches the speed along a
+        smoothstep 3 p^2 - 2 p^3 of p = elapsed / ramp_time (travelling half of
+        speed * ramp_time meanwhile)."""
+        speed, ramp_time = float(speed), float(ramp_time)
+        if not math.isfinite(speed):
+            raise ValueError(f"wall speed {speed} m/s is not finite")
+        if not (math.isfinite(ramp_time) and ramp_time >= 0.0):
+            raise ValueError(f"ramp_time = {ramp_time} s must be >= 0")
+        if ramp_time > 0.0:
+            self._set_wall_arrays(self._check_wall(wall), 0, velocity=0.0, target_velocity=speed, ramp=0.0,
+                                  ramp_rate=1.0 / ramp_time)
+        else:
+            self._set_wall_arrays(self._check_wall(wall), 0, velocity=speed, target_velocity=speed, ramp=1.0,
+                                  ramp_rate=0.0)
 
     def set_wall_servo(self, wall, stress):
         """Servo ``wall`` toward the compressive ``stress`` [Pa] from now on."""
@@ -450,7 +435,8 @@ class Simulation:
         dtype = self._dtype
         return [m.wall_count, m.wall_mode, m.wall_target_stress, m.wall_length_walls, m.wall_fixed_length,
                 m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed), s.wall_force,
-                s.wall_contacts, s.wall_position, s.wall_velocity]
+                s.wall_contacts, s.wall_position, s.wall_velocity, s.wall_target_velocity, s.wall_ramp,
+                s.wall_ramp_rate]
 
     def _kick_drift_inputs(self):
         m, s = self.model, self.state_data
@@ -696,8 +682,9 @@ class Simulation:
                 s.neighbor_shear.numpy().reshape(-1, s.capacity).astype(np.float64))
 
     def contact_state(self):
-        """Touching unbonded pairs: pairs (P,2) i<j, normal_force (P,) [N/m], shear_force (P,)
-        [N/m] (force on j along perp(n), n from i to j)."""
+        """Touching pairs' contacts (beside their intact bonds if those are 'parallel', not
+        while a 'takeover' bond is intact): pairs (P,2) i<j, normal_force (P,) [N/m],
+        shear_force (P,) [N/m] (force on j along perp(n), n from i to j)."""
         index, count, shear = self.neighbor_rows()
         x = self.state().position
         r = self.scene.radius
@@ -708,7 +695,8 @@ class Simulation:
         i, j, fs = i[keep], j[keep], fs[keep]
         overlap = r[i] + r[j] - np.linalg.norm(x[j] - x[i], axis=1)
         touching = overlap > 0
-        if self.model.bond_count:
+        if self.model.bond_count and self.scene.bonds.formation == "takeover":
+            # a takeover bond replaces its contact while intact (a parallel one acts beside it)
             bonded = self.bond_state()
             intact = bonded.pairs[bonded.intact]
             key = i * len(r) + j

@@ -21,7 +21,7 @@ DATA = Path(__file__).resolve().parent / "data"
 def main():
     DATA.mkdir(exist_ok=True)
     for name in ("gas", "lattice"):
-        for precision in ("float32", "float64"):
+        for precision in ("float32", "mixed", "float64"):
             sim = mhwarp.Simulation(reference_scene(name, precision), device="cpu")
             sim.run(REFERENCE_STEPS)
             st = sim.state()

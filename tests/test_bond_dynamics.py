@@ -21,13 +21,14 @@ def ellipse(fn, fs, m):
         return (fs / rsb) ** 2 + (m / rrb) ** 2
 
 
-def bonded_pair(device, heavy_anchor=True):
-    """Disk 0 (anchored by a huge density) and disk 1 touching along +x, bonded with beta 1."""
+def bonded_pair(device, heavy_anchor=True, formation="takeover"):
+    """Disk 0 (anchored by a huge density) and disk 1 touching along +x, bonded with beta 1
+    (by default the bond alone carries the pair: these tests check the bond's own law)."""
     density = np.array([2650.0e8 if heavy_anchor else 2650.0, 2650.0])
     scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R, 0.0]], radius=[R, R], density=density,
                          precision="float64", local_damping=0.7,
                          external_force=np.zeros((2, 2)), external_torque=np.zeros(2))
-    scene.bonds = mhwarp.Bonds(pairs=[(0, 1)], beta=1.0, hydrate=H)
+    scene.bonds = mhwarp.Bonds(pairs=[(0, 1)], beta=1.0, hydrate=H, formation=formation)
     return mhwarp.Simulation(scene, device=device)
 
 
@@ -69,8 +70,10 @@ def test_tension_break_at_minus_rt(device):
     assert previous.normal_force[0] > -RT >= fn >= -RT - delta
     assert delta < 2e-3 * RT  # the quasi-static ramp moves the force by ~ 0.04 % a step
     assert broken.break_step[0] == sim.step_count and broken.break_time[0] == pytest.approx(sim.time)
-    stretch = -fn / PROPS.normal_stiffness[0]  # the break is recorded mid-bond
-    np.testing.assert_allclose(broken.break_position[0], [R + stretch / 2, 0.0], rtol=0, atol=1e-9)
+    stretch = -fn / PROPS.normal_stiffness[0]  # the break is recorded mid-bond, from the anchor
+    x = sim.state().position
+    n = (x[1] - x[0]) / np.linalg.norm(x[1] - x[0])
+    np.testing.assert_allclose(broken.break_position[0], x[0] + (R + stretch / 2) * n, rtol=0, atol=1e-12)
     sim.run(200)
     assert not sim.bond_state().intact[0]
     assert len(sim.contact_state().pairs) == 0  # pulled apart: no contact after failure
@@ -168,7 +171,8 @@ def test_bonded_chain_vibrates_at_its_eigenfrequencies(device):
     count = 5
     position = np.stack([2 * R * np.arange(count), np.zeros(count)], axis=1)
     scene = mhwarp.Scene(position=position, radius=np.full(count, R), precision="float64")
-    scene.bonds = mhwarp.Bonds(pairs=[(i, i + 1) for i in range(count - 1)], beta=1.0, hydrate=H)
+    scene.bonds = mhwarp.Bonds(pairs=[(i, i + 1) for i in range(count - 1)], beta=1.0, hydrate=H,
+                               formation="takeover")
     mass, inertia = scene.mass[0], scene.inertia[0]
     stiffness, masses = chain_matrices(count, R, mass, inertia, PROPS)
     scale = 1.0 / np.sqrt(masses)
@@ -176,7 +180,7 @@ def test_bonded_chain_vibrates_at_its_eigenfrequencies(device):
     elastic = np.nonzero(omega2 > 1e-6 * omega2.max())[0]
     assert len(elastic) == 3 * count - 3
     dt_crit, _ = mhwarp.critical_time_step(scene)
-    dt = 0.02 * dt_crit
+    dt = 0.08 * dt_crit
     # lowest and highest axial and transverse modes
     axial = [k for k in elastic if np.abs(modes[0::3, k]).max() > 0.5]
     transverse = [k for k in elastic if k not in axial]
@@ -212,10 +216,10 @@ def test_undamped_bonded_lattice_conserves_energy(device):
     scene = mhwarp.Scene(position=position, radius=np.full(nx * ny, R), precision="float64",
                          velocity=rng.normal(0.0, 0.02, size=(nx * ny, 2)),
                          angular_velocity=rng.normal(0.0, 2.0, size=nx * ny))
-    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=1.0, hydrate=H)
+    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=1.0, hydrate=H, formation="takeover")
     assert len(scene.bonds.pairs) == 2 * nx * ny - nx - ny
     dt_crit, _ = mhwarp.critical_time_step(scene)
-    fraction = 0.05
+    fraction = 0.2
     sim = mhwarp.Simulation(scene, dt=fraction * dt_crit, device=device)
     e0 = sim.kinetic_energy() + sim.bond_energy()
     drift = 0.0
@@ -223,10 +227,10 @@ def test_undamped_bonded_lattice_conserves_energy(device):
         sim.run(500)
         drift = max(drift, abs(sim.kinetic_energy() + sim.bond_energy() - e0) / e0)
     assert sim.bond_state().intact.all()
-    # smooth linear springs: velocity Verlet's energy error stays bounded by (omega_max dt)^2
-    # with omega_max dt <= 2 sqrt(2) * 4 * dt/dt_crit (a disk with four bonds, rotation
-    # included, is at most this much stiffer than the single spring of dt_crit)
-    bound = (2 * np.sqrt(2) * 4 * fraction) ** 2 / 8
+    # smooth linear springs: velocity Verlet's energy error stays bounded by (omega_max dt)^2 / 8,
+    # and omega_max dt <= 2 dt/dt_crit (dt_crit is 2/omega_max of the six-neighbour lattice,
+    # stiffer than this four-neighbour one)
+    bound = (2 * fraction) ** 2 / 8
     print("lattice drift", drift, "bound", bound)
     assert drift < bound, (drift, bound)
 
@@ -239,8 +243,8 @@ def test_scene_without_bonds_compiles_no_bond_code(device):
 
 
 def test_bond_at_a_sliding_contact_drops_its_history(device):
-    """A bond formed at a contact with tangential history takes the contact's forces over;
-    the contact's own history is cleared, so after a break it starts from zero."""
+    """A takeover bond formed at a contact with tangential history takes the contact's forces
+    over; the contact's own history is cleared, so after a break it starts from zero."""
     scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R - 4e-6, 0.0]], radius=[R, R], precision="float64",
                          velocity=[[0.0, 0.0], [0.0, 2e-3]], density=[2650.0e8, 2650.0])
     sliding = mhwarp.Simulation(scene, dt=1e-7, device=device)
@@ -248,7 +252,7 @@ def test_bond_at_a_sliding_contact_drops_its_history(device):
     contact = sliding.contact_state()
     assert contact.pairs.tolist() == [[0, 1]] and contact.shear_force[0] != 0.0
     bonds = mhwarp.Bonds(pairs=contact.pairs, beta=1.0, hydrate=H, initial_normal_force=contact.normal_force,
-                         initial_shear_force=contact.shear_force)
+                         initial_shear_force=contact.shear_force, formation="takeover")
     bonded = mhwarp.Simulation(sliding.scene_now(bonds=bonds), dt=1e-7, device=device)
     bonded.carry_contacts_from(sliding)
     b = bonded.bond_state()

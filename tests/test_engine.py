@@ -93,7 +93,9 @@ def test_dt_above_critical_is_refused(device):
     scene = mhwarp.Scene(position=[[0.0, 0.0], [0.01, 0.0]], radius=[0.005, 0.005])
     dt_crit, _ = mhwarp.critical_time_step(scene)
     m = 2650.0 * np.pi * 0.005**2
-    assert dt_crit == pytest.approx(2.0 * np.sqrt(m / 3.0e8), rel=1e-12)
+    # K_s / K_n = 2/3: the highest mode of six neighbours is the co-rotating one,
+    # omega^2 = 4 z K_s / m with z = 6 (2/omega is a quarter of the single-spring 2 sqrt(m/K_n))
+    assert dt_crit == pytest.approx(2.0 / np.sqrt(24 * 2.0e8 / m), rel=1e-9)
     with pytest.raises(mhwarp.StabilityError, match="critical step"):
         mhwarp.Simulation(scene, dt=1.5 * dt_crit, device=device)
     sim = mhwarp.Simulation(scene, dt=1.5 * dt_crit, allow_unstable=True, device=device)
@@ -112,14 +114,14 @@ def test_injected_nan_is_reported(device, rng):
     assert error.value.disk == 37 and error.value.step == 121
 
 
-@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize("precision", ["float32", "mixed", "float64"])
 @pytest.mark.parametrize("name", ["gas", "lattice"])
 def test_devices_agree_with_cpu_reference(device, name, precision):
     """CPU and CUDA agree: each device reproduces the stored CPU run (tests/make_reference.py)
     within what one rounding error of the input grows to over the same run."""
     from reference_scenes import REFERENCE_STEPS, reference_scene
     ref = np.load(Path(__file__).parent / "data" / f"reference_{name}_{precision}.npz")
-    eps = np.finfo(np.float32 if precision == "float32" else np.float64).eps
+    eps = np.finfo(np.float64 if precision == "float64" else np.float32).eps  # of the forces
     runs = []
     for perturbation in (0.0, eps):
         sim = mhwarp.Simulation(reference_scene(name, precision, perturbation), device=device)

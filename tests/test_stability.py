@@ -14,7 +14,7 @@ H = mhwarp.HydrateState(8.0e6, 5.0, 900.0)
 def bonded_pair_scene(precision="float64"):
     scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R, 0.0]], radius=[R, R], precision=precision,
                          velocity=[[-0.01, 0.003], [0.01, -0.003]], angular_velocity=[3.0, -1.0])
-    scene.bonds = mhwarp.Bonds(pairs=[(0, 1)], beta=1.0, hydrate=H)
+    scene.bonds = mhwarp.Bonds(pairs=[(0, 1)], beta=1.0, hydrate=H, formation="takeover")
     return scene
 
 
@@ -69,13 +69,14 @@ def test_dt_sweep_across_the_measured_limit(device, factor, tmp_path):
         assert np.all(np.isfinite(f["observables/kinetic_energy/value"][()]))
 
 
-def test_the_critical_step_bounds_the_single_spring():
-    """dt_crit = 2 sqrt(m/k) is the single-spring limit; a pair has the reduced mass, and
-    bonded shear with rotation is stiffer still: the default 0.1 dt_crit stays inside."""
+def test_the_critical_step_is_below_the_pairs_limit():
+    """dt_crit is that of six bonded neighbours (mhwarp.timestep): below the limit of a
+    lone bonded pair (one neighbour), and below the single-spring step."""
     scene = bonded_pair_scene()
     dt_crit, _ = mhwarp.critical_time_step(scene)
     measured_limit = 2.0 / pair_omega_max(scene)
-    assert 0.1 * dt_crit < measured_limit < dt_crit
+    single = 2.0 * np.sqrt(scene.mass[0] / mhwarp.bond_properties(R, R, 1.0, H).normal_stiffness[0])
+    assert dt_crit < measured_limit < single
 
 
 def test_radius_ratio_ten(device):
@@ -85,7 +86,7 @@ def test_radius_ratio_ten(device):
                          velocity=rng.normal(0.0, 0.5, size=(400, 2)))
     scene.contact = mhwarp.LinearContact(3.0e8, 2.0e8, friction=0.0)
     scene.walls = mhwarp.Walls.box(0.0, 0.12, 0.0, 0.12)
-    sim = mhwarp.Simulation(scene, dt=0.05 * mhwarp.critical_time_step(scene)[0], device=device,
+    sim = mhwarp.Simulation(scene, dt=0.2 * mhwarp.critical_time_step(scene)[0], device=device,
                             neighbor_capacity=2, cell_capacity=1)
     e0 = sim.kinetic_energy()
     sim.run(4000)

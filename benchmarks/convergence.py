@@ -1,0 +1,289 @@
+"""Run time against error on the main job's own observables: the biaxial test's shear
+stage run with one numerical choice changed at a time, against the most converged run
+along that choice.
+
+    python benchmarks/convergence.py --device cuda:0 --out /tmp/conv          # every run
+    python benchmarks/convergence.py --axes rate --pressures 1e6 --device cpu  # a subset
+    python benchmarks/convergence.py --report --out /tmp/conv                  # table + figure
+
+Axes (values; the base run's value first):
+  rate       shear strain rate [1/s]
+  dt         shear_dt_fraction (of dt_crit, mhwarp.timestep)
+  precision  'mixed', 'float32', 'float64' (the bonded specimen converted at the shear start)
+  damping    Cundall alpha while shearing
+  size       disks in the specimen (a specimen of its own; its difference to the largest
+             is the size effect, not a numerical error)
+Each specimen (N, confining pressure) is generated, consolidated and bonded once, at the
+defaults, and checkpointed; every run shears a copy of it. Each run's result is cached as
+JSON under --out, so a later call (or a call cut short by a time limit) goes on where the
+last one stopped. Observables: peak q, axial strain at the peak, q at 10 % and at 15 %,
+maximum dilatancy, bonds broken by mode at 1 % strain and at the peak; across the three
+pressures, the Mohr-Coulomb cohesion and friction angle of the peaks. Tolerances: peak q
+2 %, residual q 5 % (relative).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import RESULTS, commit, device_name  # noqa: E402
+
+from mhwarp.analysis import mohr_coulomb, summarize_run  # noqa: E402
+from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
+from mhwarp.scenefile import load_scene  # noqa: E402
+from mhwarp.simulation import Simulation  # noqa: E402
+
+PRESSURES = [0.5e6, 1.0e6, 2.0e6]
+BASE = {"rate": 0.1, "dt": 0.8, "precision": "mixed", "damping": 0.7, "size": 6000}
+AXES = {"rate": [0.1, 0.4, 0.2, 0.05, 0.025], "dt": [0.8, 0.4, 0.2], "precision": ["mixed", "float32", "float64"],
+        "damping": [0.7, 0.5, 0.3], "size": [6000, 24000]}
+# the most converged value along each axis (the reference of its errors)
+REFERENCE = {"rate": min, "dt": min, "precision": lambda values: "float64", "damping": lambda values: 0.7,
+             "size": max}
+TOLERANCE = {"peak_q": 0.02, "q_at_10": 0.05, "q_at_15": 0.05}
+MODES = ("tension", "compression", "shear", "rolling")
+
+
+def specimen(out, count, pressure, device, log):
+    """The bonded checkpoint of (count, pressure), made once at the defaults."""
+    folder = out / "specimens" / f"n{count}-p{pressure:g}"
+    path = folder / "checkpoints" / "bond.h5"
+    if path.exists():
+        return path
+    config = load_scene(None, particle_count=count, confining_stress=pressure, output_vtk=False)
+    generated = out / "specimens" / f"n{count}-generate.h5"
+    pipeline = Pipeline(config, folder, device=device, log=log)
+    started = time.perf_counter()
+    if generated.exists():
+        sim = Simulation.from_checkpoint(generated, device=device)
+        pipeline.summary = sim.checkpoint_extra["summary"]
+    else:
+        sim = STAGES[0].run(pipeline, None)
+        generated.parent.mkdir(parents=True, exist_ok=True)
+        sim.save_checkpoint(generated, extra={"summary": pipeline.summary})
+    for stage in STAGES[1:3]:
+        sim = stage.run(pipeline, sim)
+    pipeline.summary["specimen_seconds"] = time.perf_counter() - started
+    pipeline.checkpoint(sim, "bond")
+    return path
+
+
+def observables(records):
+    """The main job's observables of one shear record."""
+    s = summarize_run(records)
+    eps = np.asarray(records["axial_strain"])
+    q = np.asarray(records["q"])
+    peak = int(np.argmax(q))
+    one = int(np.argmin(np.abs(eps - 0.01)))
+
+    def mean_q(lo, hi):
+        window = (eps >= lo) & (eps <= hi)
+        return float(q[window].mean()) if window.any() else float("nan")
+
+    row = {"peak_q": s["peak_q"], "strain_at_peak": s["axial_strain_at_peak"], "sigma1_at_peak":
+           s["sigma1_at_peak"], "sigma3_at_peak": s["sigma3_at_peak"], "q_at_10": mean_q(0.095, 0.105),
+           "q_at_15": mean_q(0.14, 0.151), "max_dilatancy": s["max_dilatancy"]}
+    for mode in MODES:
+        broken = np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))))
+        row[f"broken_{mode}_at_1"] = float(broken[one])
+        row[f"broken_{mode}_at_peak"] = float(broken[peak])
+    ratio = np.asarray(records["unbalanced_force_ratio"])
+    row["unbalanced_force_ratio_mean"] = float(ratio[eps >= 0.002].mean())
+    return row
+
+
+def shear_run(out, axis, value, pressure, device, log):
+    """One shear of the (size, pressure) specimen with BASE but ``axis`` = ``value``."""
+    settings = dict(BASE, **{axis: value})
+    if settings == BASE:
+        axis, value = "base", None  # one base run serves every axis
+    name = "base" if axis == "base" else f"{axis}-{value}"
+    name = f"{name}-p{pressure:g}"
+    cached = out / "runs" / f"{name}.json"
+    if cached.exists():
+        return json.loads(cached.read_text())
+    source = specimen(out, int(settings["size"]), pressure, device, log)
+    sim = Simulation.from_checkpoint(source, device=device, precision=settings["precision"])
+    extra = sim.checkpoint_extra
+    config = load_scene(None, particle_count=int(settings["size"]), confining_stress=pressure, output_vtk=False,
+                        strain_rate=settings["rate"], shear_dt_fraction=settings["dt"],
+                        shear_local_damping=settings["damping"], precision=settings["precision"])
+    folder = out / "shear" / name
+    pipeline = Pipeline(config, folder, device=device, log=log)
+    pipeline.summary = extra["summary"]
+    started = time.perf_counter()
+    STAGES[3].run(pipeline, sim)
+    seconds = time.perf_counter() - started
+    shear = pipeline.summary["shear"]
+    row = {"axis": axis, "value": value, "pressure": pressure, "settings": settings, "seconds": seconds,
+           "steps": shear["steps"], "dt": shear["dt"], "particles": int(settings["size"]),
+           "particle_steps_per_s": shear["particle_steps_per_s"],
+           "void_ratio": extra["summary"]["consolidation"]["void_ratio"],
+           "bond_count": extra["summary"]["bonding"]["bond_count"], **observables(pipeline.records),
+           "records": {k: pipeline.records[k] for k in ("axial_strain", "q", "volumetric_strain")}}
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    cached.write_text(json.dumps(row))
+    print(f"{name}: {seconds:.1f} s, peak q {row['peak_q'] / 1e6:.4f} MPa at {row['strain_at_peak']:.2%}, "
+          f"q(10%) {row['q_at_10'] / 1e6:.4f}, q(15%) {row['q_at_15'] / 1e6:.4f}", flush=True)
+    return row
+
+
+def relative(value, reference):
+    return abs(value - reference) / abs(reference) if reference else float("nan")
+
+
+def report(out, results_dir, device):
+    rows = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    if not rows:
+        raise SystemExit(f"no runs under {out}/runs")
+    by_axis = {axis: {} for axis in AXES}
+    base_runs = {}
+    for r in rows:
+        if r["axis"] == "base":
+            base_runs[r["pressure"]] = r  # the base runs belong to every axis
+        else:
+            by_axis[r["axis"]].setdefault(json.dumps(r["value"]), {})[r["pressure"]] = r
+    table = []
+    for axis, values in by_axis.items():
+        for p, r in base_runs.items():
+            values.setdefault(json.dumps(BASE[axis]), {})[p] = r
+        decoded = [json.loads(v) for v in values]
+        reference = json.dumps(REFERENCE[axis](decoded))
+        if reference not in values:
+            continue
+        ref = values[reference]
+        for value, runs in values.items():
+            pressures = sorted(set(runs) & set(ref))
+            if not pressures:
+                continue
+            entry = {"axis": axis, "value": json.loads(value), "reference": json.loads(reference),
+                     "pressures": pressures, "seconds": sum(runs[p]["seconds"] for p in pressures),
+                     "steps": sum(runs[p]["steps"] for p in pressures)}
+            for key in ("peak_q", "q_at_10", "q_at_15", "max_dilatancy"):
+                entry[f"error_{key}"] = max(relative(runs[p][key], ref[p][key]) for p in pressures)
+            entry["error_strain_at_peak"] = max(abs(runs[p]["strain_at_peak"] - ref[p]["strain_at_peak"])
+                                                for p in pressures)
+            for when in ("1", "peak"):
+                entry[f"error_broken_at_{when}"] = max(
+                    relative(sum(runs[p][f"broken_{m}_at_{when}"] for m in MODES),
+                             sum(ref[p][f"broken_{m}_at_{when}"] for m in MODES)) for p in pressures)
+            entry["error"] = max(entry[f"error_{k}"] / tol for k, tol in TOLERANCE.items())
+            if len(pressures) >= 2:
+                c, phi = mohr_coulomb([runs[p]["sigma3_at_peak"] for p in pressures],
+                                      [runs[p]["sigma1_at_peak"] for p in pressures])
+                c_ref, phi_ref = mohr_coulomb([ref[p]["sigma3_at_peak"] for p in pressures],
+                                              [ref[p]["sigma1_at_peak"] for p in pressures])
+                entry.update(cohesion=c, friction_angle=phi, error_cohesion=relative(c, c_ref),
+                             error_friction_angle=abs(phi - phi_ref))
+            entry["peak_q"] = {f"{p:g}": runs[p]["peak_q"] for p in pressures}
+            entry["q_at_15"] = {f"{p:g}": runs[p]["q_at_15"] for p in pressures}
+            entry["unbalanced_force_ratio_mean"] = max(runs[p]["unbalanced_force_ratio_mean"] for p in pressures)
+            table.append(entry)
+    table.sort(key=lambda e: (e["axis"], str(e["value"])))
+    meta = {"title": "Convergence of the biaxial shear stage: run time against error", "device": device,
+            "date": time.strftime("%Y-%m-%d"), "commit": commit(), "base": BASE, "tolerance": TOLERANCE,
+            "note": "One choice changed at a time from the base run; errors are the largest over the confining "
+                    "pressures, relative to the most converged value of the same axis; 'error' is the largest of "
+                    "the peak-q, q(10 %) and q(15 %) errors in units of their tolerances (<= 1: within)."}
+    results_dir.mkdir(parents=True, exist_ok=True)
+    kind = "cuda" if "CPU" not in device else "cpu"
+    (results_dir / f"convergence-{kind}.json").write_text(json.dumps({"meta": meta, "rows": table}, indent=2))
+    lines = [f"# {meta['title']}", "", f"Device: {device}; date {meta['date']}; commit {meta['commit']}.", "",
+             meta["note"], "", f"Base: {BASE}.", "",
+             "| axis | value | ref | pressures [MPa] | shear time [s] | peak q err | q(10%) err | q(15%) err | "
+             "strain at peak err | dilatancy err | broken at 1% err | broken at peak err | c [MPa] | phi [deg] | "
+             "c err | phi err [deg] | UFR mean | error / tol |", "|" + "---|" * 18]
+    for e in table:
+        lines.append(
+            f"| {e['axis']} | {e['value']} | {e['reference']} | {', '.join(f'{p / 1e6:g}' for p in e['pressures'])} "
+            f"| {e['seconds']:.0f} | {e['error_peak_q']:.2%} | {e['error_q_at_10']:.2%} | {e['error_q_at_15']:.2%} | "
+            f"{e['error_strain_at_peak']:.2%} | {e['error_max_dilatancy']:.1%} | {e['error_broken_at_1']:.1%} | "
+            f"{e['error_broken_at_peak']:.1%} | {e.get('cohesion', math.nan) / 1e6:.3f} | "
+            f"{e.get('friction_angle', math.nan):.2f} | {e.get('error_cohesion', math.nan):.1%} | "
+            f"{e.get('error_friction_angle', math.nan):.2f} | {e['unbalanced_force_ratio_mean']:.1e} | "
+            f"{e['error']:.2f} |")
+    (results_dir / f"convergence-{kind}.md").write_text("\n".join(lines) + "\n")
+    figure(table, rows, results_dir / f"convergence-{kind}.png", meta)
+    print("\n".join(lines))
+
+
+def figure(table, rows, path, meta):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    markers = {"rate": "o", "dt": "s", "precision": "^", "damping": "D", "size": "v"}
+    points = [e for e in table if e["axis"] != "size" and e["value"] != e["reference"]]
+    for axis in markers:
+        pts = [e for e in points if e["axis"] == axis]
+        if pts:
+            ax.scatter([e["seconds"] for e in pts], [e["error"] for e in pts], marker=markers[axis], label=axis)
+            for e in pts:
+                ax.annotate(str(e["value"]), (e["seconds"], e["error"]), fontsize=7, xytext=(3, 3),
+                            textcoords="offset points")
+    front, best = [], math.inf
+    for e in sorted(points, key=lambda e: e["seconds"]):
+        if e["error"] < best:
+            best = e["error"]
+            front.append(e)
+    if front:
+        ax.step([e["seconds"] for e in front], [e["error"] for e in front], where="post", color="k", lw=0.8,
+                label="Pareto front")
+    ax.axhline(1.0, color="r", ls="--", lw=0.8, label="tolerance")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("shear time, all pressures [s]")
+    ax.set_ylabel("error / tolerance (peak q 2 %, residual q 5 %)")
+    ax.set_title(f"{meta['device']}, {meta['commit']}", fontsize=9)
+    ax.legend(fontsize=8)
+    for r in rows:
+        if r["axis"] in ("rate", "base") and r["pressure"] == 1.0e6:
+            rec = r["records"]
+            ax2.plot(np.asarray(rec["axial_strain"]) * 100, np.asarray(rec["q"]) / 1e6, lw=0.9,
+                     label=f"{r['settings']['rate']} /s")
+    ax2.set_xlabel("axial strain [%]")
+    ax2.set_ylabel("q [MPa]")
+    ax2.set_title("q at 1 MPa against the strain rate")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", default="/tmp/mhwarp-convergence", help="cache of specimens and runs")
+    parser.add_argument("--results", default=str(RESULTS), help="where the table and figure go")
+    parser.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES))
+    parser.add_argument("--values", nargs="+", default=None, help="only these values of the (single) axis")
+    parser.add_argument("--pressures", type=float, nargs="+", default=PRESSURES)
+    parser.add_argument("--report", action="store_true", help="only write the table and figure")
+    parser.add_argument("--quiet", action="store_true", help="no stage logs")
+    args = parser.parse_args(argv)
+    wp.config.log_level = wp.LOG_WARNING
+    out = Path(args.out)
+    if not args.report:
+        log = None if args.quiet else sys.stderr
+        for axis in args.axes:
+            values = AXES[axis]
+            if args.values:
+                values = [type(values[0])(v) for v in args.values]
+            for value in values:
+                for pressure in args.pressures:
+                    shear_run(out, axis, value, pressure, args.device, log)
+    report(out, Path(args.results), device_name(args.device))
+
+
+if __name__ == "__main__":
+    main()
