@@ -157,6 +157,8 @@ def report(out, results_dir, device):
         for p, r in base_runs.items():
             values.setdefault(json.dumps(BASE[axis]), {})[p] = r
         decoded = [json.loads(v) for v in values]
+        if not decoded:
+            continue
         reference = json.dumps(REFERENCE[axis](decoded))
         if reference not in values:
             continue
@@ -268,21 +270,74 @@ def main(argv=None):
     parser.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES))
     parser.add_argument("--values", nargs="+", default=None, help="only these values of the (single) axis")
     parser.add_argument("--pressures", type=float, nargs="+", default=PRESSURES)
+    parser.add_argument("--runs", nargs="+", default=None, metavar="AXIS=VALUE",
+                        help="these runs, in this order (instead of --axes/--values)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process")
     parser.add_argument("--report", action="store_true", help="only write the table and figure")
+    parser.add_argument("--no-report", action="store_true", help="only run")
     parser.add_argument("--quiet", action="store_true", help="no stage logs")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     out = Path(args.out)
     if not args.report:
+        if args.runs:
+            plan = []
+            for item in args.runs:
+                axis, _, text = item.partition("=")
+                if axis not in AXES or not text:
+                    raise SystemExit(f"--runs {item!r}: give AXIS=VALUE with AXIS one of {', '.join(AXES)}")
+                plan.append((axis, type(AXES[axis][0])(text)))
+        else:
+            plan = [(axis, type(AXES[axis][0])(v)) for axis in args.axes for v in (args.values or AXES[axis])]
         log = None if args.quiet else sys.stderr
-        for axis in args.axes:
-            values = AXES[axis]
-            if args.values:
-                values = [type(values[0])(v) for v in args.values]
-            for value in values:
+        if args.jobs <= 1:
+            for axis, value in plan:
                 for pressure in args.pressures:
                     shear_run(out, axis, value, pressure, args.device, log)
-    report(out, Path(args.results), device_name(args.device))
+        else:
+            run_in_processes(plan, args, out)
+    if not args.no_report:
+        report(out, Path(args.results), device_name(args.device))
+
+
+def run_in_processes(plan, args, out):
+    """The plan's runs ``args.jobs`` at a time, one process each: the specimens first (each
+    size generated once, then one process per pressure), then the shear runs."""
+    import signal
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    children = set()
+
+    def stop(signum, frame):  # a time limit ends the children too (no run is left half-way on)
+        for child in list(children):
+            child.kill()
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+
+    def call(items, pressure):
+        command = [sys.executable, __file__, "--device", args.device, "--out", str(out), "--no-report", "--quiet",
+                   "--pressures", str(pressure), "--runs", *[f"{a}={v}" for a, v in items]]
+        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        children.add(child)
+        stdout, stderr = child.communicate()
+        children.discard(child)
+        sys.stdout.write(stdout)
+        if child.returncode:
+            sys.stdout.write(f"FAILED {items} at {pressure:g} Pa:\n{stderr[-2000:]}\n")
+        sys.stdout.flush()
+
+    sizes = sorted({int(dict(BASE, **{a: v})["size"]) for a, v in plan})
+    log = None if args.quiet else sys.stderr
+    for size in sizes:  # generation (shared by the pressures), then consolidation and bonds in parallel
+        if not (out / "specimens" / f"n{size}-generate.h5").exists():
+            specimen(out, size, args.pressures[0], args.device, log)
+    with ThreadPoolExecutor(args.jobs) as pool:
+        list(pool.map(lambda job: call([("size", job[0])], job[1]),
+                      [(size, p) for size in sizes for p in args.pressures]))
+    with ThreadPoolExecutor(args.jobs) as pool:
+        list(pool.map(lambda job: call([job[0]], job[1]), [(item, p) for item in plan for p in args.pressures]))
 
 
 if __name__ == "__main__":
