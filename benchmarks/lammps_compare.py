@@ -107,7 +107,8 @@ def main(argv=None):
             lmp_seconds, ke_lammps, version = run_lammps(scene, sim.dt, sim.skin, args.steps, 100)
             theirs.append(lmp_seconds)
         seconds, lmp_seconds = float(np.median(ours)), float(np.median(theirs))
-        rows.append({"particles": count, "steps": args.steps, "mhwarp_particle_steps_per_s": count * args.steps / seconds,
+        rows.append({"particles": count, "steps": args.steps,
+                     "mhwarp_particle_steps_per_s": count * args.steps / seconds,
                      "lammps_particle_steps_per_s": count * args.steps / lmp_seconds,
                      "ratio": lmp_seconds / seconds, "kinetic_energy_mhwarp": ke_mhwarp,
                      "kinetic_energy_lammps": ke_lammps, "lammps_version": version})
@@ -117,7 +118,8 @@ def main(argv=None):
                ("LAMMPS particle-steps/s", "lammps_particle_steps_per_s", "{:.3e}"),
                ("mhwarp / LAMMPS", "ratio", "{:.2f}"), ("KE mhwarp [J/m]", "kinetic_energy_mhwarp", "{:.4e}"),
                ("KE LAMMPS [J]", "kinetic_energy_lammps", "{:.4e}")]
-    note = (f"Both on one core of this machine, alternated {args.repeats} times in one script (medians); LAMMPS {rows[0]['lammps_version']} "
+    note = (f"Both on one core of this machine, alternated {args.repeats} times in one script (medians); "
+            f"LAMMPS {rows[0]['lammps_version']} "
             "serial (Debian package), gran/hooke/history, same packing, dt, skin and stiffnesses; kinetic "
             "energies after the run as a check that both simulate the same system.")
     print(write_results("lammps-cpu", rows, columns, {"title": "mhwarp against LAMMPS on the CPU",

@@ -74,7 +74,8 @@ def main(argv=None):
     rows = []
     for precision in args.precision:
         for count in args.sizes:
-            steps = args.steps or (200 if wp.get_device(args.device).is_cuda else max(200, int(2e7 // count) // 50 * 50))
+            cpu_steps = max(200, int(2e7 // count) // 50 * 50)
+            steps = args.steps or (200 if wp.get_device(args.device).is_cuda else cpu_steps)
             row = measure(count, args.device, precision, steps, baseline=not args.no_baseline,
                           bonded=args.bonded, generic=args.generic)
             rows.append(row)

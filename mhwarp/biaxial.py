@@ -120,7 +120,8 @@ class BiaxialConfig:
         if not 0.0 <= self.bonding_saturation < 1.0:
             raise SceneError("bonding_saturation", f"{self.bonding_saturation} is outside [0, 1)",
                              "give S_Hb as a fraction of the void area, e.g. 0.24")
-        if not 0.0 <= self.pore_filling_saturation < 1.0 or self.bonding_saturation + self.pore_filling_saturation >= 1.0:
+        total = self.bonding_saturation + self.pore_filling_saturation
+        if not 0.0 <= self.pore_filling_saturation < 1.0 or total >= 1.0:
             raise SceneError("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} with S_Hb = "
                              f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
         if self.precision not in PRECISIONS:
@@ -132,7 +133,8 @@ class BiaxialConfig:
                 raise SceneError(name, f"{value!r} is outside (0, 1]: above 1 of the critical step (the highest "
                                  "mode of a disk with six neighbours, rotation included) the step is unstable",
                                  "give a fraction of dt_crit in (0, 1], e.g. 0.8")
-        if not isinstance(self.shear_ramp_strain, (int, float)) or not 0.0 <= self.shear_ramp_strain < self.final_axial_strain:
+        ramp = self.shear_ramp_strain
+        if not isinstance(ramp, (int, float)) or isinstance(ramp, bool) or not 0.0 <= ramp < self.final_axial_strain:
             raise SceneError("shear_ramp_strain", f"{self.shear_ramp_strain!r} is outside [0, final_axial_strain)",
                              "give the axial strain over which the walls reach their speed, e.g. 0.002")
         if self.bond_formation not in BOND_FORMATIONS:
@@ -151,7 +153,8 @@ class BiaxialConfig:
             raise SceneError("shear_local_damping", f"{self.shear_local_damping} is outside [0, 1)",
                              "give Cundall's alpha, e.g. 0.7")
         if not 0.0 <= self.local_damping < 1.0:
-            raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)", "give Cundall's alpha, e.g. 0.7")
+            raise SceneError("local_damping", f"{self.local_damping} is outside [0, 1)",
+                             "give Cundall's alpha, e.g. 0.7")
         if not abs(self.consolidation_lock_margin) <= 0.05:
             raise SceneError("consolidation_lock_margin", f"{self.consolidation_lock_margin} is outside [-0.05, 0.05]",
                              "give a small void-ratio margin (the densification left after friction is raised)")
@@ -576,7 +579,8 @@ class Pipeline:
         from .analysis import plot_run
 
         c = self.config
-        results = Results(self.output_dir / "results.h5", dict(c.to_dict(), summary=json.dumps(self.summary, default=str)),
+        parameters = dict(c.to_dict(), summary=json.dumps(self.summary, default=str))
+        results = Results(self.output_dir / "results.h5", parameters,
                           {"seed": c.seed, "device": self.summary.get("device")})
         steps = self.records.get("step", [])
         for name, values in self.records.items():

@@ -98,7 +98,8 @@ def write_summary(out, tasks, summaries, failures, seconds, pore_filling_saturat
                      "status": "ok" if s else "failed", "peak_q": r.get("peak_q", np.nan),
                      "axial_strain_at_peak": r.get("axial_strain_at_peak", np.nan),
                      "residual_q": r.get("residual_q", np.nan), "max_dilatancy": r.get("max_dilatancy", np.nan),
-                     "sigma1_at_peak": r.get("sigma1_at_peak", np.nan), "sigma3_at_peak": r.get("sigma3_at_peak", np.nan),
+                     "sigma1_at_peak": r.get("sigma1_at_peak", np.nan),
+                     "sigma3_at_peak": r.get("sigma3_at_peak", np.nan),
                      "void_ratio": (s or {}).get("consolidation", {}).get("void_ratio", np.nan),
                      "bonds": (s or {}).get("bonding", {}).get("bond_count", 0),
                      "seconds": (s or {}).get("total_seconds", np.nan)})

@@ -117,7 +117,8 @@ def _open(path):
     try:
         f = h5py.File(path, "r")
     except OSError as error:
-        raise CheckpointError(f"checkpoint {path} is not a readable HDF5 file (truncated or corrupt?): {error}") from None
+        raise CheckpointError(f"checkpoint {path} is not a readable HDF5 file (truncated or corrupt?): "
+                              f"{error}") from None
     try:
         if f.attrs.get("format") != FORMAT:
             raise CheckpointError(f"{path} is not an mhwarp checkpoint (format = {f.attrs.get('format')!r})")

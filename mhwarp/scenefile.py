@@ -29,13 +29,15 @@ SECTIONS = {
                 "local_damping": "Cundall alpha", "precision": "'mixed', 'float32' or 'float64'"},
     "consolidation": {"confining_stress": "Pa", "consolidation_friction": "coefficient",
                       "consolidation_lock_margin": "planar void ratio", "consolidation_attempts": "attempts",
-                      "consolidation_dt_fraction": "of dt_crit", "consolidation_local_damping": "Cundall alpha", "stress_tolerance": "relative",
+                      "consolidation_dt_fraction": "of dt_crit", "consolidation_local_damping": "Cundall alpha",
+                      "stress_tolerance": "relative",
                       "unbalanced_force_tolerance": "ratio", "consolidation_max_steps": "steps"},
     "bonds": {"bonding_saturation": "S_Hb fraction", "pore_filling_saturation": "S_Hp fraction",
               "pore_pressure": "Pa", "temperature": "degC", "hydrate_density": "kg/m^3",
               "rolling_length": "'width' or 'common_radius'", "bond_gap_tolerance": "m",
               "bond_formation": "'parallel' or 'takeover'"},
-    "shear": {"strain_rate": "1/s", "shear_ramp_strain": "strain", "final_axial_strain": "strain", "shear_dt_fraction": "of dt_crit",
+    "shear": {"strain_rate": "1/s", "shear_ramp_strain": "strain", "final_axial_strain": "strain",
+              "shear_dt_fraction": "of dt_crit",
               "shear_local_damping": "Cundall alpha",
               "max_inertial_number": "inertial number", "record_every_strain": "strain",
               "checkpoint_every_strain": "strain", "frame_every_strain": "strain"},
@@ -86,7 +88,7 @@ def _check_type(section, key, value):
     expected = _TYPES[key]
     unit = SECTIONS[section][key]
     where = f"{section}.{key}"
-    if "int" == expected or expected == int:
+    if expected in ("int", int):
         if not isinstance(value, int) or isinstance(value, bool):
             raise SceneError(where, f"{value!r} is not an integer", f"give an integer ({unit})")
     elif expected in ("float", float, "float | None"):

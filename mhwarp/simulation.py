@@ -632,7 +632,8 @@ class Simulation:
         """Translational plus rotational kinetic energy [J/m] (float64 on the host)."""
         st = self.state()
         mass, inertia = self.scene.mass, self.scene.inertia
-        return float(0.5 * np.sum(mass * np.sum(st.velocity**2, axis=1)) + 0.5 * np.sum(inertia * st.angular_velocity**2))
+        return float(0.5 * np.sum(mass * np.sum(st.velocity**2, axis=1))
+                     + 0.5 * np.sum(inertia * st.angular_velocity**2))
 
     def potential_energy(self) -> float:
         """Elastic energy [J/m] in unbonded contacts (1/2 K'_n u_n^2 + 1/2 F_s^2 / K'_s) and

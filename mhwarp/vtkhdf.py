@@ -105,5 +105,6 @@ def append_polydata_frame(path, mesh, time):
             key = "point_data" if kind == "PointData" else "cell_data"
             for name in frames[-1][key]:
                 data.create_dataset(name, data=np.concatenate([fr[key][name] for fr in frames]))
-                offsets.create_dataset(name, data=np.concatenate([[0], np.cumsum([size(fr) for fr in frames])[:-1]]).astype(np.int64))
+                starts = np.concatenate([[0], np.cumsum([size(fr) for fr in frames])[:-1]])
+                offsets.create_dataset(name, data=starts.astype(np.int64))
     os.replace(tmp, path)

@@ -147,13 +147,16 @@ def chain_matrices(count, radius, mass, inertia, p):
     for a in range(count - 1):
         b = a + 1
         # normal: energy 1/2 kn (u_xb - u_xa)^2
-        g = np.zeros(size); g[3 * b] = 1; g[3 * a] = -1
+        g = np.zeros(size)
+        g[3 * b], g[3 * a] = 1, -1
         stiffness += kn * np.outer(g, g)
         # shear: energy 1/2 ks (u_yb - u_ya - R th_a - R th_b)^2
-        g = np.zeros(size); g[3 * b + 1] = 1; g[3 * a + 1] = -1; g[3 * a + 2] = -radius; g[3 * b + 2] = -radius
+        g = np.zeros(size)
+        g[3 * b + 1], g[3 * a + 1], g[3 * a + 2], g[3 * b + 2] = 1, -1, -radius, -radius
         stiffness += ks * np.outer(g, g)
         # bending: energy 1/2 km (th_b - th_a)^2
-        g = np.zeros(size); g[3 * b + 2] = 1; g[3 * a + 2] = -1
+        g = np.zeros(size)
+        g[3 * b + 2], g[3 * a + 2] = 1, -1
         stiffness += km * np.outer(g, g)
     masses = np.tile([mass, mass, inertia], count)
     return stiffness, masses
