@@ -137,6 +137,23 @@ def shear_run(out, axis, value, pressure, device, log):
     return row
 
 
+def choose_rate(out):
+    """The fastest measured strain rate whose halving changes peak q by < 2 % and the q at
+    10 % and 15 % by < 5 % at every pressure measured at both rates (None if none)."""
+    runs = {}
+    for path in (out / "runs").glob("*.json"):
+        r = json.loads(path.read_text())
+        if r["axis"] in ("rate", "base"):
+            runs[(r["settings"]["rate"], r["pressure"])] = r
+    rates = sorted({rate for rate, _ in runs}, reverse=True)
+    for rate in rates:
+        half = [p for (r, p) in runs if r == rate and (rate / 2, p) in runs]
+        if half and all(relative(runs[(rate, p)][k], runs[(rate / 2, p)][k]) < tol
+                        for p in half for k, tol in TOLERANCE.items()):
+            return rate, sorted(half)
+    return None, []
+
+
 def relative(value, reference):
     return abs(value - reference) / abs(reference) if reference else float("nan")
 
@@ -276,9 +293,15 @@ def main(argv=None):
     parser.add_argument("--report", action="store_true", help="only write the table and figure")
     parser.add_argument("--no-report", action="store_true", help="only run")
     parser.add_argument("--quiet", action="store_true", help="no stage logs")
+    parser.add_argument("--choose-rate", action="store_true",
+                        help="print the fastest converged strain rate of the cached runs and the pressures behind it")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     out = Path(args.out)
+    if args.choose_rate:
+        rate, pressures = choose_rate(out)
+        print(rate if rate is not None else "none", *pressures)
+        return
     if not args.report:
         if args.runs:
             plan = []

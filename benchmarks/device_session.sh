@@ -5,6 +5,7 @@
 #   bash benchmarks/device_session.sh c1   # CUDA tests, throughput of the three precisions,
 #                                          # then convergence runs until LIMIT seconds
 #   bash benchmarks/device_session.sh c2   # convergence runs (continues from the cache)
+#   bash benchmarks/device_session.sh camp # the paper's campaign at the fastest converged rate
 #   bash benchmarks/device_session.sh job  # the default job (mhwarp run) and its time
 # Environment: LIMIT (seconds of convergence runs in this call, default 420), JOBS
 # (runs at once, default 4), RUNS (the plan, AXIS=VALUE ...).
@@ -37,6 +38,17 @@ c1)
   ;;
 c2|c3|c4)
   convergence "${LIMIT:-540}" "$1"; pack
+  ;;
+camp)
+  # the paper's campaign at the fastest converged rate of the convergence runs on this machine
+  python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
+  read -r rate pressures <<< "$(python benchmarks/convergence.py --out $conv --choose-rate)"
+  echo "converged rate: $rate (pressures $pressures)"; [ "$rate" = none ] && rate=${RATE:-0.05}
+  printf '[shear]\nstrain_rate = %s\n' "$rate" > /tmp/camp.toml
+  timeout "${LIMIT:-540}" mhwarp campaign /tmp/camp.toml --device cuda:0 --workers "${JOBS:-4}" --output /tmp/camp \
+    > $res/campaign.log 2>&1; echo "campaign rc=$?"; tail -n 14 $res/campaign.log
+  mkdir -p $res/campaign; cp /tmp/camp/campaign.* /tmp/camp/*.png $res/campaign/ 2>/dev/null
+  for d in /tmp/camp/S*; do cp $d/summary.json $res/campaign/$(basename $d)-summary.json 2>/dev/null; done; pack
   ;;
 job)
   /usr/bin/time -v mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
