@@ -427,6 +427,7 @@ class Shear(Stage):
             sim.set_wall_servo(LEFT, c.confining_stress)
             sim.set_wall_servo(RIGHT, c.confining_stress)
             progress["ramp_step"] = sim.step_count
+            pipeline.summary["shear_start_step"] = sim.step_count
         wave_speed = compression_wave_speed(sim.scene)
         record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
         # the ramp applies half its strain: half a ramp more reaches final_axial_strain

@@ -33,7 +33,19 @@ def test_pipeline_runs_all_stages(small_run):
     bonding = summary["bonding"]
     assert bonding["bond_count"] > 100 and 0 < bonding["beta"] < 2
     assert bonding["saturation_check"] == pytest.approx(config.bonding_saturation, rel=1e-9)
-    assert summary["shear"]["inertial_number"] < 1e-3
+    shear = summary["shear"]
+    assert shear["inertial_number"] < 1e-3
+    for key in ("unbalanced_force_ratio_mean", "unbalanced_force_ratio_max", "wall_speed_over_wave_speed"):
+        assert math.isfinite(shear[key]) and shear[key] > 0, key
+    with h5py.File(out / "results.h5", "r") as f:
+        steps = f["observables/axial_strain/step"][()]
+        strain = f["observables/axial_strain/value"][()]
+    # the walls start from rest along the smoothstep s(p) = 3p^2 - 2p^3 over the ramp: at
+    # p = elapsed / ramp_time < 1 they have applied ramp_strain * (p^3 - p^4 / 2)
+    start = summary["shear_start_step"]
+    p = (steps[0] - start) * shear["dt"] * config.strain_rate / config.shear_ramp_strain
+    assert 0 < p < 1
+    assert strain[0] == pytest.approx(config.shear_ramp_strain * (p**3 - p**4 / 2), rel=2e-2)
     r = summary["results"]
     assert r["final_axial_strain"] == pytest.approx(config.final_axial_strain, rel=0.05)
     assert r["peak_q"] > 0.5e6  # bonded sand at 1 MPa confinement carries a deviator stress
