@@ -20,7 +20,7 @@ pack() {
   tar czf "$out/results.tgz" -C $res .
 }
 # the order in which the runs add most: base and the rate ladder first
-RUNS=${RUNS:-"rate=0.05 rate=0.2 rate=0.4 dt=0.4 precision=float32 precision=float64 damping=0.3 rate=0.025 dt=0.2 damping=0.5 size=24000"}
+RUNS=${RUNS:-"rate=0.05 rate=0.025 rate=0.2 rate=0.4 dt=0.4 precision=float32 precision=float64 damping=0.3 size=24000 dt=0.2 damping=0.5"}
 convergence() {  # $1: seconds
   timeout "$1" python benchmarks/convergence.py --device cuda:0 --out $conv --results $res --jobs "${JOBS:-4}" \
     --runs $RUNS > $res/convergence-$2.log 2>&1
