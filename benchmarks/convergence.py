@@ -101,13 +101,18 @@ def observables(records):
     return row
 
 
-def shear_run(out, axis, value, pressure, device, log):
-    """One shear of the (size, pressure) specimen with BASE but ``axis`` = ``value``."""
-    settings = dict(BASE, **{axis: value})
-    if settings == BASE:
-        axis, value = "base", None  # one base run serves every axis
-    name = "base" if axis == "base" else f"{axis}-{value}"
-    name = f"{name}-p{pressure:g}"
+def run_name(settings):
+    """'base', or the settings that differ from BASE, e.g. 'rate-0.4_dt-0.4'."""
+    diff = [f"{k}-{v}" for k, v in settings.items() if v != BASE[k]]
+    return "_".join(diff) or "base"
+
+
+def shear_run(out, axis, value, pressure, device, log, base=None):
+    """One shear of the (size, pressure) specimen with BASE (updated by ``base``) but
+    ``axis`` = ``value``."""
+    settings = dict(BASE, **(base or {}))
+    settings[axis] = value
+    name = f"{run_name(settings)}-p{pressure:g}"
     cached = out / "runs" / f"{name}.json"
     if cached.exists():
         return json.loads(cached.read_text())
@@ -162,20 +167,18 @@ def report(out, results_dir, device):
     rows = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
     if not rows:
         raise SystemExit(f"no runs under {out}/runs")
-    by_axis = {axis: {} for axis in AXES}
-    base_runs = {}
+    # a group: runs that differ in one setting only (the axis), at the same other settings
+    groups = {}
     for r in rows:
-        if r["axis"] == "base":
-            base_runs[r["pressure"]] = r  # the base runs belong to every axis
-        else:
-            by_axis[r["axis"]].setdefault(json.dumps(r["value"]), {})[r["pressure"]] = r
+        for axis in AXES:
+            others = json.dumps({k: v for k, v in r["settings"].items() if k != axis}, sort_keys=True)
+            groups.setdefault((axis, others), {}).setdefault(json.dumps(r["settings"][axis]), {})[r["pressure"]] = r
     table = []
-    for axis, values in by_axis.items():
-        for p, r in base_runs.items():
-            values.setdefault(json.dumps(BASE[axis]), {})[p] = r
-        decoded = [json.loads(v) for v in values]
-        if not decoded:
+    for (axis, others), values in groups.items():
+        if len(values) < 2:
             continue
+        at = {k: v for k, v in json.loads(others).items() if v != BASE[k]}
+        decoded = [json.loads(v) for v in values]
         reference = json.dumps(REFERENCE[axis](decoded))
         if reference not in values:
             continue
@@ -184,7 +187,15 @@ def report(out, results_dir, device):
             pressures = sorted(set(runs) & set(ref))
             if not pressures:
                 continue
-            entry = {"axis": axis, "value": json.loads(value), "reference": json.loads(reference),
+            half = values.get(json.dumps(json.loads(value) / 2)) if axis in ("rate", "dt") else None
+            halving = {}
+            if half:
+                both = sorted(set(runs) & set(half))
+                halving = {f"halving_{k}": max(relative(runs[p][k], half[p][k]) for p in both)
+                           for k in TOLERANCE} if both else {}
+                halving["halving_pressures"] = both
+            entry = {"axis": axis, "at": at, "value": json.loads(value), "reference": json.loads(reference),
+                     **halving,
                      "pressures": pressures, "seconds": sum(runs[p]["seconds"] for p in pressures),
                      "steps": sum(runs[p]["steps"] for p in pressures)}
             for key in ("peak_q", "q_at_10", "q_at_15", "max_dilatancy"):
@@ -207,7 +218,8 @@ def report(out, results_dir, device):
             entry["q_at_15"] = {f"{p:g}": runs[p]["q_at_15"] for p in pressures}
             entry["unbalanced_force_ratio_mean"] = max(runs[p]["unbalanced_force_ratio_mean"] for p in pressures)
             table.append(entry)
-    table.sort(key=lambda e: (e["axis"], str(e["value"])))
+    table.sort(key=lambda e: (e["axis"], json.dumps(e["at"]), -e["value"] if isinstance(e["value"], float)
+                              else 0, str(e["value"])))
     meta = {"title": "Convergence of the biaxial shear stage: run time against error", "device": device,
             "date": time.strftime("%Y-%m-%d"), "commit": commit(), "base": BASE, "tolerance": TOLERANCE,
             "note": "One choice changed at a time from the base run; errors are the largest over the confining "
@@ -218,18 +230,22 @@ def report(out, results_dir, device):
     (results_dir / f"convergence-{kind}.json").write_text(json.dumps({"meta": meta, "rows": table}, indent=2))
     lines = [f"# {meta['title']}", "", f"Device: {device}; date {meta['date']}; commit {meta['commit']}.", "",
              meta["note"], "", f"Base: {BASE}.", "",
-             "| axis | value | ref | pressures [MPa] | shear time [s] | peak q err | q(10%) err | q(15%) err | "
+             "| axis | at | value | ref | pressures [MPa] | shear time [s] | peak q err | q(10%) err | q(15%) err | "
              "strain at peak err | dilatancy err | broken at 1% err | broken at peak err | c [MPa] | phi [deg] | "
-             "c err | phi err [deg] | UFR mean | error / tol |", "|" + "---|" * 18]
+             "c err | phi err [deg] | UFR mean | error / tol | halving: peak, q(10%), q(15%) |", "|" + "---|" * 20]
     for e in table:
+        at = ", ".join(f"{k} {v}" for k, v in e["at"].items()) or "base"
+        halving = ("-" if "halving_peak_q" not in e else
+                   f"{e['halving_peak_q']:.2%}, {e['halving_q_at_10']:.2%}, {e['halving_q_at_15']:.2%}")
         lines.append(
-            f"| {e['axis']} | {e['value']} | {e['reference']} | {', '.join(f'{p / 1e6:g}' for p in e['pressures'])} "
+            f"| {e['axis']} | {at} | {e['value']} | {e['reference']} | "
+            f"{', '.join(f'{p / 1e6:g}' for p in e['pressures'])} "
             f"| {e['seconds']:.0f} | {e['error_peak_q']:.2%} | {e['error_q_at_10']:.2%} | {e['error_q_at_15']:.2%} | "
             f"{e['error_strain_at_peak']:.2%} | {e['error_max_dilatancy']:.1%} | {e['error_broken_at_1']:.1%} | "
             f"{e['error_broken_at_peak']:.1%} | {e.get('cohesion', math.nan) / 1e6:.3f} | "
             f"{e.get('friction_angle', math.nan):.2f} | {e.get('error_cohesion', math.nan):.1%} | "
             f"{e.get('error_friction_angle', math.nan):.2f} | {e['unbalanced_force_ratio_mean']:.1e} | "
-            f"{e['error']:.2f} |")
+            f"{e['error']:.2f} | {halving} |")
     (results_dir / f"convergence-{kind}.md").write_text("\n".join(lines) + "\n")
     figure(table, rows, results_dir / f"convergence-{kind}.png", meta)
     print("\n".join(lines))
@@ -290,6 +306,8 @@ def main(argv=None):
     parser.add_argument("--runs", nargs="+", default=None, metavar="AXIS=VALUE",
                         help="these runs, in this order (instead of --axes/--values)")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process")
+    parser.add_argument("--base", nargs="+", default=[], metavar="AXIS=VALUE",
+                        help="other settings than BASE for these runs (e.g. rate=0.4 for a dt ladder)")
     parser.add_argument("--report", action="store_true", help="only write the table and figure")
     parser.add_argument("--no-report", action="store_true", help="only run")
     parser.add_argument("--quiet", action="store_true", help="no stage logs")
@@ -302,22 +320,26 @@ def main(argv=None):
         rate, pressures = choose_rate(out)
         print(rate if rate is not None else "none", *pressures)
         return
+    def parse(item, flag):
+        axis, _, text = item.partition("=")
+        if axis not in AXES or not text:
+            raise SystemExit(f"{flag} {item!r}: give AXIS=VALUE with AXIS one of {', '.join(AXES)}")
+        return axis, type(AXES[axis][0])(text)
+
+    base = dict(parse(item, "--base") for item in args.base)
     if not args.report:
         if args.runs:
-            plan = []
-            for item in args.runs:
-                axis, _, text = item.partition("=")
-                if axis not in AXES or not text:
-                    raise SystemExit(f"--runs {item!r}: give AXIS=VALUE with AXIS one of {', '.join(AXES)}")
-                plan.append((axis, type(AXES[axis][0])(text)))
+            plan = [parse(item, "--runs") for item in args.runs]
         else:
             plan = [(axis, type(AXES[axis][0])(v)) for axis in args.axes for v in (args.values or AXES[axis])]
         log = None if args.quiet else sys.stderr
         if args.jobs <= 1:
             for axis, value in plan:
                 for pressure in args.pressures:
-                    shear_run(out, axis, value, pressure, args.device, log)
+                    shear_run(out, axis, value, pressure, args.device, log, base)
         else:
+            if base:
+                raise SystemExit("--base runs one job at a time (leave out --jobs)")
             run_in_processes(plan, args, out)
     if not args.no_report:
         report(out, Path(args.results), device_name(args.device))

@@ -1,6 +1,6 @@
 """Warp kernels of mhwarp (installed as ``mhwarp.kernels``).
 
-Warp code only: one module per concern. Every equation of ``docs/MODEL.md`` lives in
+Warp code only: one module per concern. Every equation of ``docs/physics.md`` lives in
 exactly one ``@wp.func`` of :mod:`mhwarp.kernels.laws`; the other modules are kernel
 factories, cached on a hashable options tuple, that specialise the kernels to a scene at
 compile time through ``wp.static``.

@@ -1,5 +1,5 @@
 """Intact methane-hydrate bonds: incremental forces from the moment of bonding, and
-brittle failure against the strength envelope (Eqs. 4, 5 with the fixes of MODEL.md).
+brittle failure against the strength envelope (Eqs. 4, 5 with the fixes of docs/physics.md).
 
 One thread per bond. The bond pair is ordered (a < b); the normal force is
 ``K_n (d_0 - d)`` (the exact sum of the increments ``K_n du_n`` since bonding), the shear

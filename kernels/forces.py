@@ -86,7 +86,7 @@ def make_particle_forces(dtype, has_walls: bool, wall_friction: bool, has_bonds:
                 if b >= 0:
                     if bond_intact[b] != 0:
                         # the bond carries this pair; once it breaks, the contact starts
-                        # with no tangential history (MODEL.md)
+                        # with no tangential history (docs/physics.md)
                         shear[slot] = zero
                         continue
             a = wp.min(i, j)

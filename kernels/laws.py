@@ -1,4 +1,4 @@
-"""The contact and bond laws of docs/MODEL.md, one ``@wp.func`` per equation.
+"""The contact and bond laws of docs/physics.md, one ``@wp.func`` per equation.
 
 All functions are generic over float32/float64 (``typing.Any`` arguments); vectors are
 2D. Sign conventions: the pair is ordered (a, b) with a < b, the normal ``n`` points from

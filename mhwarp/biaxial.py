@@ -34,7 +34,7 @@ LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
 class BiaxialConfig:
     """Everything a biaxial run needs (SI units). Defaults: the paper's test at S_Hb = 24 %."""
 
-    # specimen (Section 3 of the paper; diameters 6-9 mm per MODEL.md)
+    # specimen (Section 3 of the paper; diameters 6-9 mm per docs/physics.md)
     particle_count: int = 6000
     diameter_min: float = 0.006            # m
     diameter_max: float = 0.009            # m

@@ -1,6 +1,6 @@
 """Methane-hydrate bonds: width from saturation (Eqs. 6, 7), per-bond geometry, stiffness
 and strength (Eqs. 1, 2, 9), and the strength envelope (Eqs. 4, 5, 12), following
-docs/MODEL.md including its fixes:
+docs/physics.md including its fixes:
 
 - thickness ``t = A_b / B`` by default (the mean thickness of the bond area of Eq. 6);
 - rolling stiffness ``K_m = K_n B^2 / 12``;
@@ -118,7 +118,7 @@ def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=N
     """Geometry, stiffness and strength of bonds between disks of radii ``radius_1`` and
     ``radius_2`` [m] (arrays or scalars) for one ``beta`` and hydrate state.
 
-    thickness: bond thickness t [m]; default A_b / B (MODEL.md fix).
+    thickness: bond thickness t [m]; default A_b / B (docs/physics.md fix).
     rolling_length: ``"width"`` (ell = B, default) or ``"common_radius"`` (ell = Rbar).
     """
     r1 = np.atleast_1d(np.asarray(radius_1, dtype=np.float64))

@@ -46,10 +46,10 @@ SECTIONS = {
 
 DEFAULT_SCENE = """\
 # mhwarp default scene: the biaxial test of the source paper (Sections 3 and 4) at
-# S_Hb = 24 % and 1 MPa effective confinement. SI units; see docs in README.md.
+# S_Hb = 24 % and 1 MPa effective confinement. SI units; every key: docs/scene-file.md.
 [specimen]
 particle_count = 6000          # disks
-diameter_min = 0.006           # m (MODEL.md: diameters 6-9 mm)
+diameter_min = 0.006           # m (docs/physics.md: diameters 6-9 mm)
 diameter_max = 0.009           # m
 grain_density = 2650.0         # kg/m^3
 aspect_ratio = 2.0             # height / width (40 x 80 cm)

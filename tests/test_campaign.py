@@ -5,11 +5,6 @@ import numpy as np
 
 from mhwarp.campaign import run_campaign
 
-# 150 disks: with the default generation friction the 0.5 MPa specimen of this seed keeps an
-# unbalanced-force ratio of 0.04-0.05: three mutually overlapping disks chatter at the Nyquist
-# frequency (force and torque flip sign every step, about 1.4 kN, bounded by the Coulomb cap)
-# at the consolidation's 0.25 dt_crit, so the stored force never looks balanced (see the
-# README's notes); frictionless generation gives a specimen without such a cluster
 SMALL = dict(layers=2, record_every_strain=0.0005, checkpoint_every_strain=0.002, frame_every_strain=0.002,
              output_vtk=False, generation_friction=0.0)
 

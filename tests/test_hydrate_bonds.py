@@ -1,5 +1,5 @@
 """Hydrate properties, bond width from saturation, bond properties and the envelope
-(Python side), against numbers worked out here from the formulas of MODEL.md."""
+(Python side), against numbers worked out here from the formulas of docs/physics.md."""
 
 import numpy as np
 import pytest
@@ -22,7 +22,7 @@ def test_paper_hydrate_state():
     assert h.young_modulus == pytest.approx(e, rel=1e-14)
     assert h.compressive_strength == pytest.approx(qc, rel=1e-14)
     assert h.tensile_strength == pytest.approx(qt, rel=1e-14)
-    # the worked example of MODEL.md
+    # the worked example of docs/physics.md
     assert h.young_modulus == pytest.approx(286.377e6, rel=1e-6)
     assert h.compressive_strength == pytest.approx(8.5494e6, rel=1e-5)
     assert h.tensile_strength == pytest.approx(4.82818e6, rel=1e-6)
