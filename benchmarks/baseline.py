@@ -70,6 +70,9 @@ class NaiveStepper:
         self.grid = wp.HashGrid(sim.grid_dim, sim.grid_dim, 1, device=self.device)
         self.grid.reserve(m.particle_count)
         self.cell = float(2.0 * sim.scene.radius.max())
+        if m.pdtype != m.dtype:
+            raise ValueError("the naive baseline holds positions in the force dtype: it has no 'mixed' variant "
+                             "(use --no-baseline with --precision mixed)")
         self.k_points, self.k_forces = make_naive_forces(self.dtype)
         self.k_kick_drift, self.k_kick = make_integrator(self.dtype, False)
         self.graph = None

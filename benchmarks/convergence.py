@@ -77,8 +77,9 @@ def specimen(out, count, pressure, device, log):
     return path
 
 
-def observables(records):
-    """The main job's observables of one shear record."""
+def observables(records, ramp_strain):
+    """The main job's observables of one shear record (the unbalanced force ratio once the
+    walls are at speed, after half the ramp's strain)."""
     s = summarize_run(records)
     eps = np.asarray(records["axial_strain"])
     q = np.asarray(records["q"])
@@ -97,7 +98,7 @@ def observables(records):
         row[f"broken_{mode}_at_1"] = float(broken[one])
         row[f"broken_{mode}_at_peak"] = float(broken[peak])
     ratio = np.asarray(records["unbalanced_force_ratio"])
-    row["unbalanced_force_ratio_mean"] = float(ratio[eps >= 0.002].mean())
+    row["unbalanced_force_ratio_mean"] = float(ratio[eps >= 0.5 * ramp_strain].mean())
     return row
 
 
@@ -133,7 +134,8 @@ def shear_run(out, axis, value, pressure, device, log, base=None):
            "steps": shear["steps"], "dt": shear["dt"], "particles": int(settings["size"]),
            "particle_steps_per_s": shear["particle_steps_per_s"],
            "void_ratio": extra["summary"]["consolidation"]["void_ratio"],
-           "bond_count": extra["summary"]["bonding"]["bond_count"], **observables(pipeline.records),
+           "bond_count": extra["summary"]["bonding"]["bond_count"],
+           **observables(pipeline.records, config.shear_ramp_strain),
            "records": {k: pipeline.records[k] for k in ("axial_strain", "q", "volumetric_strain")}}
     cached.parent.mkdir(parents=True, exist_ok=True)
     cached.write_text(json.dumps(row))
@@ -148,7 +150,7 @@ def choose_rate(out):
     runs = {}
     for path in (out / "runs").glob("*.json"):
         r = json.loads(path.read_text())
-        if r["axis"] in ("rate", "base"):
+        if all(v == BASE[k] for k, v in r["settings"].items() if k != "rate"):  # the base's rate ladder
             runs[(r["settings"]["rate"], r["pressure"])] = r
     rates = sorted({rate for rate, _ in runs}, reverse=True)
     for rate in rates:
@@ -361,28 +363,32 @@ def run_in_processes(plan, args, out):
 
     signal.signal(signal.SIGTERM, stop)
 
-    def call(items, pressure):
+    def call(items, pressures):
         command = [sys.executable, __file__, "--device", args.device, "--out", str(out), "--no-report", "--quiet",
-                   "--pressures", str(pressure), "--runs", *[f"{a}={v}" for a, v in items]]
+                   "--pressures", *[str(p) for p in pressures], "--runs", *[f"{a}={v}" for a, v in items]]
         child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         children.add(child)
         stdout, stderr = child.communicate()
         children.discard(child)
         sys.stdout.write(stdout)
         if child.returncode:
-            sys.stdout.write(f"FAILED {items} at {pressure:g} Pa:\n{stderr[-2000:]}\n")
+            sys.stdout.write(f"FAILED {items} at {pressures} Pa:\n{stderr[-2000:]}\n")
         sys.stdout.flush()
 
-    sizes = sorted({int(dict(BASE, **{a: v})["size"]) for a, v in plan})
     log = None if args.quiet else sys.stderr
-    for size in sizes:  # generation (shared by the pressures), then consolidation and bonds in parallel
-        if not (out / "specimens" / f"n{size}-generate.h5").exists():
-            specimen(out, size, args.pressures[0], args.device, log)
+    # the base specimen's generation, shared by the pressures; then its consolidations and
+    # the base runs in parallel; then the plan, a process per (run, pressure), except that a
+    # run on a specimen of another size is one process for all pressures (it generates once)
+    if not (out / "specimens" / f"n{BASE['size']}-generate.h5").exists():
+        specimen(out, BASE["size"], args.pressures[0], args.device, log)
+    jobs = [([("size", BASE["size"])], [p]) for p in args.pressures]
+    for item in plan:
+        if item[0] == "size" and item[1] != BASE["size"]:
+            jobs.append(([item], args.pressures))
+        else:
+            jobs += [([item], [p]) for p in args.pressures]
     with ThreadPoolExecutor(args.jobs) as pool:
-        list(pool.map(lambda job: call([("size", job[0])], job[1]),
-                      [(size, p) for size in sizes for p in args.pressures]))
-    with ThreadPoolExecutor(args.jobs) as pool:
-        list(pool.map(lambda job: call([job[0]], job[1]), [(item, p) for item in plan for p in args.pressures]))
+        list(pool.map(lambda job: call(*job), jobs))
 
 
 if __name__ == "__main__":

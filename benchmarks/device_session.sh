@@ -8,7 +8,8 @@
 #   bash benchmarks/device_session.sh camp # the paper's campaign at the fastest converged rate
 #   bash benchmarks/device_session.sh job  # the default job (mhwarp run) and its time
 # Environment: LIMIT (seconds of convergence runs in this call, default 420), JOBS
-# (runs at once, default 4), RUNS (the plan, AXIS=VALUE ...).
+# (runs at once, default 4), RUNS (the plan, AXIS=VALUE ...), RATE (the campaign's rate
+# when no rate of the cache has converged). `camp` needs `.device-wheels` (dask) in carry.
 set -uo pipefail
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 res=/tmp/res; mkdir -p $res
@@ -42,8 +43,9 @@ c2|c3|c4)
 camp)
   # the paper's campaign at the fastest converged rate of the convergence runs on this machine
   python -c "import distributed" 2>/dev/null || pip install -q --no-index --find-links .device-wheels "dask[distributed]" 2>&1 | tail -2
-  read -r rate pressures <<< "$(python benchmarks/convergence.py --out $conv --choose-rate)"
-  echo "converged rate: $rate (pressures $pressures)"; [ "$rate" = none ] && rate=${RATE:-0.05}
+  read -r rate pressures <<< "$(python benchmarks/convergence.py --out $conv --choose-rate 2>/dev/null)"
+  echo "converged rate: ${rate:-?} (pressures ${pressures:-none})"
+  if [ -z "${rate:-}" ] || [ "$rate" = none ]; then rate=${RATE:-0.05}; echo "none converged: RATE=$rate"; fi
   printf '[shear]\nstrain_rate = %s\n' "$rate" > /tmp/camp.toml
   timeout "${LIMIT:-540}" mhwarp campaign /tmp/camp.toml --device cuda:0 --workers "${JOBS:-4}" --output /tmp/camp \
     > $res/campaign.log 2>&1; echo "campaign rc=$?"; tail -n 14 $res/campaign.log
@@ -51,7 +53,7 @@ camp)
   for d in /tmp/camp/S*; do cp $d/summary.json $res/campaign/$(basename $d)-summary.json 2>/dev/null; done; pack
   ;;
 job)
-  /usr/bin/time -v mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
+  mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
   tail -n 25 $res/job.log; cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; pack
   ;;
 esac

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 import sys
 import time
 from dataclasses import dataclass
@@ -129,12 +130,12 @@ class BiaxialConfig:
                              "use 'mixed' (default), 'float32' or 'float64'")
         for name in ("generation_dt_fraction", "consolidation_dt_fraction", "shear_dt_fraction"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 < value <= 1.0:
+            if not isinstance(value, numbers.Real) or isinstance(value, bool) or not 0.0 < value <= 1.0:
                 raise SceneError(name, f"{value!r} is outside (0, 1]: above 1 of the critical step (the highest "
                                  "mode of a disk with six neighbours, rotation included) the step is unstable",
                                  "give a fraction of dt_crit in (0, 1], e.g. 0.8")
         ramp = self.shear_ramp_strain
-        if not isinstance(ramp, (int, float)) or isinstance(ramp, bool) or not 0.0 <= ramp < self.final_axial_strain:
+        if not isinstance(ramp, numbers.Real) or isinstance(ramp, bool) or not 0.0 <= ramp < self.final_axial_strain:
             raise SceneError("shear_ramp_strain", f"{self.shear_ramp_strain!r} is outside [0, final_axial_strain)",
                              "give the axial strain over which the walls reach their speed, e.g. 0.002")
         if self.bond_formation not in BOND_FORMATIONS:

@@ -70,8 +70,6 @@ def pair_springs(scene):
     c = scene.contact
     normal, shear, rolling = c.normal_stiffness, c.shear_stiffness, 0.0
     what = "contact"
-    if scene.walls is not None and scene.walls.count:
-        normal = max(normal, float(np.max(scene.walls.stiffness)))
     bonds = scene.bonds
     if bonds is not None and len(bonds.pairs):
         props = bonds.properties(scene.radius)
@@ -83,17 +81,24 @@ def pair_springs(scene):
         else:
             normal, shear, rolling = max(normal, bn), max(shear, bs), br
             what = "bond"
+    if scene.walls is not None and scene.walls.count:
+        normal = max(normal, float(np.max(scene.walls.stiffness)))
     return normal, shear, rolling, what
 
 
 def critical_time_step(scene):
     """(dt_crit [s], description): ``2 / omega_max`` of the triangular lattice of the
-    lightest disk with the scene's stiffest pair springs (module docstring)."""
+    lightest disk with the scene's stiffest pair springs (module docstring), lowered for
+    viscous contact damping of ratio zeta to ``2 (sqrt(1 + zeta^2) - zeta) / omega_max``
+    (velocity Verlet's limit for a damped oscillator). The lattice of the lightest disk is
+    the stiffest one when the disks share one density (the biaxial pipeline's case): a
+    larger disk touches more neighbours but is heavier by more."""
     lightest = int(np.argmin(scene.mass))
     mass, radius = float(scene.mass[lightest]), float(scene.radius[lightest])
     normal, shear, rolling, what = pair_springs(scene)
     omega = lattice_max_frequency(mass, radius, normal, shear, rolling)
-    dt = 2.0 / omega
+    zeta = scene.contact.damping_ratio
+    dt = 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
     single = 2.0 * math.sqrt(mass / normal)
     description = (f"triangular lattice of the lightest disk ({mass:.4g} kg/m, R = {radius:.4g} m) with {what} "
                    f"springs K_n = {normal:.4g} N/m, K_s = {shear:.4g} N/m, K_m = {rolling:.4g} N m/rad: "
