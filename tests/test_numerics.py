@@ -41,7 +41,7 @@ def test_a_rigid_row_far_from_the_origin_keeps_zero_force(device, precision):
         # the row moved the whole distance (1e-3 m/s for 400 steps), not the float32 rounding of it
         assert moved == pytest.approx(1.0e-3 * sim.time, rel=1e-4)
     else:
-        assert moved == 0.0 or worst > 1e-3 * RT  # float32 loses the step, or loads the bonds
+        assert moved == 0.0  # each step is below half a float32 spacing at 30 m: rounded away
 
 
 @pytest.mark.parametrize("precision", ["mixed", "float64", "float32"])
@@ -60,8 +60,9 @@ def test_a_wall_slower_than_a_float32_spacing_per_step_moves(device, precision):
     if precision == "float32":
         assert moved == 0.0  # each step is below half a spacing: rounded away
     else:
-        # float32 speed and step: v dt carries a relative rounding of a few 1e-8
-        assert moved == pytest.approx(expected, rel=1e-6)
+        # the float32 speed and step each carry half an ulp (6e-8) into v dt; the float64
+        # sum of 1000 steps adds nothing comparable
+        assert moved == pytest.approx(expected, rel=3e-7)
 
 
 def test_the_wall_ramp_follows_the_smoothstep(device):
