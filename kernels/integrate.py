@@ -126,8 +126,8 @@ def make_fused_step(dtype, has_gravity: bool, pdtype=None):
             wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
             wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
             wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
-            wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=dtype),
-            wall_ramp_rate: wp.array(dtype=dtype)):
+            wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),
+            wall_ramp_rate: wp.array(dtype=wp.float64)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return

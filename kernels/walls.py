@@ -37,12 +37,14 @@ def make_wall_kernels(dtype, pdtype=None):
                       wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
                       wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
                       wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
-                      wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=dtype),
-                      wall_ramp_rate: wp.array(dtype=dtype)):
+                      wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),
+                      wall_ramp_rate: wp.array(dtype=wp.float64)):
         """Servo speeds, ramped speeds, wall motion over dt, and one more completed step.
 
         A driven wall whose ramp progress is below 1 advances it by ``ramp_rate dt`` and
-        moves at ``target_velocity * ramp_profile(progress)``."""
+        moves at ``target_velocity * ramp_profile(progress)``. The progress is float64 in
+        every precision: a float32 sum of a million small increments would end the ramp
+        early, late, or never."""
         for w in range(wall_count):
             if wall_mode[w] == wp.static(WALL_SERVO):
                 pair = wall_length_walls[w]
@@ -53,10 +55,10 @@ def make_wall_kernels(dtype, pdtype=None):
                 stiffness = wall_stiffness[w] * dtype(wp.max(wall_contacts[w], 1))
                 wall_velocity[w] = servo_velocity(wall_force[w] / length, wall_target_stress[w], length,
                                                   stiffness, servo_relaxation, dt, servo_max_speed)
-            elif wall_ramp[w] < dtype(1.0):
-                progress = wp.min(wall_ramp[w] + wall_ramp_rate[w] * dt, dtype(1.0))
+            elif wall_ramp[w] < wp.float64(1.0):
+                progress = wp.min(wall_ramp[w] + wall_ramp_rate[w] * wp.float64(dt), wp.float64(1.0))
                 wall_ramp[w] = progress
-                wall_velocity[w] = wall_target_velocity[w] * ramp_profile(progress)
+                wall_velocity[w] = wall_target_velocity[w] * dtype(ramp_profile(progress))
             wall_position[w] = wall_position[w] + pdtype(wall_velocity[w]) * pdtype(dt)
         status[wp.static(STATUS_STEP)] = status[wp.static(STATUS_STEP)] + 1
 
@@ -67,8 +69,8 @@ def make_wall_kernels(dtype, pdtype=None):
                  wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
                  wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
                  wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
-                 wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=dtype),
-                 wall_ramp_rate: wp.array(dtype=dtype)):
+                 wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),
+                 wall_ramp_rate: wp.array(dtype=wp.float64)):
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         advance_walls(status, dt, wall_count, wall_mode, wall_target_stress, wall_length_walls, wall_fixed_length,

@@ -26,6 +26,7 @@ from .errors import SceneError
 from .hydrate import HydrateState
 from .scene import PRECISIONS, LinearContact
 from .simulation import Simulation
+from .timestep import pair_springs
 from .specimen import generate, layer_void_ratios, void_ratio
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
@@ -181,8 +182,10 @@ class BiaxialConfig:
 
 def compression_wave_speed(scene):
     """Speed of compression waves through the packing [m/s]: one mean diameter per
-    sqrt(m/K_n) of the mean disk (the long-wave speed of a chain of such disks)."""
-    return float(np.mean(2.0 * scene.radius)) * math.sqrt(scene.contact.normal_stiffness / float(np.mean(scene.mass)))
+    sqrt(m/K_n) of the mean disk, K_n the stiffest pair normal spring (bond and contact
+    for parallel bonds): the long-wave speed of a chain of such disks."""
+    normal = pair_springs(scene)[0]
+    return float(np.mean(2.0 * scene.radius)) * math.sqrt(normal / float(np.mean(scene.mass)))
 
 
 def box_dimensions(sim):
@@ -470,7 +473,7 @@ class Shear(Stage):
         speed (mean and largest), and the wall speed against the compression wave speed."""
         strain = np.asarray(records.get("axial_strain", []))
         ratio = np.asarray(records.get("unbalanced_force_ratio", []))
-        after = ratio[strain >= config.shear_ramp_strain]
+        after = ratio[strain >= 0.5 * config.shear_ramp_strain]  # the walls are at speed
         if len(after) == 0:
             after = ratio
         return {"unbalanced_force_ratio_mean": float(np.mean(after)) if len(after) else float("nan"),

@@ -60,7 +60,7 @@ def save(sim, path, extra=None):
         if scene.walls is not None:
             w = g.create_group("walls")
             for name in ("normal", "position", "stiffness", "friction", "velocity", "mode", "target_stress",
-                         "length_walls", "fixed_length"):
+                         "length_walls", "fixed_length", "target_velocity", "ramp", "ramp_rate"):
                 w.create_dataset(name, data=getattr(scene.walls, name))
             w.attrs["servo"] = json.dumps([scene.walls.servo_relaxation, scene.walls.servo_max_speed])
         if scene.bonds is not None:
@@ -160,7 +160,8 @@ def load(path, device=None, precision=None):
                 w = g["walls"]
                 walls = Walls(normal=w["normal"][()], position=w["position"][()], stiffness=w["stiffness"][()],
                               friction=w["friction"][()])
-                for name in ("velocity", "mode", "target_stress", "length_walls", "fixed_length"):
+                for name in ("velocity", "mode", "target_stress", "length_walls", "fixed_length", "target_velocity",
+                             "ramp", "ramp_rate"):
                     setattr(walls, name, w[name][()])
                 walls.servo_relaxation, walls.servo_max_speed = json.loads(w.attrs["servo"])
                 scene.walls = walls

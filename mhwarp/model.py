@@ -180,9 +180,9 @@ class State:
         self.wall_position = array(np.zeros(0) if walls is None else walls.position, pdtype)
         self.wall_velocity = array(np.zeros(0) if walls is None else walls.velocity)
         # speed ramps of driven walls (Simulation.set_wall_velocity): progress 1 = at speed
-        self.wall_target_velocity = array(np.zeros(0) if walls is None else walls.velocity)
-        self.wall_ramp = array(np.ones(w))
-        self.wall_ramp_rate = array(np.zeros(w))
+        self.wall_target_velocity = array(np.zeros(0) if walls is None else walls.target_velocity)
+        self.wall_ramp = array(np.ones(0) if walls is None else walls.ramp, wp.float64)
+        self.wall_ramp_rate = array(np.zeros(0) if walls is None else walls.ramp_rate, wp.float64)
         self.wall_force = wp.zeros(w, dtype=dtype, device=device)
         self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
         self.wall_shear = wp.zeros(n * w if model.has_wall_friction else 0, dtype=dtype, device=device)

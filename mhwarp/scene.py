@@ -84,6 +84,11 @@ class Walls:
         self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
                                   for f in np.broadcast_to(np.asarray(friction, float), (count,))])
         self.velocity = np.zeros(count)
+        # a speed ramp under way (Simulation.set_wall_velocity): speed aimed at [m/s],
+        # progress (1: at speed) and its rate [1/s]
+        self.target_velocity = np.zeros(count)
+        self.ramp = np.ones(count)
+        self.ramp_rate = np.zeros(count)
         self.mode = np.zeros(count, dtype=np.int32)
         self.target_stress = np.zeros(count)
         self.length_walls = -np.ones((count, 2), dtype=np.int32)
@@ -109,7 +114,8 @@ class Walls:
     def set_velocity(self, wall, speed):
         """Drive ``wall`` at ``speed`` [m/s] along its inward normal."""
         self.mode[wall] = 0
-        self.velocity[wall] = float(speed)
+        self.velocity[wall] = self.target_velocity[wall] = float(speed)
+        self.ramp[wall], self.ramp_rate[wall] = 1.0, 0.0
 
     def set_servo(self, wall, stress, relaxation=None, max_speed=None):
         """Servo ``wall`` toward the compressive ``stress`` [Pa] (PFC-style gain)."""

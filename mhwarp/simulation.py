@@ -342,6 +342,10 @@ class Simulation:
             walls.mode = self.model.wall_mode.numpy().copy()
             walls.target_stress = self.model.wall_target_stress.numpy().astype(np.float64)
             walls.velocity = self.wall_state().velocity
+            s = self.state_data
+            walls.target_velocity = s.wall_target_velocity.numpy().astype(np.float64)
+            walls.ramp = s.wall_ramp.numpy().astype(np.float64)
+            walls.ramp_rate = s.wall_ramp_rate.numpy().astype(np.float64)
             walls.servo_relaxation, walls.servo_max_speed = old.walls.servo_relaxation, old.walls.servo_max_speed
             scene.walls = walls
         scene.bonds = bonds

@@ -40,12 +40,15 @@ def test_pipeline_runs_all_stages(small_run):
     with h5py.File(out / "results.h5", "r") as f:
         steps = f["observables/axial_strain/step"][()]
         strain = f["observables/axial_strain/value"][()]
-    # the walls start from rest along the smoothstep s(p) = 3p^2 - 2p^3 over the ramp: at
-    # p = elapsed / ramp_time < 1 they have applied ramp_strain * (p^3 - p^4 / 2)
-    start = summary["shear_start_step"]
-    p = (steps[0] - start) * shear["dt"] * config.strain_rate / config.shear_ramp_strain
-    assert 0 < p < 1
-    assert strain[0] == pytest.approx(config.shear_ramp_strain * (p**3 - p**4 / 2), rel=2e-2)
+    # the walls start from rest along the smoothstep s(p) = 3p^2 - 2p^3 over the ramp: step k
+    # moves both walls by the speed 0.5 rate h0 times s(k dt / ramp_time) dt, so the strain
+    # after n steps is rate dt sum_k s(k dt / ramp_time) (the float32 speed rounds each term
+    # by 1e-7 at most)
+    n = steps[0] - summary["shear_start_step"]
+    dt = float(np.float32(shear["dt"]))
+    p = np.minimum(np.arange(1, n + 1) * dt * config.strain_rate / config.shear_ramp_strain, 1.0)
+    assert 0 < p[-1] < 1
+    assert strain[0] == pytest.approx(config.strain_rate * dt * np.sum(3 * p**2 - 2 * p**3), rel=1e-6)
     r = summary["results"]
     assert r["final_axial_strain"] == pytest.approx(config.final_axial_strain, rel=0.05)
     assert r["peak_q"] > 0.5e6  # bonded sand at 1 MPa confinement carries a deviator stress

@@ -186,3 +186,21 @@ def test_check_refuses_an_unstable_dt_fraction(tmp_path, capsys):
     scene.write_text("[consolidation]\nconsolidation_dt_fraction = 0.0\n")
     assert main(["check", str(scene)]) == 2
     assert "consolidation.consolidation_dt_fraction" in capsys.readouterr().err
+
+
+def test_a_long_ramp_ends_on_time_in_float32_and_survives_scene_now(device):
+    """The ramp progress is float64 in every precision (a float32 sum of 1/20000 per step
+    drifts), and a scene taken mid-ramp carries the ramp on into the next simulation."""
+    scene = mhwarp.Scene(position=[[0.5, 0.5]], radius=[R], precision="float32")
+    scene.walls = mhwarp.Walls.box(0.0, 1.0, 0.0, 1.0)
+    sim = mhwarp.Simulation(scene, dt=1.0e-6, device=device)
+    speed, ramp_steps = 0.02, 20000
+    sim.set_wall_velocity(3, speed, ramp_time=ramp_steps * sim.dt)
+    sim.run(ramp_steps // 2)
+    # s(1/2) = 1/2; the float32 speed rounds it by half an ulp
+    assert sim.wall_state().velocity[3] == pytest.approx(0.5 * speed, rel=1e-7)
+    following = mhwarp.Simulation(sim.scene_now(), dt=1.0e-6, device=device)
+    following.run(ramp_steps // 2 - 1)
+    assert following.wall_state().velocity[3] < speed
+    following.run(1)
+    assert following.wall_state().velocity[3] == pytest.approx(speed, rel=1e-7)
