@@ -82,7 +82,7 @@ class BiaxialConfig:
     bond_formation: str = "parallel"       # stress-free bonds beside their contacts, or "takeover"
     bond_gap_tolerance: float = 0.0        # m: bond pairs whose gap is at most this
     # shear
-    strain_rate: float = 1.0               # 1/s, axial
+    strain_rate: float = 0.05              # 1/s, axial (docs/numerics.md: the rate ladder)
     shear_ramp_strain: float = 0.002       # the walls reach their speed over this axial strain
     final_axial_strain: float = 0.15
     shear_dt_fraction: float = 0.8
@@ -123,7 +123,10 @@ class BiaxialConfig:
             raise SceneError("bonding_saturation", f"{self.bonding_saturation} is outside [0, 1)",
                              "give S_Hb as a fraction of the void area, e.g. 0.24")
         total = self.bonding_saturation + self.pore_filling_saturation
-        if not 0.0 <= self.pore_filling_saturation < 1.0 or total >= 1.0:
+        if not 0.0 <= self.pore_filling_saturation < 1.0:
+            raise SceneError("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} is outside [0, 1)",
+                             "give S_Hp as a fraction of the void area, e.g. 0.26")
+        if total >= 1.0:
             raise SceneError("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} with S_Hb = "
                              f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
         if self.precision not in PRECISIONS:
@@ -518,6 +521,31 @@ UNITS = {"step": "1", "time": "s", "axial_strain": "1", "lateral_strain": "1", "
 STAGES = [Generate(), Consolidate(), Bond(), Shear()]
 
 
+# what a run writes into its folder (mhwarp.output, Pipeline.write_results, plot_run)
+RUN_OUTPUTS = ("results.h5", "summary.json", "stress_strain.png", "broken_bonds.png", "checkpoints", "vtk")
+
+
+def claim_output_folder(folder, overwrite=False):
+    """Make ``folder`` this run's: refuse one with another run's outputs (they would mix:
+    results overwritten, VTK series appended), or with ``overwrite`` remove those outputs."""
+    import shutil
+
+    folder = Path(folder)
+    if str(folder) in ("", "."):
+        raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
+    if folder.exists() and not folder.is_dir():
+        raise SceneError("--output", f"{folder} is a file", "give a folder name")
+    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
+    if not found:
+        return
+    if not overwrite:
+        raise SceneError("--output", f"{folder} holds the outputs of another run ({', '.join(found)})",
+                         "give a new folder, resume that run with `mhwarp resume`, or pass --overwrite to replace it")
+    for name in found:
+        path = folder / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
 class Pipeline:
     """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
     checkpoints/<stage>.h5, plots, and the VTK series of the shear stage."""
@@ -537,7 +565,11 @@ class Pipeline:
                  "records": self.records, "progress": progress, "output_dir": str(self.output_dir)}
         sim.save_checkpoint(path, extra=extra)
 
-    def run(self, start=0, sim=None, progress=None):
+    def run(self, start=0, sim=None, progress=None, overwrite=False):
+        """Run the stages from ``start``. A new run (start 0) refuses a folder that holds
+        another run's outputs unless ``overwrite``, which removes them first."""
+        if start == 0:
+            claim_output_folder(self.output_dir, overwrite)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
         for index in range(start, len(STAGES)):

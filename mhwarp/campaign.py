@@ -18,7 +18,7 @@ def run_name(saturation, pressure):
     return f"S{round(100 * saturation):02d}_p{pressure / 1e6:g}MPa"
 
 
-def run_one(name, scene, overrides, output_dir, device):
+def run_one(name, scene, overrides, output_dir, device, overwrite=False):
     """One biaxial run (a dask task): returns (name, summary) or raises."""
     import warp as wp
 
@@ -27,13 +27,13 @@ def run_one(name, scene, overrides, output_dir, device):
 
     wp.config.log_level = wp.LOG_WARNING
     config = load_scene(scene, **overrides)
-    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run()
+    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run(overwrite=overwrite)
     return name, summary
 
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
                  particle_count=None, final_axial_strain=None, pore_filling_saturation=0.26, log=sys.stderr,
-                 overrides=None, run_overrides=None):
+                 overrides=None, run_overrides=None, overwrite=False):
     """Run every (S_Hb, sigma3) pair; ``overrides`` apply to all runs, ``run_overrides``
     {run name: {field: value}} to single runs. Returns (summaries, failures) by run name."""
     try:
@@ -45,9 +45,16 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     tasks = {}
+    named = {}
     for saturation in saturations:
         for pressure in pressures:
             name = run_name(saturation, pressure)
+            if name in named:
+                from .errors import SceneError
+                raise SceneError("--saturations/--pressures", f"S_Hb = {named[name][0]:g}, sigma3 = {named[name][1]:g} "
+                                 f"Pa and S_Hb = {saturation:g}, sigma3 = {pressure:g} Pa both name run {name}",
+                                 "give saturations that differ by 0.005 or more and distinct pressures")
+            named[name] = (saturation, pressure)
             fields = dict(overrides or {}, bonding_saturation=saturation, confining_stress=pressure,
                           particle_count=particle_count, final_axial_strain=final_axial_strain)
             fields.update((run_overrides or {}).get(name, {}))
@@ -62,7 +69,8 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                                dashboard_address=":0")
         client = Client(cluster)
     started = time.perf_counter()
-    futures = {client.submit(run_one, name, scene, fields, str(out), device, key=f"mhwarp-{name}", pure=False): name
+    futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, key=f"mhwarp-{name}",
+                             pure=False): name
                for name, fields in tasks.items()}
     summaries, failures = {}, {}
     for future in as_completed(futures):

@@ -26,12 +26,15 @@ def cmd_run(args):
 
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
+    from .biaxial import claim_output_folder
+    if not args.overwrite:
+        claim_output_folder(args.output)  # before anything is computed
     _quiet_warp()
     print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
           f"S_Hb = {config.bonding_saturation:.0%}, sigma3 = {config.confining_stress / 1e6:g} MPa, "
           f"device {args.device}, output {args.output}/", file=sys.stderr)
     started = time.perf_counter()
-    summary = Pipeline(config, args.output, device=args.device).run()
+    summary = Pipeline(config, args.output, device=args.device).run(overwrite=args.overwrite)
     r = summary.get("results", {})
     print(f"done in {time.perf_counter() - started:.1f} s: peak q = {r.get('peak_q', float('nan')) / 1e6:.3f} MPa "
           f"at {r.get('axial_strain_at_peak', float('nan')):.2%} axial strain, residual q = "
@@ -81,9 +84,14 @@ def cmd_campaign(args):
     from .campaign import run_campaign
 
     _quiet_warp()
-    run_campaign(args.scene, args.output, saturations=args.saturations, pressures=args.pressures,
-                 scheduler=args.scheduler, workers=args.workers, device=args.device,
-                 particle_count=args.particles, final_axial_strain=args.final_strain)
+    summaries, failures = run_campaign(args.scene, args.output, saturations=args.saturations,
+                                       pressures=args.pressures, scheduler=args.scheduler, workers=args.workers,
+                                       device=args.device, particle_count=args.particles,
+                                       final_axial_strain=args.final_strain, overwrite=args.overwrite)
+    if failures:
+        print(f"mhwarp campaign: {len(failures)} of {len(failures) + len(summaries)} runs failed "
+              f"({', '.join(sorted(failures))}); see {args.output}/campaign.md", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -105,6 +113,7 @@ def main(argv=None):
     run.add_argument("--particles", type=int, help="override specimen.particle_count")
     run.add_argument("--final-strain", type=float, help="override shear.final_axial_strain")
     run.add_argument("--precision", choices=["float32", "mixed", "float64"])
+    run.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --output")
     common(run)
     run.set_defaults(func=cmd_run)
 
@@ -123,6 +132,7 @@ def main(argv=None):
     camp = sub.add_parser("campaign", help="the paper's matrix of runs on dask.distributed")
     camp.add_argument("scene", nargs="?")
     camp.add_argument("--output", default="mhwarp-campaign")
+    camp.add_argument("--overwrite", action="store_true", help="replace the outputs of earlier runs")
     camp.add_argument("--saturations", type=float, nargs="+", default=[0.0, 0.15, 0.24, 0.41])
     camp.add_argument("--pressures", type=float, nargs="+", default=[0.5e6, 1.0e6, 2.0e6], help="Pa")
     camp.add_argument("--scheduler", help="address of an existing dask scheduler (default: a LocalCluster)")

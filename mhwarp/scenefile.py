@@ -74,7 +74,7 @@ temperature = 5.0              # degC
 hydrate_density = 900.0        # kg/m^3
 
 [shear]
-strain_rate = 1.0              # 1/s (inertial number ~4e-4)
+strain_rate = 0.05             # 1/s (docs/numerics.md: how it was chosen)
 final_axial_strain = 0.15
 
 [run]
@@ -147,7 +147,17 @@ def load_scene(path=None, **overrides) -> BiaxialConfig:
     path = Path(path)
     if not path.exists():
         raise SceneError(str(path), "does not exist", "give the path of a .toml scene file")
-    return config_from_toml(path.read_text(), str(path), **overrides)
+    if path.is_dir():
+        raise SceneError(str(path), "is a folder", "give the path of a .toml scene file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (UnicodeDecodeError, OSError) as error:
+        raise SceneError(str(path), f"cannot be read as UTF-8 text ({type(error).__name__})",
+                         "give a TOML scene file (see `mhwarp default`)") from None
+    if not text.strip():
+        raise SceneError(str(path), "is empty", "write at least one [section] with its keys, or leave the scene "
+                         "out to run the default scene")
+    return config_from_toml(text, str(path), **overrides)
 
 
 def check_reachable(config: BiaxialConfig):
