@@ -21,15 +21,25 @@ from pathlib import Path
 
 import numpy as np
 
+from .checkpoint import CheckpointError
 from .bonds import BOND_FORMATIONS, Bonds, beta_for_saturation, bonding_saturation
 from .errors import SceneError
 from .hydrate import HydrateState
 from .scene import PRECISIONS, LinearContact
 from .simulation import Simulation
 from .timestep import pair_springs
-from .specimen import generate, layer_void_ratios, void_ratio
+from .specimen import generate, gradation_table, layer_void_ratios, void_ratio
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
+ROLLING_LENGTHS = ("width", "common_radius")
+LOOSEST_VOID_RATIO = 0.4      # planar void ratio: looser disk packings do not jam
+MIN_GRAINS_PER_LAYER = 3      # the height of one generation layer, in largest diameters
+
+
+def _short(value, limit=80):
+    """repr of a value cut to ``limit`` characters (error messages never echo megabytes)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
 
 
 @dataclass
@@ -108,6 +118,7 @@ class BiaxialConfig:
                            ("final_axial_strain", "(dimensionless)"), ("generation_strain_rate", "1/s"),
                            ("generation_stress", "Pa"), ("generation_stress_height", "m"),
                            ("record_every_strain", "(dimensionless)"), ("checkpoint_every_strain", "(dimensionless)"),
+                           ("pore_pressure", "Pa"), ("hydrate_density", "kg/m^3"),
                            ("frame_every_strain", "(dimensionless)")):
             positive(name, unit)
         if not isinstance(self.particle_count, int) or self.particle_count < 10:
@@ -168,8 +179,45 @@ class BiaxialConfig:
                              "give the number of consolidation attempts (4 by default)")
         if self.layers < 1:
             raise SceneError("layers", f"{self.layers} < 1", "give at least one layer")
+        self._check_reachable_geometry()
         # the hydrate regressions must give a positive modulus and strengths
-        self.hydrate
+        try:
+            self.hydrate
+        except ValueError as error:
+            raise SceneError("bonds.pore_pressure, bonds.temperature, bonds.hydrate_density", str(error),
+                             "give a hydrate state where the regressions of the hydrate's E, q_c and q_t are "
+                             "positive (e.g. 8 MPa, 5 degC, 900 kg/m^3)") from None
+
+    def _check_reachable_geometry(self):
+        """What the stages cannot do, refused before they run."""
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise SceneError("seed", f"{self.seed!r} is not an integer >= 0", "give a non-negative integer seed")
+        if self.rolling_length not in ROLLING_LENGTHS:
+            raise SceneError("rolling_length", f"{_short(self.rolling_length)} is not one of {ROLLING_LENGTHS}",
+                             "use 'width' (ell = B) or 'common_radius' (ell = Rbar)")
+        if self.gradation is not None:
+            gradation_table(self.gradation)
+        # disks do not jam looser than random loose packing (planar void ratio ~0.3)
+        for name in ("target_void_ratio", "generation_void_ratio"):
+            if getattr(self, name) > LOOSEST_VOID_RATIO:
+                raise SceneError(name, f"{getattr(self, name)} is looser than any jammed disk packing "
+                                 f"(random loose packing: about 0.30)",
+                                 f"give a planar void ratio between 0.15 and {LOOSEST_VOID_RATIO}")
+        # each generation layer must be a few grains thick, or it cannot be compacted
+        area = self.particle_count * math.pi * (0.25 * (self.diameter_min + self.diameter_max)) ** 2 \
+            * (1.0 + self.target_void_ratio)
+        width = math.sqrt(area / self.aspect_ratio)
+        per_layer = width * self.aspect_ratio / self.diameter_max / self.layers
+        if per_layer < MIN_GRAINS_PER_LAYER:
+            raise SceneError("layers", f"{self.layers} layers of a specimen {width * self.aspect_ratio:.3g} m tall are "
+                             f"{per_layer:.1f} grains thick", f"give fewer layers (at least {MIN_GRAINS_PER_LAYER} "
+                             "grains each) or a taller specimen")
+        mean_diameter = 0.5 * (self.diameter_min + self.diameter_max)
+        inertial = self.strain_rate * mean_diameter * math.sqrt(self.grain_density / self.confining_stress)
+        if inertial > self.max_inertial_number:
+            raise SceneError("strain_rate", f"{self.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
+                             f"max_inertial_number = {self.max_inertial_number}",
+                             "lower the strain rate (or raise max_inertial_number knowingly)")
 
     @property
     def hydrate(self) -> HydrateState:
@@ -420,11 +468,8 @@ class Shear(Stage):
         width0, height0 = progress["width0"], progress["height0"]
         speed = 0.5 * c.strain_rate * height0
         mean_diameter = float(np.mean(2 * sim.scene.radius))
+        # of the specimen's own disks (the config refused a rate above max_inertial_number)
         inertial = c.strain_rate * mean_diameter * math.sqrt(c.grain_density / c.confining_stress)
-        if inertial > c.max_inertial_number:
-            raise SceneError("strain_rate", f"{c.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
-                             f"max_inertial_number = {c.max_inertial_number}",
-                             "lower the strain rate (or raise max_inertial_number knowingly)")
         if "ramp_step" not in progress:
             # the driven walls start from rest and reach their speed over shear_ramp_strain
             # (half that strain is applied meanwhile); a resumed run keeps its walls' state
@@ -638,9 +683,13 @@ def resume(checkpoint_path, device=None, log=sys.stderr):
     sim = Simulation.from_checkpoint(checkpoint_path, device=device)
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
-        raise ValueError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
+        raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
     config = BiaxialConfig(**extra["config"])
-    pipeline = Pipeline(config, extra["output_dir"], device=str(sim.device), log=log)
+    # the run folder is the one holding this checkpoint (<run>/checkpoints/<stage>.h5), not
+    # the path the checkpoint remembers: a copied run resumes in the copy
+    path = Path(checkpoint_path).resolve()
+    folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    pipeline = Pipeline(config, folder, device=str(sim.device), log=log)
     pipeline.summary = extra["summary"]
     pipeline.records = extra["records"]
     names = [s.name for s in STAGES]

@@ -10,6 +10,7 @@ Layout: attributes ``format`` = "mhwarp-checkpoint", ``format_version``, run set
 from __future__ import annotations
 
 import json
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -82,9 +83,85 @@ def save(sim, path, extra=None):
                 if name not in SCRATCH:
                     gg.create_dataset(name, data=array.numpy())
         f.create_group("extra").attrs["json"] = json.dumps(extra or {})
+        f.visititems(_stamp_checksum)
         f.attrs["complete"] = True
     replace_atomically(tmp, path)
     return path
+
+
+def _checksum(data):
+    return zlib.crc32(np.ascontiguousarray(data).tobytes()) & 0xFFFFFFFF
+
+
+def _stamp_checksum(name, obj):
+    import h5py
+    if isinstance(obj, h5py.Dataset):
+        obj.attrs["crc32"] = _checksum(obj[()])
+
+
+def verify_checksums(f, path):
+    """Every dataset's CRC-32 against the one stamped when it was written."""
+    import h5py
+
+    bad = []
+
+    def check(name, obj):
+        if isinstance(obj, h5py.Dataset):
+            if "crc32" not in obj.attrs or int(obj.attrs["crc32"]) != _checksum(obj[()]):
+                bad.append(name)
+
+    f.visititems(check)
+    if bad:
+        raise CheckpointError(f"checkpoint {path} is corrupt: {len(bad)} dataset(s) fail their checksum "
+                              f"({', '.join(bad[:4])}{', ...' if len(bad) > 4 else ''})")
+
+
+def check_indices(data, path, particle_count, bond_count, wall_count):
+    """Refuse indices that would send a kernel outside its arrays (a crafted checkpoint with
+    valid checksums), and flags outside their values."""
+    def fail(what):
+        raise CheckpointError(f"checkpoint {path} is inconsistent: {what}")
+
+    state, model = data["state"], data["model"]
+    n = particle_count
+    for index_name, count_name in (("neighbor_index", "neighbor_count"), ("previous_index", "previous_count")):
+        count = state[count_name]
+        capacity = len(state[index_name]) // max(n, 1)
+        if len(count) != n or np.any(count < 0) or np.any(count > capacity):
+            fail(f"/state/{count_name} outside [0, {capacity}]")
+        rows = state[index_name].reshape(n, capacity)
+        used = np.arange(capacity)[None, :] < count[:, None]
+        j = rows[used]
+        if np.any(j < 0) or np.any(j >= n) or np.any(j == np.repeat(np.arange(n), count)):
+            fail(f"/state/{index_name} names a disk outside [0, {n}) or the disk itself")
+    if bond_count:
+        a, b = model["bond_a"], model["bond_b"]
+        if np.any(a < 0) or np.any(b >= n) or np.any(a >= b):
+            fail(f"/model/bond_a, bond_b are not pairs a < b of disks in [0, {n})")
+        offset = model["bond_offset"]
+        if len(offset) != n + 1 or offset[0] != 0 or offset[-1] != 2 * bond_count or np.any(np.diff(offset) < 0):
+            fail("/model/bond_offset is not the bond adjacency of the disks")
+        if np.any((model["bond_id"] < 0) | (model["bond_id"] >= bond_count)) or \
+                np.any((model["bond_partner"] < 0) | (model["bond_partner"] >= n)):
+            fail("/model/bond_id or bond_partner out of range")
+        if "neighbor_bond" in state and len(state["neighbor_bond"]) and \
+                np.any((state["neighbor_bond"] < -1) | (state["neighbor_bond"] >= bond_count)):
+            fail("/state/neighbor_bond names a bond that does not exist")
+        if np.any((state["bond_intact"] != 0) & (state["bond_intact"] != 1)):
+            fail("/state/bond_intact holds values other than 0 and 1")
+        if np.any((state["bond_break_mode"] < 0) | (state["bond_break_mode"] > 4)):
+            fail("/state/bond_break_mode outside the break modes 0-4")
+    if wall_count:
+        if np.any((model["wall_mode"] != 0) & (model["wall_mode"] != 1)):
+            fail("/model/wall_mode holds values other than 0 (driven) and 1 (servo)")
+        pairs = model["wall_length_walls"]
+        if np.any((pairs < -1) | (pairs >= wall_count)):
+            fail("/model/wall_length_walls names a wall that does not exist")
+    for group in (state, model):
+        for name, values in group.items():
+            if values.dtype.kind == "f" and not np.all(np.isfinite(values[~np.isnan(values)] if "break" in name
+                                                                   else values)):
+                fail(f"{name} holds non-finite values")
 
 
 def symmetrize_history(index, count, shear):
@@ -145,8 +222,10 @@ def load(path, device=None, precision=None):
     from .scene import LinearContact, Scene, Walls
     from .simulation import Simulation
 
+    path = Path(path)
     f = _open(path)
     try:
+        verify_checksums(f, path)
         try:
             g = f["scene"]
             scene = Scene(position=g["position"][()], radius=g["radius"][()], density=g["density"][()],
@@ -175,21 +254,35 @@ def load(path, device=None, precision=None):
                                     initial_shear_force=g["bonds"]["initial_shear_force"][()])
             settings = json.loads(f.attrs["settings"])
             sim = Simulation(scene, dt=settings["dt"], device=device or settings["device"], skin=settings["skin"],
-                             rebuild=settings["rebuild"], allow_unstable=True, graph_steps=settings["graph_steps"],
+                             rebuild=settings["rebuild"], allow_unstable=bool(settings.get("allow_unstable")),
+                             graph_steps=settings["graph_steps"],
                              neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
-                             output_dir=settings["output_dir"], output_every=settings["output_every"],
+                             # outputs go next to this checkpoint, wherever it was copied to
+                             output_dir=None if settings["output_dir"] is None else path.resolve().parent,
+                             output_every=settings["output_every"],
                              vtk_format=settings["vtk_format"], checkpoint_every=settings["checkpoint_every"],
                              seed=settings["seed"], parameters=settings["parameters"], _resume=True)
             state = sim.state_data
-            state.allocate_cells(sim.model, state.grid_dim, int(settings["cell_capacity"]))
+            cell_capacity = int(settings["cell_capacity"])
+            if not 1 <= cell_capacity <= 4096:
+                raise CheckpointError(f"checkpoint {path}: cell_capacity {cell_capacity} outside [1, 4096]")
+            state.allocate_cells(sim.model, state.grid_dim, cell_capacity)
+            stored = {}
+            for group, obj in (("model", sim.model), ("state", state)):
+                stored[group] = {}
+                for name in device_arrays(obj):
+                    if name in SCRATCH:
+                        continue
+                    if name not in f[group]:
+                        raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
+                    stored[group][name] = f[group][name][()]
+            check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
             for group, obj in (("model", sim.model), ("state", state)):
                 arrays = device_arrays(obj)
                 for name, array in arrays.items():
                     if name in SCRATCH:
                         continue
-                    if name not in f[group]:
-                        raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
-                    data = f[group][name][()]
+                    data = stored[group][name]
                     if name == "neighbor_shear" and sim.device.is_cuda:
                         capacity = state.capacity
                         data = symmetrize_history(f["state"]["neighbor_index"][()].reshape(-1, capacity),

@@ -6,6 +6,8 @@ class SceneError(ValueError):
 
     def __init__(self, field: str, problem: str, fix: str):
         self.field = field
+        if len(problem) > 400:  # a message names the value, it does not echo megabytes of it
+            problem = problem[:400] + f"... ({len(problem)} characters)"
         super().__init__(f"scene field '{field}': {problem}. Fix: {fix}")
 
 

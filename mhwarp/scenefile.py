@@ -115,6 +115,9 @@ def config_from_toml(text: str, source="scene", **overrides) -> BiaxialConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise SceneError(source, f"is not valid TOML ({error})", "fix the syntax at the position given") from None
+    except RecursionError:
+        raise SceneError(source, "nests tables or arrays too deeply to read",
+                         "a scene file has flat [section] tables of keys") from None
     values = {}
     for section, table in data.items():
         if section not in SECTIONS:

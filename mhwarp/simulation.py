@@ -110,6 +110,7 @@ class Simulation:
                 f"{self.critical_dt:.4g} s ({self.critical_dt_reason}); use "
                 f"dt <= {self.critical_dt:.4g} s, or pass allow_unstable=True to run anyway")
         self.dt = dt
+        self.allow_unstable = bool(allow_unstable) and dt > self.critical_dt  # kept in checkpoints
         if rebuild not in ("skin", "always"):
             raise ValueError(f"rebuild = {rebuild!r}: use 'skin' or 'always'")
         self.rebuild_policy = rebuild
@@ -173,7 +174,8 @@ class Simulation:
     @property
     def settings(self):
         """Run settings, as a checkpoint stores them."""
-        return {"dt": self.dt, "device": str(self.device), "skin": self.skin, "rebuild": self.rebuild_policy,
+        return {"dt": self.dt, "allow_unstable": self.allow_unstable, "device": str(self.device), "skin": self.skin,
+                "rebuild": self.rebuild_policy,
                 "graph_steps": self.graph_steps, "cell_capacity": self.state_data.cell_capacity,
                 "output_dir": None if self.output_dir is None else str(self.output_dir),
                 "output_every": self.output_every, "checkpoint_every": self.checkpoint_every,
@@ -275,6 +277,7 @@ class Simulation:
             raise StabilityError(f"dt = {dt:.4g} s must be positive and at most the critical step "
                                  f"{self.critical_dt:.4g} s ({self.critical_dt_reason})")
         self.dt = dt
+        self.allow_unstable = self.allow_unstable or dt > self.critical_dt
         self._graph = None
 
     def _check_wall(self, wall):

@@ -24,19 +24,32 @@ from .scene import LinearContact, Scene, Walls
 from .simulation import Simulation
 
 
+def gradation_table(gradation):
+    """The gradation as an (n, 2) array of (diameter [m], cumulative fraction finer), or a
+    SceneError that says what is wrong with it."""
+    try:
+        table = np.asarray(gradation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError("specimen.gradation", "is not a table of numbers (ragged rows or text)",
+                         "give rows [diameter_m, cumulative_fraction], two numbers each") from None
+    if table.ndim != 2 or table.shape[1] != 2 or len(table) < 2:
+        raise SceneError("specimen.gradation", "is not a table of [diameter, fraction finer] rows",
+                         "give rows [diameter_m, cumulative_fraction] with at least two rows")
+    d, finer = table[:, 0], table[:, 1]
+    if not np.all(np.isfinite(table)) or np.any(np.diff(d) <= 0) or np.any(np.diff(finer) < 0) \
+            or not math.isclose(finer[-1], 1.0) or d[0] <= 0:
+        raise SceneError("specimen.gradation", "diameters must increase, fractions must not decrease and end at 1",
+                         "sort the rows by diameter and give cumulative fractions up to 1.0")
+    return table
+
+
 def sample_diameters(count, diameter_min, diameter_max, rng, gradation=None):
     """``count`` diameters [m]: uniform in [min, max], or following ``gradation``, a table of
     (diameter [m], cumulative fraction finer by solid area) rows, increasing, ending at 1."""
     if gradation is None:
         return rng.uniform(diameter_min, diameter_max, size=count)
-    table = np.asarray(gradation, dtype=np.float64)
-    if table.ndim != 2 or table.shape[1] != 2 or len(table) < 2:
-        raise SceneError("specimen.gradation", "is not a table of [diameter, fraction finer] rows",
-                         "give rows [diameter_m, cumulative_fraction] with at least two rows")
+    table = gradation_table(gradation)
     d, finer = table[:, 0], table[:, 1]
-    if np.any(np.diff(d) <= 0) or np.any(np.diff(finer) < 0) or not math.isclose(finer[-1], 1.0) or d[0] <= 0:
-        raise SceneError("specimen.gradation", "diameters must increase, fractions must not decrease and end at 1",
-                         "sort the rows by diameter and give cumulative fractions up to 1.0")
     mass_fraction = np.diff(finer)
     middle = 0.5 * (d[1:] + d[:-1])
     number_weight = mass_fraction / middle**2  # a class's number of disks goes as its area share / d^2

@@ -115,8 +115,8 @@ def test_scene_file_errors_name_the_field():
         config_from_toml('[shear]\nstrain_rate = "fast"\n')
     with pytest.raises(SceneError, match="S_H >= 1"):
         config_from_toml("[bonds]\nbonding_saturation = 0.8\n")
-    # a loose specimen cannot hold that much bonding hydrate even with six bonds per disk
-    with pytest.raises(SceneError, match="needs beta > 2"):
+    # disks do not jam at a void ratio of 0.9 (the bonding saturation's reach is not asked)
+    with pytest.raises(SceneError, match="looser than any jammed disk packing"):
         config_from_toml("[specimen]\ntarget_void_ratio = 0.9\ngeneration_void_ratio = 0.9\n"
                          "[bonds]\nbonding_saturation = 0.95\npore_filling_saturation = 0.0\n")
     with pytest.raises(SceneError, match="hexagonal"):
