@@ -580,6 +580,14 @@ def claim_output_folder(folder, overwrite=False):
         raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
     if folder.exists() and not folder.is_dir():
         raise SceneError("--output", f"{folder} is a file", "give a folder name")
+    try:  # a place that cannot be written (read-only, name too long) is found now, not after the stages
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".mhwarp-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise SceneError("--output", f"{_short(str(folder))} cannot be written ({error.strerror or error})",
+                         "give a folder you can write to") from None
     found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
     if not found:
         return
@@ -591,15 +599,44 @@ def claim_output_folder(folder, overwrite=False):
         shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
+# memory of a run per disk, measured on the bonded 6,000-disk job and the throughput
+# benchmarks (device arrays 300-1,100 B, host copies of state, contacts and records), with room
+BYTES_PER_DISK = 4000
+# neighbour slots are indexed i * capacity + k in int32: capacity grows to ~16 slots
+MAX_DISKS = 120_000_000
+
+
+def check_fits(config, device):
+    """Refuse a specimen that cannot fit the machine, before anything is allocated."""
+    import os
+
+    import warp as wp
+
+    count = config.particle_count
+    if count > MAX_DISKS:
+        raise SceneError("specimen.particle_count", f"{count:,} disks exceed the {MAX_DISKS:,} that the int32 "
+                         "neighbour indices address", f"give at most {MAX_DISKS:,} disks")
+    needed = count * BYTES_PER_DISK
+    d = wp.get_device(device)
+    if d.is_cuda:
+        have, where = d.total_memory, f"the {d.name}"
+    else:
+        have, where = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "this machine"
+    if needed > 0.8 * have:
+        raise SceneError("specimen.particle_count", f"{count:,} disks need about {needed / 1e9:.1f} GB "
+                         f"({BYTES_PER_DISK} B a disk); {where} has {have / 1e9:.1f} GB",
+                         f"give at most {int(0.8 * have / BYTES_PER_DISK):,} disks here")
+
+
 class Pipeline:
     """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
     checkpoints/<stage>.h5, plots, and the VTK series of the shear stage."""
 
-    def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log=sys.stderr):
+    def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log="stderr"):
         self.config = config
         self.output_dir = Path(output_dir)
         self.device = device
-        self.log = log
+        self.log = sys.stderr if log == "stderr" else log  # the stream of now, None for silence
         self.summary = {"warnings": []}
         self.records = {}
         self.progress = None
@@ -614,6 +651,7 @@ class Pipeline:
         """Run the stages from ``start``. A new run (start 0) refuses a folder that holds
         another run's outputs unless ``overwrite``, which removes them first."""
         if start == 0:
+            check_fits(self.config, self.device)
             claim_output_folder(self.output_dir, overwrite)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
@@ -678,7 +716,7 @@ class Pipeline:
                  f"sigma3 = {c.confining_stress / 1e6:g} MPa")
 
 
-def resume(checkpoint_path, device=None, log=sys.stderr):
+def resume(checkpoint_path, device=None, log="stderr"):
     """Continue a pipeline from a stage checkpoint (after that stage, or inside shear)."""
     sim = Simulation.from_checkpoint(checkpoint_path, device=device)
     extra = sim.checkpoint_extra

@@ -32,10 +32,11 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False):
 
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
-                 particle_count=None, final_axial_strain=None, pore_filling_saturation=0.26, log=sys.stderr,
+                 particle_count=None, final_axial_strain=None, pore_filling_saturation=0.26, log="stderr",
                  overrides=None, run_overrides=None, overwrite=False):
     """Run every (S_Hb, sigma3) pair; ``overrides`` apply to all runs, ``run_overrides``
     {run name: {field: value}} to single runs. Returns (summaries, failures) by run name."""
+    log = sys.stderr if log == "stderr" else log
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:

@@ -26,9 +26,10 @@ def cmd_run(args):
 
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
-    from .biaxial import claim_output_folder
+    from .biaxial import check_fits, claim_output_folder
+    check_fits(config, args.device)  # before anything is computed
     if not args.overwrite:
-        claim_output_folder(args.output)  # before anything is computed
+        claim_output_folder(args.output)
     _quiet_warp()
     print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
           f"S_Hb = {config.bonding_saturation:.0%}, sigma3 = {config.confining_stress / 1e6:g} MPa, "
@@ -48,10 +49,13 @@ def cmd_resume(args):
     from .biaxial import resume
     from .checkpoint import load
 
+    from .checkpoint import _open
     _quiet_warp()
-    import h5py
-    with h5py.File(args.checkpoint, "r") as f:
-        extra = json.loads(f["extra"].attrs["json"]) if "extra" in f else {}
+    f = _open(args.checkpoint)  # one line, not a traceback, for a missing or broken file
+    try:
+        extra = json.loads(f["extra"].attrs["json"])
+    finally:
+        f.close()
     if extra.get("pipeline") == "biaxial":
         summary = resume(args.checkpoint, device=args.device)
         print(json.dumps(summary.get("results", {}), indent=2), file=sys.stderr)
@@ -160,11 +164,29 @@ def main(argv=None):
         except ValueError as error:
             print(f"mhwarp: {error}", file=sys.stderr)
             return 2
+    from .checkpoint import CheckpointError
     try:
         return args.func(args)
-    except SceneError as error:
+    except (SceneError, CheckpointError) as error:
         print(f"mhwarp: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"mhwarp: interrupted. {_resume_hint(args)}", file=sys.stderr)
+        return 130
+
+
+def _resume_hint(args):
+    """How to go on after Ctrl-C: the newest stage checkpoint of the run, if any."""
+    from pathlib import Path
+
+    folder = Path(getattr(args, "output", None) or "")
+    if getattr(args, "command", None) == "resume":
+        return f"Resume again with: mhwarp resume {args.checkpoint}"
+    checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime) \
+        if getattr(args, "command", None) == "run" else []
+    if not checkpoints:
+        return "No stage had finished: nothing to resume."
+    return f"Resume with: mhwarp resume {checkpoints[-1]}"
 
 
 if __name__ == "__main__":

@@ -84,9 +84,10 @@ def layer_void_ratios(position, radius, xmin, xmax, ymin, ymax, layers):
     return (area - solid) / solid
 
 
-def generate(config, device="cpu", log=sys.stderr):
+def generate(config, device="cpu", log="stderr"):
     """Build the specimen of ``config`` (mhwarp.biaxial.BiaxialConfig); returns
     (Simulation at the end of generation, report dict)."""
+    log = sys.stderr if log == "stderr" else log
     rng = np.random.default_rng(config.seed)
     diameters = sample_diameters(config.particle_count, config.diameter_min, config.diameter_max, rng,
                                  config.gradation)

@@ -67,3 +67,106 @@ def test_campaign_names_that_collide_are_refused(tmp_path, capsys):
                      str(tmp_path / "c")], capsys)
     assert code == 2 and "both name run S24_p1MPa" in err
     assert not (tmp_path / "c" / "S24_p1MPa").exists()
+
+
+SMALL_SCENE = ("[specimen]\nlayers = 1\n[shear]\nrecord_every_strain = 0.0002\nframe_every_strain = 0.0002\n"
+               "checkpoint_every_strain = 0.0004\nstrain_rate = 0.5\nshear_ramp_strain = 0.0002\n")
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, module_device):
+    folder = tmp_path_factory.mktemp("finished")
+    scene = folder / "small.toml"
+    scene.write_text(SMALL_SCENE)
+    out = folder / "run"
+    assert main(["run", str(scene), "--particles", "40", "--final-strain", "0.0008", "--device", module_device,
+                 "--output", str(out)]) == 0
+    return out, module_device
+
+
+def test_resume_writes_next_to_the_checkpoint_it_was_given(finished_run, tmp_path, capsys):
+    import shutil
+    out, device = finished_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    original = (out / "vtk" / "particles.pvd").read_text()
+    for name in ("results.h5", "summary.json"):
+        (copy / name).unlink()
+    assert main(["resume", str(copy / "checkpoints" / "bond.h5"), "--device", device]) == 0
+    assert (out / "vtk" / "particles.pvd").read_text() == original  # the original run is untouched
+    assert (copy / "results.h5").exists() and (copy / "summary.json").exists()
+
+
+def tamper(path, group, name, change, restamp):
+    import h5py
+
+    from mhwarp.checkpoint import _checksum
+    with h5py.File(path, "r+") as f:
+        data = f[group][name][()]
+        data = change(data)
+        f[group][name][...] = data
+        if restamp:  # a crafted file: its checksum made to match
+            f[group][name].attrs["crc32"] = _checksum(f[group][name][()])
+
+
+@pytest.mark.parametrize("group, name, change, restamp, message", [
+    ("state", "neighbor_index", lambda d: d ^ 0x5A5A, False, "fail their checksum"),
+    ("state", "bond_intact", lambda d: 1 - d, False, "fail their checksum"),
+    ("state", "neighbor_count", lambda d: d + 10**6, True, "neighbor_count outside"),
+    ("state", "neighbor_index", lambda d: d + 10**6, True, "neighbor_index names a disk outside"),
+    ("model", "bond_a", lambda d: d + 10**6, True, "bond_a, bond_b are not pairs"),
+    ("state", "bond_intact", lambda d: d + 7, True, "bond_intact holds values"),
+])
+def test_corrupt_or_crafted_checkpoints_are_refused_in_one_line(finished_run, tmp_path, capsys, group, name, change,
+                                                                 restamp, message):
+    import shutil
+    out, device = finished_run
+    path = tmp_path / "bond.h5"
+    shutil.copy(out / "checkpoints" / "bond.h5", path)
+    tamper(path, group, name, change, restamp)
+    code, err = run(["resume", str(path), "--device", device], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+
+
+def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, capsys):
+    import json
+    import shutil
+
+    import h5py
+    out, device = finished_run
+    path = tmp_path / "bond.h5"
+    shutil.copy(out / "checkpoints" / "bond.h5", path)
+    with h5py.File(path, "r+") as f:
+        settings = json.loads(f.attrs["settings"])
+        settings["dt"] = 1.0
+        f.attrs["settings"] = json.dumps(settings)
+    code, err = run(["resume", str(path), "--device", device], capsys)
+    assert code == 2 and "critical step" in err
+
+
+def test_a_specimen_too_large_for_the_machine_is_refused_before_any_work(tmp_path, capsys):
+    code, err = run(["run", "--particles", "1000000000", "--output", str(tmp_path / "big")], capsys)
+    assert code == 2 and "int32" in err
+    code, err = run(["run", "--particles", "100000000", "--output", str(tmp_path / "big")], capsys)
+    assert code == 2 and "GB" in err
+    assert not (tmp_path / "big").exists()
+
+
+def test_ctrl_c_leaves_a_resumable_run_and_says_how(tmp_path, capsys, monkeypatch, device):
+    import mhwarp.biaxial as biaxial
+    scene = tmp_path / "small.toml"
+    scene.write_text(SMALL_SCENE)
+    out = tmp_path / "run"
+
+    def interrupted(self, pipeline, sim):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(biaxial.Bond, "run", interrupted)
+        code, err = run(["run", str(scene), "--particles", "40", "--final-strain", "0.0008", "--device", device,
+                         "--output", str(out)], capsys)
+    assert code == 130 and "interrupted" in err and "Traceback" not in err
+    hint = err.split("Resume with: mhwarp resume ")[1].strip()
+    assert hint.endswith("consolidate.h5")
+    assert main(["resume", hint, "--device", device]) == 0
+    assert (out / "summary.json").exists()
