@@ -606,6 +606,31 @@ BYTES_PER_DISK = 4000
 MAX_DISKS = 120_000_000
 
 
+# particle-steps per second of the bonded shear, measured (docs/performance.md, numerics.md):
+# this project's 2-core CPU in 'mixed' (one Warp CPU thread), an H100 at 6,000 disks
+SHEAR_RATE_ESTIMATE = {"cpu": 7.2e6, "cuda": 2.6e8}
+
+
+def estimate_shear(config, device):
+    """(steps, seconds) the shear stage will take, estimated before anything runs: the
+    step from dt_crit of the lightest disk with bond springs of beta = 1 (beta comes from
+    the specimen), the rate from SHEAR_RATE_ESTIMATE."""
+    import warp as wp
+
+    from .bonds import bond_area_factor
+    from .timestep import lattice_max_frequency
+
+    radius = 0.5 * config.diameter_min
+    mass = config.grain_density * math.pi * radius**2
+    bond = config.hydrate.young_modulus / bond_area_factor(1.0) if config.bonding_saturation > 0 else 0.0
+    omega = lattice_max_frequency(mass, radius, config.normal_stiffness + bond,
+                                  config.shear_stiffness + 2.0 / 3.0 * bond, bond * (radius**2) / 12.0)
+    dt = config.shear_dt_fraction * 2.0 / omega
+    steps = (config.final_axial_strain + 0.5 * config.shear_ramp_strain) / (config.strain_rate * dt)
+    kind = "cuda" if wp.get_device(device).is_cuda else "cpu"
+    return steps, steps * config.particle_count / SHEAR_RATE_ESTIMATE[kind]
+
+
 def check_fits(config, device):
     """Refuse a specimen that cannot fit the machine, before anything is allocated."""
     import os

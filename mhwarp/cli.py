@@ -26,8 +26,11 @@ def cmd_run(args):
 
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
-    from .biaxial import check_fits, claim_output_folder
+    from .biaxial import check_fits, claim_output_folder, estimate_shear
     check_fits(config, args.device)  # before anything is computed
+    steps, seconds = estimate_shear(config, args.device)
+    print(f"mhwarp run: the shear stage will take about {steps:,.0f} steps, {seconds / 60:.0f} min here "
+          f"(estimated)", file=sys.stderr)
     if not args.overwrite:
         claim_output_folder(args.output)
     _quiet_warp()
