@@ -578,9 +578,9 @@ def claim_output_folder(folder, overwrite=False):
     folder = Path(folder)
     if str(folder) in ("", "."):
         raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
-    if folder.exists() and not folder.is_dir():
-        raise SceneError("--output", f"{folder} is a file", "give a folder name")
     try:  # a place that cannot be written (read-only, name too long) is found now, not after the stages
+        if folder.exists() and not folder.is_dir():
+            raise SceneError("--output", f"{folder} is a file", "give a folder name")
         folder.mkdir(parents=True, exist_ok=True)
         probe = folder / ".mhwarp-write-test"
         probe.write_bytes(b"")

@@ -170,3 +170,37 @@ def test_ctrl_c_leaves_a_resumable_run_and_says_how(tmp_path, capsys, monkeypatc
     assert hint.endswith("consolidate.h5")
     assert main(["resume", hint, "--device", device]) == 0
     assert (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize("text, field, words", [
+    ("[run]\nseed = -1\n", "run.seed", "integer >= 0"),
+    ('[bonds]\nrolling_length = "banana"\n', "bonds.rolling_length", "not one of"),
+    ("[specimen]\ngradation = [[0.006, 0.0], [0.009]]\n", "specimen.gradation", "ragged"),
+    ("[specimen]\ntarget_void_ratio = 1.5\n", "specimen.target_void_ratio", "looser than any jammed"),
+    ("[specimen]\naspect_ratio = 0.01\n", "specimen.layers", "grains thick"),
+    ("[shear]\nstrain_rate = 100.0\n", "shear.strain_rate", "inertial number"),
+    ("[shear]\nshear_dt_fraction = -0.1\n", "shear.shear_dt_fraction", "(0, 1]"),
+    ("[bonds]\ntemperature = 500.0\n", "bonds.temperature", "no hydrate bond exists"),
+    ("[bonds]\npore_pressure = -1.0e6\n", "bonds.pore_pressure", "not a positive number"),
+    ("[bonds]\nhydrate_density = 0.0\n", "bonds.hydrate_density", "not a positive number"),
+    ("a = " + "[" * 5000 + "]" * 5000 + "\n", "deep.toml", "too deeply"),
+    ('[bonds]\nrolling_length = "' + "x" * 3_000_000 + '"\n', "bonds.rolling_length", "characters)"),
+])
+def test_check_refuses_bad_settings_in_one_line(tmp_path, capsys, text, field, words):
+    scene = tmp_path / "deep.toml"
+    scene.write_text(text)
+    code, err = run(["check", str(scene)], capsys)
+    assert code == 2 and field in err and words in err and "Traceback" not in err
+    assert len(err) < 2000  # the value is named, not echoed
+
+
+def test_an_unwritable_output_is_refused_before_any_work(tmp_path, capsys):
+    code, err = run(["run", "--output", str(tmp_path / ("n" * 300))], capsys)  # a name too long for the file system
+    assert code == 2 and "cannot be written" in err
+
+
+def test_the_campaign_exit_status_tells_failure(monkeypatch, tmp_path, capsys):
+    import mhwarp.campaign as campaign
+    monkeypatch.setattr(campaign, "run_campaign", lambda *a, **k: ({"S00_p1MPa": {}}, {"S24_p1MPa": "boom"}))
+    code, err = run(["campaign", "--output", str(tmp_path)], capsys)
+    assert code == 1 and "1 of 2 runs failed (S24_p1MPa)" in err
