@@ -599,8 +599,9 @@ def claim_output_folder(folder, overwrite=False):
         shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
-# memory of a run per disk, measured on the bonded 6,000-disk job and the throughput
-# benchmarks (device arrays 300-1,100 B, host copies of state, contacts and records), with room
+# memory of a run per disk: the peak resident memory of `mhwarp run` grew by 1.25 kB a disk
+# from 300 to 6,000 disks on the CPU (247 to 254 MB); device arrays are 300-1,100 B a disk on
+# GPUs (benchmarks/results/throughput-*); assumed three times that, for large-N overheads
 BYTES_PER_DISK = 4000
 # neighbour slots are indexed i * capacity + k in int32: capacity grows to ~16 slots
 MAX_DISKS = 120_000_000
