@@ -119,7 +119,9 @@ class BiaxialConfig:
                            ("generation_stress", "Pa"), ("generation_stress_height", "m"),
                            ("record_every_strain", "(dimensionless)"), ("checkpoint_every_strain", "(dimensionless)"),
                            ("pore_pressure", "Pa"), ("hydrate_density", "kg/m^3"),
-                           ("frame_every_strain", "(dimensionless)")):
+                           ("frame_every_strain", "(dimensionless)"), ("stress_tolerance", "(relative)"),
+                           ("unbalanced_force_tolerance", "(ratio)"), ("void_ratio_tolerance", "(dimensionless)"),
+                           ("max_inertial_number", "(dimensionless)")):
             positive(name, unit)
         if not isinstance(self.particle_count, int) or self.particle_count < 10:
             raise SceneError("particle_count", f"{self.particle_count!r} is not an integer >= 10", "give a disk count")
@@ -190,6 +192,29 @@ class BiaxialConfig:
 
     def _check_reachable_geometry(self):
         """What the stages cannot do, refused before they run."""
+        for name, low, high, unit in (("diameter_max", 0.0, 1.0, "m"), ("normal_stiffness", 0.0, 1.0e13, "N/m"),
+                                      ("shear_stiffness", 0.0, 1.0e13, "N/m"), ("grain_density", 1.0, 1.0e5, "kg/m^3"),
+                                      ("confining_stress", 0.0, 1.0e9, "Pa"), ("final_axial_strain", 0.0, 0.5, ""),
+                                      ("temperature", -273.15, 1.0e3, "degC"), ("under_compaction", 0.0, 0.5, ""),
+                                      ("bond_gap_tolerance", 0.0, 1.0, "m")):
+            value = getattr(self, name)
+            if not isinstance(value, numbers.Real) or not low <= value <= high:
+                raise SceneError(name, f"{_short(value)} is outside [{low:g}, {high:g}] {unit}".rstrip(),
+                                 f"give a value in [{low:g}, {high:g}] {unit}".rstrip())
+        for name, low in (("consolidation_max_steps", 1), ("generation_max_steps", 1), ("generation_relax_steps", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise SceneError(name, f"{_short(value)} is not an integer >= {low}", f"give a step count >= {low}")
+        for name in ("record_every_strain", "frame_every_strain", "checkpoint_every_strain"):
+            if getattr(self, name) >= self.final_axial_strain:
+                raise SceneError(name, f"{getattr(self, name)} is not below final_axial_strain = "
+                                 f"{self.final_axial_strain}", "give an interval smaller than the final strain")
+        # a contact must not overlap by more than a few % of a radius at the confining stress
+        overlap = self.confining_stress * self.diameter_max / self.normal_stiffness
+        if overlap > 0.05 * 0.5 * self.diameter_min:
+            raise SceneError("normal_stiffness", f"{self.normal_stiffness:g} N/m lets disks overlap by about "
+                             f"{overlap:.3g} m at {self.confining_stress:g} Pa, more than 5 % of the smallest radius",
+                             "give a stiffer contact (the paper: 3e8 N/m) or a lower confining stress")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise SceneError("seed", f"{self.seed!r} is not an integer >= 0", "give a non-negative integer seed")
         if self.rolling_length not in ROLLING_LENGTHS:
@@ -207,6 +232,10 @@ class BiaxialConfig:
         area = self.particle_count * math.pi * (0.25 * (self.diameter_min + self.diameter_max)) ** 2 \
             * (1.0 + self.target_void_ratio)
         width = math.sqrt(area / self.aspect_ratio)
+        if width / self.diameter_max < 2.0:
+            raise SceneError("aspect_ratio", f"{self.aspect_ratio} with {self.particle_count} disks makes a specimen "
+                             f"{width / self.diameter_max:.2g} grains wide", "give an aspect ratio (height/width) that "
+                             "leaves at least two grains across")
         per_layer = width * self.aspect_ratio / self.diameter_max / self.layers
         if per_layer < MIN_GRAINS_PER_LAYER:
             raise SceneError("layers", f"{self.layers} layers of a specimen {width * self.aspect_ratio:.3g} m tall are "

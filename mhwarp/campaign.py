@@ -44,7 +44,13 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     from .scenefile import load_scene
 
     out = Path(output)
-    out.mkdir(parents=True, exist_ok=True)
+    from .biaxial import claim_output_folder
+    for name in ("campaign.md", "campaign.h5"):
+        if (out / name).exists() and not overwrite:
+            from .errors import SceneError
+            raise SceneError("--output", f"{out} holds another campaign ({name})",
+                             "give a new folder, or pass --overwrite to replace it")
+    claim_output_folder(out, overwrite)
     tasks = {}
     named = {}
     for saturation in saturations:

@@ -85,12 +85,28 @@ def save(sim, path, extra=None):
         f.create_group("extra").attrs["json"] = json.dumps(extra or {})
         f.visititems(_stamp_checksum)
         f.attrs["complete"] = True
+        f.attrs["attrs_crc32"] = _attrs_checksum(f)
     replace_atomically(tmp, path)
     return path
 
 
 def _checksum(data):
     return zlib.crc32(np.ascontiguousarray(data).tobytes()) & 0xFFFFFFFF
+
+
+def _attrs_checksum(f):
+    """CRC-32 of every attribute of the file (settings, scene, extra) but this one."""
+    import h5py
+
+    parts = []
+
+    def collect(name, obj):
+        if isinstance(obj, (h5py.Group, h5py.File)):
+            parts.append((name, sorted((k, str(v)) for k, v in obj.attrs.items() if k != "attrs_crc32")))
+
+    collect("/", f)
+    f.visititems(collect)
+    return zlib.crc32(json.dumps(parts).encode()) & 0xFFFFFFFF
 
 
 def _stamp_checksum(name, obj):
@@ -111,6 +127,9 @@ def verify_checksums(f, path):
                 bad.append(name)
 
     f.visititems(check)
+    stamped = f.attrs.get("attrs_crc32")
+    if stamped is None or int(stamped) != _attrs_checksum(f):
+        bad.append("the attributes (settings, scene, extra)")
     if bad:
         raise CheckpointError(f"checkpoint {path} is corrupt: {len(bad)} dataset(s) fail their checksum "
                               f"({', '.join(bad[:4])}{', ...' if len(bad) > 4 else ''})")
@@ -225,7 +244,10 @@ def load(path, device=None, precision=None):
     path = Path(path)
     f = _open(path)
     try:
-        verify_checksums(f, path)
+        try:
+            verify_checksums(f, path)
+        except (OSError, RuntimeError, ValueError) as error:  # unreadable bytes inside the file
+            raise CheckpointError(f"checkpoint {path} is corrupt: {error}") from None
         try:
             g = f["scene"]
             scene = Scene(position=g["position"][()], radius=g["radius"][()], density=g["density"][()],
@@ -277,6 +299,12 @@ def load(path, device=None, precision=None):
                         raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
                     stored[group][name] = f[group][name][()]
             check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
+            for name, array in device_arrays(sim.model).items():
+                if name in ("wall_mode", "wall_target_stress"):
+                    continue  # changed by the stages (servo or driven walls)
+                if not np.array_equal(stored["model"][name], array.numpy()):
+                    raise CheckpointError(f"checkpoint {path} is inconsistent: /model/{name} is not what its scene "
+                                          "gives")
             for group, obj in (("model", sim.model), ("state", state)):
                 arrays = device_arrays(obj)
                 for name, array in arrays.items():
@@ -297,7 +325,7 @@ def load(path, device=None, precision=None):
             sim.step_count = int(settings["step_count"])
             sim._refresh_wall_modes()
             extra = json.loads(f["extra"].attrs["json"])
-        except (KeyError, OSError, ValueError) as error:
+        except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as error:
             raise CheckpointError(f"checkpoint {path} is truncated or corrupt: {error}") from None
     finally:
         f.close()

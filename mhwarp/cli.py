@@ -168,11 +168,15 @@ def main(argv=None):
             print(f"mhwarp: {error}", file=sys.stderr)
             return 2
     from .checkpoint import CheckpointError
+    from .errors import NonFiniteStateError
     try:
         return args.func(args)
     except (SceneError, CheckpointError) as error:
         print(f"mhwarp: {error}", file=sys.stderr)
         return 2
+    except NonFiniteStateError as error:
+        print(f"mhwarp: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"mhwarp: interrupted. {_resume_hint(args)}", file=sys.stderr)
         return 130
@@ -182,11 +186,13 @@ def _resume_hint(args):
     """How to go on after Ctrl-C: the newest stage checkpoint of the run, if any."""
     from pathlib import Path
 
+    command = getattr(args, "command", None)
     folder = Path(getattr(args, "output", None) or "")
-    if getattr(args, "command", None) == "resume":
-        return f"Resume again with: mhwarp resume {args.checkpoint}"
+    if command == "resume":
+        folder = Path(args.checkpoint).resolve().parent
+        folder = folder.parent if folder.name == "checkpoints" else folder
     checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime) \
-        if getattr(args, "command", None) == "run" else []
+        if command in ("run", "resume") else []
     if not checkpoints:
         return "No stage had finished: nothing to resume."
     return f"Resume with: mhwarp resume {checkpoints[-1]}"

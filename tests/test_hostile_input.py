@@ -116,6 +116,7 @@ def tamper(path, group, name, change, restamp):
     ("state", "neighbor_index", lambda d: d + 10**6, True, "neighbor_index names a disk outside"),
     ("model", "bond_a", lambda d: d + 10**6, True, "bond_a, bond_b are not pairs"),
     ("state", "bond_intact", lambda d: d + 7, True, "bond_intact holds values"),
+    ("model", "radius", lambda d: -d, True, "/model/radius is not what its scene gives"),
 ])
 def test_corrupt_or_crafted_checkpoints_are_refused_in_one_line(finished_run, tmp_path, capsys, group, name, change,
                                                                  restamp, message):
@@ -128,11 +129,16 @@ def test_corrupt_or_crafted_checkpoints_are_refused_in_one_line(finished_run, tm
     assert code == 2 and message in err and "Traceback" not in err
 
 
-def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, capsys):
+@pytest.mark.parametrize("restamp, message", [(False, "fail their checksum"), (True, "critical step")])
+def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, capsys, restamp, message):
+    """An edited settings attribute fails the attribute checksum; a crafted one with its
+    checksum remade is still re-validated (dt against the critical step)."""
     import json
     import shutil
 
     import h5py
+
+    from mhwarp.checkpoint import _attrs_checksum
     out, device = finished_run
     path = tmp_path / "bond.h5"
     shutil.copy(out / "checkpoints" / "bond.h5", path)
@@ -140,8 +146,10 @@ def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, ca
         settings = json.loads(f.attrs["settings"])
         settings["dt"] = 1.0
         f.attrs["settings"] = json.dumps(settings)
+        if restamp:
+            f.attrs["attrs_crc32"] = _attrs_checksum(f)
     code, err = run(["resume", str(path), "--device", device], capsys)
-    assert code == 2 and "critical step" in err
+    assert code == 2 and message in err
 
 
 def test_a_specimen_too_large_for_the_machine_is_refused_before_any_work(tmp_path, capsys):
