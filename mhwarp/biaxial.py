@@ -715,7 +715,7 @@ class Pipeline:
             if self.log:
                 print(f"stage {index + 1}/{len(STAGES)}: {stage.name}", file=self.log, flush=True)
             if stage.name == "shear":
-                self.prepare_shear_outputs(sim)
+                self.prepare_shear_outputs(sim, progress)
                 sim = stage.run(self, sim, progress)
             else:
                 sim = stage.run(self, sim)
@@ -727,13 +727,19 @@ class Pipeline:
         self.write_results()
         return self.summary
 
-    def prepare_shear_outputs(self, sim):
-        """VTK frames of the shear stage every ``frame_every_strain`` of axial strain."""
+    def prepare_shear_outputs(self, sim, progress=None):
+        """VTK frames of the shear stage every ``frame_every_strain`` of axial strain: a
+        series continued inside the shear (``progress``), a new one for a shear that starts
+        (an older series in the folder, from a run resumed before its shear, is replaced)."""
+        import shutil
+
         self.vtk = None
         if not self.config.output_vtk:
             return
         from .output import VTKSeries
         folder = self.output_dir / "vtk"
+        if progress is None and folder.exists():
+            shutil.rmtree(folder)
         self.vtk = VTKSeries(folder, resume=(folder / "particles.pvd").exists())
         self.last_frame = None
 

@@ -212,3 +212,13 @@ def test_the_campaign_exit_status_tells_failure(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(campaign, "run_campaign", lambda *a, **k: ({"S00_p1MPa": {}}, {"S24_p1MPa": "boom"}))
     code, err = run(["campaign", "--output", str(tmp_path)], capsys)
     assert code == 1 and "1 of 2 runs failed (S24_p1MPa)" in err
+
+
+def test_resuming_before_the_shear_starts_a_new_series(finished_run, tmp_path):
+    import shutil
+    out, device = finished_run
+    copy = tmp_path / "again"
+    shutil.copytree(out, copy)
+    before = (copy / "vtk" / "particles.pvd").read_text().count("<DataSet")
+    assert main(["resume", str(copy / "checkpoints" / "bond.h5"), "--device", device]) == 0
+    assert (copy / "vtk" / "particles.pvd").read_text().count("<DataSet") == before  # replaced, not appended
