@@ -17,7 +17,7 @@ import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 2  # 2: float64 positions in 'mixed', wall ramps, bond formation
+FORMAT_VERSION = 3  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s
 
 
 class CheckpointError(RuntimeError):
@@ -246,6 +246,8 @@ def load(path, device=None, precision=None):
     try:
         try:
             verify_checksums(f, path)
+        except CheckpointError:
+            raise
         except (OSError, RuntimeError, ValueError) as error:  # unreadable bytes inside the file
             raise CheckpointError(f"checkpoint {path} is corrupt: {error}") from None
         try:
@@ -299,9 +301,10 @@ def load(path, device=None, precision=None):
                         raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
                     stored[group][name] = f[group][name][()]
             check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
+            converted = precision is not None and precision != str(g.attrs["precision"])
             for name, array in device_arrays(sim.model).items():
-                if name in ("wall_mode", "wall_target_stress"):
-                    continue  # changed by the stages (servo or driven walls)
+                if name in ("wall_mode", "wall_target_stress") or converted:
+                    continue  # changed by the stages (servo or driven walls); rounded anew
                 if not np.array_equal(stored["model"][name], array.numpy()):
                     raise CheckpointError(f"checkpoint {path} is inconsistent: /model/{name} is not what its scene "
                                           "gives")
