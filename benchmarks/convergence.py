@@ -275,7 +275,7 @@ def figure(table, rows, path, meta):
             front.append(e)
     if front:
         ax.step([e["seconds"] for e in front], [e["error"] for e in front], where="post", color="k", lw=0.8,
-                label="Pareto front")
+                marker="o", markerfacecolor="none", markersize=11, label="Pareto front")
     ax.axhline(1.0, color="r", ls="--", lw=0.8, label="tolerance")
     ax.set_xscale("log")
     ax.set_yscale("log")
