@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .checkpoint import CheckpointError
-from .bonds import BOND_FORMATIONS, Bonds, beta_for_saturation, bonding_saturation
+from .bonds import BOND_FORMATIONS, ROLLING_LENGTHS, Bonds, beta_for_saturation, bonding_saturation
 from .errors import SceneError
 from .hydrate import HydrateState
 from .scene import PRECISIONS, LinearContact
@@ -31,7 +31,6 @@ from .timestep import pair_springs
 from .specimen import generate, gradation_table, layer_void_ratios, void_ratio
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
-ROLLING_LENGTHS = ("width", "common_radius")
 LOOSEST_VOID_RATIO = 0.4      # planar void ratio: looser disk packings do not jam
 MIN_GRAINS_PER_LAYER = 3      # the height of one generation layer, in largest diameters
 
@@ -241,12 +240,15 @@ class BiaxialConfig:
             raise SceneError("layers", f"{self.layers} layers of a specimen {width * self.aspect_ratio:.3g} m tall are "
                              f"{per_layer:.1f} grains thick", f"give fewer layers (at least {MIN_GRAINS_PER_LAYER} "
                              "grains each) or a taller specimen")
-        mean_diameter = 0.5 * (self.diameter_min + self.diameter_max)
-        inertial = self.strain_rate * mean_diameter * math.sqrt(self.grain_density / self.confining_stress)
+        inertial = self.inertial_number(0.5 * (self.diameter_min + self.diameter_max))
         if inertial > self.max_inertial_number:
             raise SceneError("strain_rate", f"{self.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
                              f"max_inertial_number = {self.max_inertial_number}",
                              "lower the strain rate (or raise max_inertial_number knowingly)")
+
+    def inertial_number(self, mean_diameter):
+        """I = strain rate x mean diameter [m] x sqrt(grain density / confining stress)."""
+        return self.strain_rate * mean_diameter * math.sqrt(self.grain_density / self.confining_stress)
 
     @property
     def hydrate(self) -> HydrateState:
@@ -498,7 +500,7 @@ class Shear(Stage):
         speed = 0.5 * c.strain_rate * height0
         mean_diameter = float(np.mean(2 * sim.scene.radius))
         # of the specimen's own disks (the config refused a rate above max_inertial_number)
-        inertial = c.strain_rate * mean_diameter * math.sqrt(c.grain_density / c.confining_stress)
+        inertial = c.inertial_number(mean_diameter)
         if "ramp_step" not in progress:
             # the driven walls start from rest and reach their speed over shear_ramp_strain
             # (half that strain is applied meanwhile); a resumed run keeps its walls' state

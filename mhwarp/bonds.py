@@ -171,6 +171,7 @@ def envelope(normal_force, properties: BondProperties):
 
 
 BOND_FORMATIONS = ("parallel", "takeover")
+ROLLING_LENGTHS = ("width", "common_radius")  # ell = B or ell = Rbar in R_rb
 
 
 @dataclass

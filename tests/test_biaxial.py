@@ -35,6 +35,10 @@ def test_pipeline_runs_all_stages(small_run):
     assert bonding["saturation_check"] == pytest.approx(config.bonding_saturation, rel=1e-9)
     shear = summary["shear"]
     assert shear["inertial_number"] < 1e-3
+    # the pre-run estimate (lightest disk, beta = 1) against the steps run: beta and the
+    # bond stiffness E beta^2 / g(beta) differ a little from the estimate's
+    from mhwarp.biaxial import estimate_shear
+    assert estimate_shear(config, "cpu")[0] == pytest.approx(shear["steps"], rel=0.05)
     for key in ("unbalanced_force_ratio_mean", "unbalanced_force_ratio_max", "wall_speed_over_wave_speed"):
         assert math.isfinite(shear[key]) and shear[key] > 0, key
     with h5py.File(out / "results.h5", "r") as f:
