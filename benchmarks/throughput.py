@@ -1,5 +1,9 @@
 """Core benchmark: particle-steps per second of mhwarp on a dense 2D packing against the
-naive baseline (grid query every step, no history), in the same process.
+naive baseline, in the same process. The naive baseline computes frictionless normal
+springs from a grid query of all candidates every step (no neighbour list, no friction,
+no history, no bonds): a like-for-like baseline for neither friction nor bonds, so its
+ratio is printed as "naive contacts" for what it is. A bonded row counts only if fewer
+than 1 % of its bonds break while it is timed (``bonds_broken_timed``).
 
     python benchmarks/throughput.py --device cpu --sizes 6000 24000
     python benchmarks/throughput.py --device cuda:0 --sizes 6000 100000 1000000 4000000
@@ -30,6 +34,7 @@ def measure(count, device, precision, steps, baseline=True, bonded=False, generi
     sim = mhwarp.Simulation(scene, device=device)
     sim.run(2 * sim.graph_steps)  # warm-up: compile, capture
     builds = sim.rebuild_count
+    intact_before = int(sim.bond_state().intact.sum()) if bonded else 0
     seconds = time_steps(sim.run, steps, device)
     row = {"particles": count, "precision": precision, "steps": steps, "bonds": sim.model.bond_count,
            "seconds": seconds, "particle_steps_per_s": count * steps / seconds,
@@ -39,7 +44,11 @@ def measure(count, device, precision, steps, baseline=True, bonded=False, generi
         wp.synchronize_device(device)
         row["device_bytes_per_disk"] = (wp.get_mempool_used_mem_current(device) - before) / count
     if bonded:
-        row["intact_fraction"] = float(sim.bond_state().intact.mean())
+        intact = sim.bond_state().intact
+        row["intact_fraction"] = float(intact.mean())
+        # broken while timed (3 repeats of ``steps``), of the bonds intact when the timing began
+        row["bonds_broken_timed"] = (intact_before - int(intact.sum())) / max(intact_before, 1)
+        row["counts"] = row["bonds_broken_timed"] < 0.01
         row["steps_per_s"] = steps / seconds
     if generic:
         # the same scene with every optional term compiled in, same process
@@ -79,23 +88,24 @@ def main(argv=None):
             row = measure(count, args.device, precision, steps, baseline=not args.no_baseline,
                           bonded=args.bonded, generic=args.generic)
             rows.append(row)
-            extra = (f" (baseline {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})"
+            extra = (f" (naive contacts {row['baseline_particle_steps_per_s']:.3e}, x{row['speedup']:.2f})"
                      if "speedup" in row else "")
             if "specialization_gain" in row:
                 extra += f" generic x{1 / row['specialization_gain']:.2f}"
             if "intact_fraction" in row:
-                extra += f" {row['steps_per_s']:.0f} steps/s, {row['intact_fraction']:.3f} bonds intact"
+                extra += (f" {row['steps_per_s']:.0f} steps/s, {row['bonds_broken_timed']:.2%} of the bonds broke "
+                          f"while timed{'' if row['counts'] else ' (does not count: 1 % or more)'}")
             print(f"N={count:>11,} {precision}: {row['particle_steps_per_s']:.3e} particle-steps/s{extra}"
                   f" {row.get('device_bytes_per_disk') or 0:.0f} B/disk", flush=True)
     kind = "cuda" if wp.get_device(args.device).is_cuda else "cpu"
     columns = [("N", "particles", "{:,}"), ("precision", "precision", "{}"),
                ("particle-steps/s", "particle_steps_per_s", "{:.3e}"),
-               ("naive baseline", "baseline_particle_steps_per_s", "{:.3e}"),
-               ("speed-up", "speedup", "{:.2f}"), ("rebuilds /100 steps", "rebuilds_per_100_steps", "{:.1f}"),
+               ("naive contacts (frictionless, no list)", "baseline_particle_steps_per_s", "{:.3e}"),
+               ("ratio to naive", "speedup", "{:.2f}"), ("rebuilds /100 steps", "rebuilds_per_100_steps", "{:.1f}"),
                ("slots/disk", "neighbor_capacity", "{}"), ("device bytes/disk", "device_bytes_per_disk", "{:.0f}")]
     if args.bonded:
         columns[4:4] = [("steps/s", "steps_per_s", "{:,.0f}"), ("bonds", "bonds", "{:,}"),
-                        ("bonds intact", "intact_fraction", "{:.4f}")]
+                        ("broken while timed", "bonds_broken_timed", "{:.4f}"), ("counts (<1 %)", "counts", "{}")]
     if args.generic:
         columns[4:4] = [("generic kernels", "generic_particle_steps_per_s", "{:.3e}"),
                         ("specialisation gain", "specialization_gain", "{:.2f}")]

@@ -228,9 +228,9 @@ def consolidated(generated, out, **changes):
 
 @pytest.mark.parametrize("target", [0.215, 0.21])
 def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_path, target):
-    """The friction is raised at a void-ratio threshold corrected by the secant method until
-    the balanced specimen is within a quarter of the tolerance of the target (with a fixed
-    friction the two targets would give one void ratio)."""
+    """The friction is lowered from consolidation_friction, the specimen balanced at each
+    level, until the balanced specimen is within a quarter of the tolerance of the target
+    (with a fixed friction the two targets would give one void ratio)."""
     config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=target)
     cons = pipeline.summary["consolidation"]
     sim = pipeline.consolidated
@@ -240,8 +240,49 @@ def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_pa
     assert void_ratio_by_count(sim, 0.25e-3) == pytest.approx(target, abs=0.25 * config.void_ratio_tolerance + 1e-3)
     assert resultant_ratio(sim) < 2 * config.unbalanced_force_tolerance
     assert np.diag(love_stress(sim)) == pytest.approx([config.confining_stress] * 2, rel=0.03)
-    assert cons["attempts"][0]["lock_void_ratio"] == pytest.approx(target + config.consolidation_lock_margin)
+    levels = cons["levels"]
+    assert levels[0]["friction"] == config.consolidation_friction
+    # each level lower in friction and denser than the one before, carried on without a restart
+    assert all(b["friction"] < a["friction"] and b["void_ratio"] < a["void_ratio"] for a, b in zip(levels, levels[1:]))
+    assert cons["starts"] == [config.consolidation_friction]
     assert not pipeline.summary["warnings"]
+
+
+def test_consolidation_resumes_inside_the_descent(generated_1000, tmp_path):
+    """A run stopped after the first balanced level of the friction descent continues from
+    that level's checkpoint to the same specimen, bit for bit, as a run not stopped."""
+    import dataclasses
+
+    from mhwarp.biaxial.stages import STAGES
+    from mhwarp.simulation import Simulation
+
+    config, sim = generated_1000
+    config = dataclasses.replace(config, stages=["generate", "consolidate"])
+    whole = Pipeline(config, tmp_path / "whole", device=str(sim.device), log=None)
+    whole_sim = STAGES[1].run(whole, sim)
+
+    class Stop(Exception):
+        pass
+
+    stopped = Pipeline(config, tmp_path / "stopped", device=str(sim.device), log=None)
+    stopped.checkpoint(sim, "generate", finished=True)
+    saved = stopped.checkpoint
+
+    def stop_after_first(sim_, stage, progress=None, finished=False):
+        saved(sim_, stage, progress, finished)
+        raise Stop
+
+    stopped.checkpoint = stop_after_first
+    with pytest.raises(Stop):
+        STAGES[1].run(stopped, sim)
+    path = tmp_path / "stopped" / "checkpoints" / "consolidate.h5"
+    levels = Simulation.from_checkpoint(path).checkpoint_extra["progress"]["levels"]
+    assert len(levels) == 1 and levels[0]["friction"] == config.consolidation_friction
+    summary = resume(path, device=str(sim.device), log=None)
+    again = Simulation.from_checkpoint(tmp_path / "stopped" / "checkpoints" / "consolidate.h5")
+    assert summary["consolidation"]["levels"] == whole.summary["consolidation"]["levels"]
+    assert summary["consolidation"]["steps"] == whole.summary["consolidation"]["steps"]
+    np.testing.assert_array_equal(again.state().position, whole_sim.state().position)
 
 
 def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):

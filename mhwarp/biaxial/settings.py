@@ -111,13 +111,10 @@ SETTINGS = (
     # [consolidation]
     S("confining_stress", "consolidation", "float", 1.0e6, "Pa", "isotropic stress of the consolidation, and "
       "lateral stress held while shearing", low=0.0, high=1.0e9, low_open=True),
-    S("consolidation_friction", "consolidation", "float", 0.1, "coefficient", "friction while the specimen "
-      "densifies toward the target", low=0.0, high=10.0),
-    S("consolidation_lock_margin", "consolidation", "float", 0.003, "planar void ratio", "first attempt: the "
-      "shearing friction is switched on at the target plus this; later attempts correct the threshold by the "
-      "secant method", low=-0.05, high=0.05),
-    S("consolidation_attempts", "consolidation", "int", 4, "attempts", "most consolidation attempts, each "
-      "restarting from the generated specimen", low=1, high=100),
+    S("consolidation_friction", "consolidation", "float", 0.15, "coefficient", "friction of the first balance of "
+      "the consolidation; it is lowered from there until the balanced void ratio is on target", low=0.0, high=10.0),
+    S("consolidation_attempts", "consolidation", "int", 4, "starts", "most starts from the generated specimen "
+      "(a start again follows a friction that overshot the target)", low=1, high=100),
     S("consolidation_dt_fraction", "consolidation", "float", 0.8, "of dt_crit", "time step while consolidating",
       **DT),
     S("consolidation_local_damping", "consolidation", "float", None, "Cundall alpha", "local damping while "
@@ -128,8 +125,8 @@ SETTINGS = (
     S("unbalanced_force_tolerance", "consolidation", "float", 0.01, "ratio", "largest unbalanced-force ratio "
       "(mean resultant force on the disks over the mean contact force) to count as balanced; also the threshold "
       "of the shear stage's quasi-static warning", low=0.0, high=1.0, low_open=True),
-    S("consolidation_max_steps", "consolidation", "int", 300_000, "steps", "steps shared by the attempts (each "
-      "gets at least 1000)", low=1, high=1e12),
+    S("consolidation_max_steps", "consolidation", "int", 300_000, "steps", "most steps of the consolidation, all "
+      "starts together", low=1, high=1e12),
     # [bonds]
     S("bonding_saturation", "bonds", "float", 0.24, "S_Hb fraction", "bonding hydrate saturation `S_Hb`; 0 gives "
       "an unbonded specimen; one `beta` for the specimen follows from it", low=0.0, high=1.0, high_open=True),

@@ -80,18 +80,28 @@ class Generate(Stage):
 
 class Consolidate(Stage):
     """Isotropic consolidation to ``confining_stress`` with four servo walls, to force
-    balance at ``target_void_ratio``.
+    balance at ``target_void_ratio``, by a descent of the friction.
 
-    The density is controlled in closed loop. The disks first slide with the low
-    ``consolidation_friction``; once the void ratio has come down to a lock threshold the
-    shearing friction is switched on, which stops the rearrangement, and the walls bring
-    the stress to the target (the contacts still compress: 0.0035 in void ratio at 1 MPa,
-    0.015 at 2 MPa) and hold it until force balance. The threshold starts at
-    ``target_void_ratio + consolidation_lock_margin`` and is corrected by the secant method,
-    each attempt restarting from the generated specimen, until the balanced void ratio is
-    within a quarter of ``void_ratio_tolerance`` (at most ``consolidation_attempts``). A
-    fixed friction would give a void ratio that depends on the specimen size (the shearing
-    friction throughout: 0.2274, 0.2196, 0.2137 at 6,000, 24,000, 100,000 disks).
+    The disks are brought to force balance at the stress with the friction
+    ``consolidation_friction``; while the balanced void ratio is looser than the target by
+    more than a quarter of ``void_ratio_tolerance``, the friction is lowered (the secant of
+    the balanced void ratios against the friction aims at the target; the first step takes
+    a third off) and the specimen, carried on from where it is, is balanced again: a lower
+    friction only densifies, so no level is lost. At the target the shearing friction is
+    switched on and the specimen balanced once more (a balanced packing barely moves: 1e-4
+    in void ratio). Should a level overshoot the target by more than the tolerance, the
+    consolidation restarts from the generated specimen at the friction the secant between
+    the last two levels gives (at most ``consolidation_attempts`` starts). Each balance
+    takes a few wave transits of the specimen's height. A checkpoint is written at every
+    balanced level, from which ``mhwarp resume`` continues the descent.
+
+    Balancing at a friction (force balance, not a void ratio reached in motion) is what
+    makes the result reproducible: the void ratio at balance is a property of the packing
+    and the friction, while a friction raised at a void-ratio threshold catches a moving
+    packing whose further densification depends on its momentum (6,000 disks: raised at
+    0.2130, 0.2101 and 0.2117, it balanced at 0.2129, 0.2067 and 0.2080). A fixed friction
+    would give a void ratio that depends on the specimen size (the shearing friction
+    throughout: 0.2274, 0.2196, 0.2137 at 6,000, 24,000, 100,000 disks).
     """
 
     name = "consolidate"
@@ -99,43 +109,39 @@ class Consolidate(Stage):
 
     def run(self, pipeline, sim, resume=None):
         c = pipeline.config
-        started = time.perf_counter()
-        generated = void_ratio(sim.scene.radius, np.prod(box_dimensions(sim)))
-        if generated < c.target_void_ratio:
-            pipeline.summary["warnings"].append(
-                f"the generated specimen (void ratio {generated:.4f}) is already denser than the target "
-                f"{c.target_void_ratio}: raise generation_void_ratio")
-        lock_at = c.target_void_ratio + c.consolidation_lock_margin
-        tried = []  # (lock threshold, balanced void ratio)
-        best = None
-        # an attempt may use its share of consolidation_max_steps (creeping packings are
-        # left for the next threshold)
-        share = max(1000, c.consolidation_max_steps // c.consolidation_attempts)
-        for attempt in range(c.consolidation_attempts):
-            nxt, report = self.consolidate(pipeline, sim, lock_at, share)
-            e, locked = report["void_ratio"], report["locked_at_void_ratio"]
-            tried.append((lock_at, e))
-            self.log(pipeline, f"attempt {attempt + 1}: friction raised at void ratio {lock_at:.4f} -> "
-                     f"{'balanced' if report['balanced'] else 'not balanced'} at {e:.4f} (target "
-                     f"{c.target_void_ratio}; unbalanced force ratio {report['unbalanced_force_ratio']:.2e})")
-            if report["balanced"] and (best is None or abs(e - c.target_void_ratio)
-                                       < abs(best[1]["void_ratio"] - c.target_void_ratio)):
-                best = (nxt, report)
-            if best is not None and (abs(e - c.target_void_ratio) <= 0.25 * c.void_ratio_tolerance
-                                     or lock_at >= generated or (locked is not None and locked > lock_at + 0.002)):
-                break  # on target, or no threshold can do better (looser than generated; denser than reachable)
-            slope = 1.0
-            if len(tried) > 1 and tried[-1][0] != tried[-2][0]:
-                slope = (tried[-1][1] - tried[-2][1]) / (tried[-1][0] - tried[-2][0])
-            if locked is None:
-                break  # never got to the threshold: another threshold changes nothing
-            lock_at = min(lock_at + (c.target_void_ratio - e) / min(max(slope, 0.2), 2.0), generated)
-        if best is None:
-            raise StageError(f"consolidation did not reach force balance in {c.consolidation_attempts} attempts of "
-                               f"{share} steps (stress error {report['stress_error']:.3%}, unbalanced force ratio "
-                               f"{report['unbalanced_force_ratio']:.2e}); raise consolidation_max_steps")
-        nxt, report = best
-        report["attempts"] = [{"lock_void_ratio": t, "void_ratio": v} for t, v in tried]
+        resume = resume or {}
+        started = time.perf_counter() - resume.get("seconds", 0.0)  # seconds of the stage before a resume
+        if resume:
+            self.log(pipeline, f"resuming the descent at friction {resume['friction']:.4g} after "
+                     f"{resume['steps']} steps")
+            generated = resume["generated_void_ratio"]
+        else:
+            generated = void_ratio(sim.scene.radius, np.prod(box_dimensions(sim)))
+            if generated < c.target_void_ratio:
+                pipeline.summary["warnings"].append(
+                    f"the generated specimen (void ratio {generated:.4f}) is already denser than the target "
+                    f"{c.target_void_ratio}: raise generation_void_ratio")
+        state = dict(resume) if resume else {
+            "attempt": 1, "friction": c.consolidation_friction, "levels": [], "steps": 0, "final": False,
+            "generated_void_ratio": generated, "starts": [c.consolidation_friction]}
+        nxt = sim if resume else self.start(pipeline, sim, state["friction"])
+        while True:
+            report = self.descend(pipeline, nxt, state, lambda: time.perf_counter() - started)
+            if report["balanced"] or state["attempt"] >= c.consolidation_attempts or state.get("restart") is None:
+                break
+            # overshot: start again from the generated specimen at the friction the secant gave
+            friction = state.pop("restart")
+            generated_sim = sim if not resume else Simulation.from_checkpoint(
+                pipeline.output_dir / "checkpoints" / "generate.h5", device=pipeline.device)
+            state.update(attempt=state["attempt"] + 1, friction=friction, final=False,
+                         starts=state["starts"] + [friction])
+            self.log(pipeline, f"void ratio {report['void_ratio']:.4f} overshot the target {c.target_void_ratio}: "
+                     f"starting again from the generated specimen at friction {friction:.4g}")
+            nxt = self.start(pipeline, generated_sim, friction)
+        if not report["balanced"]:
+            raise StageError(f"consolidation did not reach force balance in {state['steps']} steps (stress error "
+                             f"{report['stress_error']:.3%}, unbalanced force ratio "
+                             f"{report['unbalanced_force_ratio']:.2e}); raise consolidation_max_steps")
         report["seconds"] = time.perf_counter() - started
         pipeline.summary["consolidation"] = report
         e = report["void_ratio"]
@@ -148,65 +154,121 @@ class Consolidate(Stage):
                 f"{c.void_ratio_tolerance}: adjust generation_void_ratio or consolidation_friction")
         return nxt
 
-    def consolidate(self, pipeline, sim, lock_at, max_steps):
-        """One consolidation of the generated ``sim`` (left as it is), the friction raised
-        at void ratio ``lock_at``, for at most ``max_steps``; returns (Simulation, report)."""
+    def start(self, pipeline, sim, friction):
+        """A Simulation of the generated ``sim`` (left as it is) at ``friction``, the
+        consolidation's damping and dt, the four walls servo-held at the confining stress."""
         c = pipeline.config
         scene = sim.scene_now()
-        scene.contact = c.contact_with_friction(c.consolidation_friction)
-        # heavy Cundall damping makes tall specimens creep toward balance: 7,200 disks 4 m tall
-        # were still short of it after 40,000 steps with alpha 0.7, balanced in 14,700 with 0.3
-        alpha = c.consolidation_local_damping
-        if alpha is None:
-            alpha = c.local_damping if box_dimensions(sim)[1] <= 2.0 else min(c.local_damping, 0.3)
-        scene.local_damping = alpha
+        scene.contact = c.contact_with_friction(friction)
+        scene.local_damping = self.damping(c, sim)
         nxt = Simulation(scene, device=pipeline.device)
         nxt.carry_contacts_from(sim)
         nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
         for wall in range(4):
             nxt.set_wall_servo(wall, c.confining_stress)
-        radius = nxt.scene.radius
-        locked_step, locked_e, friction = None, None, c.consolidation_friction
-        e = void_ratio(radius, np.prod(box_dimensions(nxt)))
-        steps, ratio, balanced = 0, float("nan"), False
-        while True:
-            if locked_step is None and e <= lock_at:
-                locked_step, locked_e, friction = steps, e, c.friction
-                nxt.set_friction(friction)
-            check = 100 if locked_step is None else 500  # finely while the density is still falling
-            nxt.run(check)
+        return nxt
+
+    @staticmethod
+    def damping(c, sim):
+        # heavy Cundall damping slows the long waves of tall specimens: a column 0.2 m wide
+        # and 6.6 m tall (24,000 disks) balanced in 12,000 steps with alpha 0.7 and 9,000
+        # with 0.3 (mixed precision)
+        if c.consolidation_local_damping is not None:
+            return c.consolidation_local_damping
+        return c.local_damping if box_dimensions(sim)[1] <= 2.0 else min(c.local_damping, 0.3)
+
+    def balance(self, pipeline, sim, state):
+        """Run ``sim`` to force balance at the stress within what is left of
+        consolidation_max_steps: the wall stresses within stress_tolerance, the unbalanced
+        force ratio below its tolerance, and the void ratio settled (changed by less than a
+        fiftieth of the quarter tolerance over the last check), checked every wave transit
+        of the specimen's height (at least every 500 steps) and not before two transits
+        (a lowered friction sets the disks sliding only gradually: checked at once, a
+        packing still at rest would pass). Returns (balanced, stress error, unbalanced
+        force ratio, steps)."""
+        c = pipeline.config
+        transit = box_dimensions(sim)[1] / compression_wave_speed(sim.scene) / sim.dt
+        check = int(max(500, 500 * round(transit / 500)))
+        settled = 0.02 * 0.25 * c.void_ratio_tolerance
+        radius = sim.scene.radius
+        steps, ratio, error = 0, float("nan"), float("nan")
+        e = void_ratio(radius, np.prod(box_dimensions(sim)))
+        while state["steps"] < c.consolidation_max_steps:
+            sim.run(check)
             steps += check
-            previous, e = e, void_ratio(radius, np.prod(box_dimensions(nxt)))
-            lateral, axial = wall_stresses(nxt)
+            state["steps"] += check
+            previous, e = e, void_ratio(radius, np.prod(box_dimensions(sim)))
+            lateral, axial = wall_stresses(sim)
             error = max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
-            if error < c.stress_tolerance:
-                if locked_step is not None:
-                    ratio = nxt.unbalanced_force_ratio()
-                    if ratio < c.unbalanced_force_tolerance:
-                        balanced = True
-                        break
-                elif previous - e < 1e-5:
-                    # at the stress but no longer densifying, looser than the threshold
-                    if friction > 0.0:
-                        friction = 0.0  # let the disks slide freely
-                        nxt.set_friction(friction)
-                    else:
-                        lock_at = e  # as dense as this stress makes it: lock here
+            if error < c.stress_tolerance and steps >= 2 * transit and abs(previous - e) < settled:
+                ratio = sim.unbalanced_force_ratio()
+                if ratio < c.unbalanced_force_tolerance:
+                    return True, error, ratio, steps
             if steps % 10000 < check:
-                # the ratio is measured once the friction is raised and the stress is reached
                 measured = "" if math.isnan(ratio) else f", unbalanced force ratio {ratio:.2e}"
-                self.log(pipeline, f"step {steps}: stress error {error:.3%}, void ratio {e:.4f}{measured}")
-            if steps >= max_steps:
-                ratio = nxt.unbalanced_force_ratio()
+                self.log(pipeline, f"step {state['steps']}: stress error {error:.3%}, void ratio {e:.4f}{measured}")
+        return False, error, sim.unbalanced_force_ratio(), steps
+
+    def descend(self, pipeline, sim, state, elapsed):
+        """Balance ``sim`` at ``state['friction']``, lower the friction toward the target and
+        balance again until on target, then balance with the shearing friction; ``state``
+        (levels, steps, friction) is updated and checkpointed at each level (``elapsed()``:
+        the stage's seconds so far)."""
+        c = pipeline.config
+        target, quarter = c.target_void_ratio, 0.25 * c.void_ratio_tolerance
+        radius = sim.scene.radius
+        while True:
+            balanced, error, ratio, steps = self.balance(pipeline, sim, state)
+            e = void_ratio(radius, np.prod(box_dimensions(sim)))
+            if not balanced:
                 break
-        width, height = box_dimensions(nxt)
-        w = nxt.wall_state().position
-        layers = layer_void_ratios(nxt.state().position, radius, w[LEFT], -w[RIGHT], w[BOTTOM], -w[TOP], c.layers)
-        return nxt, {"steps": steps, "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
-                     "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
-                     "layer_spread": float(layers.max() - layers.min()), "friction_raised_at_step": locked_step,
-                     "locked_at_void_ratio": locked_e, "balanced": balanced,
-                     "local_damping": alpha}
+            friction = state["friction"]
+            if state["final"]:
+                self.log(pipeline, f"shearing friction {friction:.4g}: balanced at void ratio {e:.4f} in {steps} "
+                         "steps")
+                break
+            state["levels"].append({"attempt": state["attempt"], "friction": friction, "void_ratio": e,
+                                    "steps": steps})
+            self.log(pipeline, f"friction {friction:.4g}: balanced at void ratio {e:.4f} in {steps} steps "
+                     f"(target {target})")
+            levels = [lv for lv in state["levels"] if lv["attempt"] == state["attempt"]]
+            if e < target - quarter and state["attempt"] < c.consolidation_attempts:
+                # overshot: the secant between this level and the one before gives the restart
+                # (a first level too dense: half as much friction again)
+                restart = 1.5 * friction + 0.01
+                if len(levels) > 1:
+                    a, b = levels[-2], levels[-1]
+                    restart = b["friction"] + (target + 0.5 * quarter - b["void_ratio"]) * (
+                        (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
+                state["restart"] = float(restart)
+                balanced = False
+                break
+            if e <= target + quarter or friction == 0.0:
+                state["final"] = True
+                state["friction"] = c.friction
+            else:
+                # aim in the upper half of the band: the void ratio falls ever faster as the
+                # friction goes to 0, so a secant undershoots the friction it needs
+                aim = target + 0.5 * quarter
+                lower = friction * 2.0 / 3.0
+                if len(levels) > 1 and levels[-2]["void_ratio"] > e:
+                    a, b = levels[-2], levels[-1]
+                    lower = b["friction"] + (aim - e) * (a["friction"] - b["friction"]) / (a["void_ratio"] - e)
+                # at most half the friction off in one level (a flat secant would jump to 0),
+                # at least a tenth; below 0.01 straight to 0
+                lower = min(max(lower, 0.5 * friction), 0.9 * friction)
+                state["friction"] = float(lower if lower >= 0.01 else 0.0)
+            sim.set_friction(state["friction"])
+            state["seconds"] = elapsed()
+            pipeline.checkpoint(sim, self.name, progress=dict(state))
+        width, height = box_dimensions(sim)
+        w = sim.wall_state().position
+        layers = layer_void_ratios(sim.state().position, radius, w[LEFT], -w[RIGHT], w[BOTTOM], -w[TOP], c.layers)
+        return {"steps": state["steps"], "stress_error": error, "unbalanced_force_ratio": ratio, "width": width,
+                "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
+                "layer_spread": float(layers.max() - layers.min()), "balanced": balanced and state["final"],
+                "levels": list(state["levels"]), "starts": list(state["starts"]),
+                "local_damping": sim.control.local_damping}
 
 
 class Bond(Stage):
