@@ -8,6 +8,9 @@
 #                                           # mu_r at the defaults, side by side
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
+#   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
+#                                           # within LIMIT, then each later call resumes it from
+#                                           # its newest checkpoint (issue 16)
 # Environment: LIMIT (seconds of runs in this call), JOBS (runs at once, default 6), MU_R (the
 # campaign's mu_r when the calibration chose none). v2 needs `.device-wheels` (dask) in carry.
 set -uo pipefail
@@ -58,6 +61,24 @@ large)
   # issue 16: generation and consolidation against N (continue with --resume in a later call)
   timeout "${LIMIT:-540}" python benchmarks/specimen_scale.py --device cuda:0 --particles 24000 100000 1000000 \
     --out $res ${RESUME:+--resume} > $res/specimen-scale.log 2>&1; echo "scale rc=$?"; tail -n 12 $res/specimen-scale.log
+  pack
+  ;;
+million)
+  # GPU memory every 5 s beside the run; the stages' seconds are in the summary and the log
+  nvidia-smi --query-gpu=timestamp,memory.used --format=csv,noheader -l 5 >> $res/million-memory.csv &
+  smi=$!
+  printf '[specimen]\nparticle_count = 1000000\n' > /tmp/million.toml
+  latest=$(ls -t /tmp/million/checkpoints/*.h5 2>/dev/null | head -n 1)
+  if [ -n "$latest" ]; then
+    echo "resuming from $latest"
+    timeout "${LIMIT:-540}" mhwarp resume "$latest" --device cuda:0 >> $res/million.log 2>&1
+  else
+    timeout "${LIMIT:-540}" mhwarp run /tmp/million.toml --device cuda:0 --output /tmp/million >> $res/million.log 2>&1
+  fi
+  echo "million rc=$?"; kill $smi; tail -n 20 $res/million.log
+  cp /tmp/million/summary.json /tmp/million/*.png $res/ 2>/dev/null
+  ls -la /tmp/million /tmp/million/checkpoints /tmp/million/vtk 2>/dev/null | head -n 40 > $res/million-files.txt
+  du -sh /tmp/million/vtk/* 2>/dev/null >> $res/million-files.txt
   pack
   ;;
 job)
