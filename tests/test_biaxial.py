@@ -285,6 +285,40 @@ def test_consolidation_resumes_inside_the_descent(generated_1000, tmp_path):
     np.testing.assert_array_equal(again.state().position, whole_sim.state().position)
 
 
+def test_generation_resumes_after_a_layer(generated_1000, tmp_path):
+    """A generation stopped after its first layer's checkpoint is resumed by `resume` to the
+    same specimen, bit for bit, as the generation not stopped."""
+    import dataclasses
+
+    from mhwarp.biaxial.stages import STAGES
+    from mhwarp.simulation import Simulation
+
+    config, whole = generated_1000
+    config = dataclasses.replace(config, stages=["generate", "consolidate"])
+
+    class Stop(Exception):
+        pass
+
+    stopped = Pipeline(config, tmp_path / "stopped", device=str(whole.device), log=None)
+    saved = stopped.checkpoint
+
+    def stop_after_first(sim_, stage, progress=None, finished=False):
+        saved(sim_, stage, progress, finished)
+        raise Stop
+
+    stopped.checkpoint = stop_after_first
+    with pytest.raises(Stop):
+        STAGES[0].run(stopped, None)
+    path = tmp_path / "stopped" / "checkpoints" / "generate.h5"
+    first = Simulation.from_checkpoint(path)
+    assert first.checkpoint_extra["progress"]["layers_done"] == 1
+    assert first.scene.radius.size == config.particle_count // 2
+    resume(path, device=str(whole.device), log=None)
+    again = Simulation.from_checkpoint(path)
+    assert again.checkpoint_extra["finished"]
+    np.testing.assert_array_equal(again.state().position, whole.state().position)
+
+
 def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):
     _, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.30)
     warnings = " ".join(pipeline.summary["warnings"])

@@ -155,7 +155,7 @@ class Pipeline:
         """Run the scene's stages from index ``start`` (``resume``: the state a checkpoint
         inside that stage saved). A new run (start 0) refuses a folder that holds another
         run's outputs unless ``overwrite``, which removes them first."""
-        if start == 0:
+        if start == 0 and resume is None:
             check_fits(self.config, self.device)
             claim_output_folder(self.output_dir, overwrite)
         self.output_dir.mkdir(parents=True, exist_ok=True)

@@ -84,9 +84,12 @@ def layer_void_ratios(position, radius, xmin, xmax, ymin, ymax, layers):
     return (area - solid) / solid
 
 
-def generate(config, device="cpu", log="stderr"):
+def generate(config, device="cpu", log="stderr", checkpoint=None, resume=None):
     """Build the specimen of ``config`` (mhwarp.biaxial.BiaxialConfig); returns
-    (Simulation at the end of generation, report dict)."""
+    (Simulation at the end of generation, report dict). ``checkpoint(sim, progress)``, when
+    given, is called after every layer but the last; ``resume=(sim, progress)`` continues
+    from such a checkpoint to the same bits as a generation not stopped (the random
+    generator's state is part of ``progress``)."""
     log = sys.stderr if log == "stderr" else log
     rng = np.random.default_rng(config.seed)
     diameters = sample_diameters(config.particle_count, config.diameter_min, config.diameter_max, rng,
@@ -106,7 +109,15 @@ def generate(config, device="cpu", log="stderr"):
     mean_radius = float(np.mean(radius))
     done = []  # per layer: how it was compacted
     sim = None
+    first = 0
+    if resume is not None:
+        sim, progress = resume
+        first, top_target, done = progress["layers_done"], progress["top_target"], list(progress["layers"])
+        rng.bit_generator.state = progress["rng"]
+        position = sim.state().position
     for k, members in enumerate(share):
+        if k < first:
+            continue
         y0 = 0.0 if k == 0 else float(np.max(position[:, 1] + radius[: len(position)]))
         new, top = loose_layer(radius[members], width, y0, rng)
         position = np.concatenate([position, new])
@@ -160,6 +171,9 @@ def generate(config, device="cpu", log="stderr"):
         if log:
             print(f"  [generate] layer {k + 1}/{layers}: {count} disks, void ratio {e_now:.4f} "
                   f"(layer target {targets[k]:.4f}), {steps} steps", file=log, flush=True)
+        if checkpoint is not None and k + 1 < layers:
+            checkpoint(sim, {"layers_done": k + 1, "top_target": float(top_target), "layers": done,
+                             "rng": rng.bit_generator.state})
     walls = sim.wall_state()
     height = -walls.position[3]
     report = {"width": width, "height": height, "void_ratio": void_ratio(radius, width * height),

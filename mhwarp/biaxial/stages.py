@@ -66,8 +66,18 @@ class Generate(Stage):
     name = "generate"
 
     def run(self, pipeline, sim, resume=None):
-        started = time.perf_counter()
-        sim, report = generate(pipeline.config, device=pipeline.device, log=pipeline.log)
+        """Layer by layer; a checkpoint after each layer but the last, from which ``mhwarp
+        resume`` generates the rest (a million disks take minutes a layer on a GPU)."""
+        started = time.perf_counter() - (resume or {}).get("seconds", 0.0)
+
+        def checkpoint(layer_sim, progress):
+            progress["seconds"] = time.perf_counter() - started
+            pipeline.checkpoint(layer_sim, self.name, progress=progress)
+
+        if resume:
+            self.log(pipeline, f"resuming after layer {resume['layers_done']}")
+        sim, report = generate(pipeline.config, device=pipeline.device, log=pipeline.log, checkpoint=checkpoint,
+                               resume=(sim, resume) if resume else None)
         report["seconds"] = time.perf_counter() - started
         short = [k + 1 for k, layer in enumerate(report.get("layers", [])) if layer.get("stop") == "max_steps"]
         if short:
