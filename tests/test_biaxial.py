@@ -144,6 +144,25 @@ def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
     assert np.isfinite(summary["results"]["max_dilatancy"])
 
 
+def test_resume_accepts_a_checkpoint_from_before_the_friction_descent(small_run, tmp_path):
+    """A checkpoint whose config still holds the consolidation's old lock margin (removed
+    with the friction descent; read by no later stage) resumes to the same results."""
+    import shutil
+
+    from mhwarp.simulation import Simulation
+
+    config, out, summary = small_run
+    copy = tmp_path / "old"
+    shutil.copytree(out, copy)
+    path = copy / "checkpoints" / "bond.h5"
+    sim = Simulation.from_checkpoint(path)
+    extra = dict(sim.checkpoint_extra)
+    extra["config"] = dict(extra["config"], consolidation_lock_margin=0.003)
+    sim.save_checkpoint(path, extra=extra)
+    again = resume(path, log=None)
+    np.testing.assert_equal(again["results"], summary["results"])
+
+
 def test_scene_file_errors_name_the_field():
     with pytest.raises(SceneError, match="specimen.radius.*not a known key"):
         config_from_toml("[specimen]\nradius = 0.003\n")

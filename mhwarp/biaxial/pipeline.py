@@ -222,8 +222,11 @@ def resume(checkpoint_path, device=None, log="stderr"):
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
         raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
+    stored = dict(extra["config"])
+    # a key of the consolidation before the friction descent: no later stage reads it
+    stored.pop("consolidation_lock_margin", None)
     try:
-        config = BiaxialConfig(**extra["config"])
+        config = BiaxialConfig(**stored)
     except (SceneError, TypeError) as error:
         raise CheckpointError(f"{checkpoint_path} holds a config this mhwarp refuses: {error}") from None
     # the run folder is the one holding this checkpoint (<run>/checkpoints/<stage>.h5), not
