@@ -247,7 +247,7 @@ def consolidated(generated, out, **changes):
 
 @pytest.mark.parametrize("target", [0.215, 0.21])
 def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_path, target):
-    """The friction is lowered from consolidation_friction, the specimen balanced at each
+    """The friction is lowered from the shearing friction, the specimen balanced at each
     level, until the balanced specimen is within a quarter of the tolerance of the target
     (with a fixed friction the two targets would give one void ratio)."""
     config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=target)
@@ -260,10 +260,14 @@ def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_pa
     assert resultant_ratio(sim) < 2 * config.unbalanced_force_tolerance
     assert np.diag(love_stress(sim)) == pytest.approx([config.confining_stress] * 2, rel=0.03)
     levels = cons["levels"]
-    assert levels[0]["friction"] == config.consolidation_friction
-    # each level lower in friction and denser than the one before, carried on without a restart
-    assert all(b["friction"] < a["friction"] and b["void_ratio"] < a["void_ratio"] for a, b in zip(levels, levels[1:]))
-    assert cons["starts"] == [config.consolidation_friction]
+    assert config.consolidation_friction is None and levels[0]["friction"] == config.friction
+    # within a start, each level lower in friction and no looser than the one before (to
+    # 1e-4: at high friction a packing at balance hardly moves), carried on
+    first = [lv for lv in levels if lv["attempt"] == 1]
+    assert all(b["friction"] < a["friction"] and b["void_ratio"] < a["void_ratio"] + 1e-4
+               for a, b in zip(first, first[1:]))
+    assert first[-1]["void_ratio"] < first[0]["void_ratio"] - 0.005
+    assert cons["starts"][0] == config.friction and len(cons["starts"]) <= config.consolidation_attempts
     assert not pipeline.summary["warnings"]
 
 
@@ -296,7 +300,7 @@ def test_consolidation_resumes_inside_the_descent(generated_1000, tmp_path):
         STAGES[1].run(stopped, sim)
     path = tmp_path / "stopped" / "checkpoints" / "consolidate.h5"
     levels = Simulation.from_checkpoint(path).checkpoint_extra["progress"]["levels"]
-    assert len(levels) == 1 and levels[0]["friction"] == config.consolidation_friction
+    assert len(levels) == 1 and levels[0]["friction"] == config.friction
     summary = resume(path, device=str(sim.device), log=None)
     again = Simulation.from_checkpoint(tmp_path / "stopped" / "checkpoints" / "consolidate.h5")
     assert summary["consolidation"]["levels"] == whole.summary["consolidation"]["levels"]
@@ -313,7 +317,7 @@ def test_generation_resumes_after_a_layer(generated_1000, tmp_path):
     from mhwarp.simulation import Simulation
 
     config, whole = generated_1000
-    config = dataclasses.replace(config, stages=["generate", "consolidate"])
+    config = dataclasses.replace(config, stages=["generate"])
 
     class Stop(Exception):
         pass
@@ -339,9 +343,23 @@ def test_generation_resumes_after_a_layer(generated_1000, tmp_path):
 
 
 def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):
-    _, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.30)
+    config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.30)
     warnings = " ".join(pipeline.summary["warnings"])
     assert "already denser than the target 0.3" in warnings and "off the target 0.3" in warnings
+    # no start again can make a specimen looser than it was generated
+    assert pipeline.summary["consolidation"]["starts"] == [config.friction]
+
+
+def test_consolidation_starts_again_when_a_friction_is_too_low(generated_1000, tmp_path):
+    """Frictionless from the start the specimen balances denser than the band: the stage
+    starts again from the generated specimen with more friction, until in the band."""
+    config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.215, consolidation_friction=0.0)
+    cons = pipeline.summary["consolidation"]
+    assert cons["levels"][0]["friction"] == 0.0 and cons["levels"][0]["void_ratio"] < 0.215 - 0.0025
+    assert len(cons["starts"]) > 1 and all(b > a for a, b in zip(cons["starts"], cons["starts"][1:]))
+    assert void_ratio_by_count(pipeline.consolidated, 0.25e-3) == pytest.approx(
+        0.215, abs=0.25 * config.void_ratio_tolerance + 1e-3)
+    assert not pipeline.summary["warnings"]
 
 
 def test_tall_layers_are_compacted_to_their_targets(tmp_path, device):

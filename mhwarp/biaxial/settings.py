@@ -111,8 +111,9 @@ SETTINGS = (
     # [consolidation]
     S("confining_stress", "consolidation", "float", 1.0e6, "Pa", "isotropic stress of the consolidation, and "
       "lateral stress held while shearing", low=0.0, high=1.0e9, low_open=True),
-    S("consolidation_friction", "consolidation", "float", 0.15, "coefficient", "friction of the first balance of "
-      "the consolidation; it is lowered from there until the balanced void ratio is on target", low=0.0, high=10.0),
+    S("consolidation_friction", "consolidation", "float", None, "coefficient", "friction of the first balance of "
+      "the consolidation; it is lowered from there until the balanced void ratio is on target", optional=True,
+      unset="`contact.friction`", low=0.0, high=10.0),
     S("consolidation_attempts", "consolidation", "int", 4, "starts", "most starts from the generated specimen "
       "(a start again follows a friction that overshot the target)", low=1, high=100),
     S("consolidation_dt_fraction", "consolidation", "float", 0.8, "of dt_crit", "time step while consolidating",

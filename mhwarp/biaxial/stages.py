@@ -93,17 +93,23 @@ class Consolidate(Stage):
     balance at ``target_void_ratio``, by a descent of the friction.
 
     The disks are brought to force balance at the stress with the friction
-    ``consolidation_friction``; while the balanced void ratio is looser than the target by
-    more than a quarter of ``void_ratio_tolerance``, the friction is lowered (the secant of
-    the balanced void ratios against the friction aims at the target; the first step takes
-    a third off) and the specimen, carried on from where it is, is balanced again: a lower
-    friction only densifies, so no level is lost. At the target the shearing friction is
-    switched on and the specimen balanced once more (a balanced packing barely moves: 1e-4
-    in void ratio). Should a level overshoot the target by more than the tolerance, the
-    consolidation restarts from the generated specimen at the friction the secant between
-    the last two levels gives (at most ``consolidation_attempts`` starts). Each balance
+    ``consolidation_friction`` (unset: the shearing friction); while the balanced void
+    ratio is looser than the target by more than a quarter of ``void_ratio_tolerance``
+    (the band), the friction is lowered
+    (the first time by a third, then along the secant of balanced void ratio against
+    friction, aimed in the upper half of the band, by 10-40 % a level) and the specimen,
+    carried on from where it is, is balanced again: a lower friction only densifies, so no
+    level is lost. In the band the shearing friction is switched on and the specimen
+    balanced once more (a balanced packing barely moves: 1e-4 in void ratio or less).
+    Should a level end denser than the band, the consolidation starts again from the
+    generated specimen at the friction the secant between the last two levels gives
+    (within the frictions already known to be too loose and too dense), if the generated
+    specimen is looser than the band, fewer than ``consolidation_attempts`` starts were
+    made, and the steps left cover another start as long as this one; otherwise that
+    level is kept (with a warning if it is off by more than the tolerance). Each balance
     takes a few wave transits of the specimen's height. A checkpoint is written at every
-    balanced level, from which ``mhwarp resume`` continues the descent.
+    balanced level, from which ``mhwarp resume`` continues the descent (a start again after
+    a resume reads ``checkpoints/generate.h5``).
 
     Balancing at a friction (force balance, not a void ratio reached in motion) is what
     makes the result reproducible: the void ratio at balance is a property of the packing
@@ -124,30 +130,36 @@ class Consolidate(Stage):
         if resume:
             self.log(pipeline, f"resuming the descent at friction {resume['friction']:.4g} after "
                      f"{resume['steps']} steps")
-            generated = resume["generated_void_ratio"]
         else:
             generated = void_ratio(sim.scene.radius, np.prod(box_dimensions(sim)))
             if generated < c.target_void_ratio:
                 pipeline.summary["warnings"].append(
                     f"the generated specimen (void ratio {generated:.4f}) is already denser than the target "
                     f"{c.target_void_ratio}: raise generation_void_ratio")
+        first = c.friction if c.consolidation_friction is None else c.consolidation_friction
         state = dict(resume) if resume else {
-            "attempt": 1, "friction": c.consolidation_friction, "levels": [], "steps": 0, "final": False,
-            "generated_void_ratio": generated, "starts": [c.consolidation_friction]}
+            "attempt": 1, "friction": first, "levels": [], "steps": 0, "final": False,
+            "generated_void_ratio": generated, "starts": [first], "start_steps": 0, "too_dense": 0.0,
+            "too_loose": None}
         nxt = sim if resume else self.start(pipeline, sim, state["friction"])
         while True:
             report = self.descend(pipeline, nxt, state, lambda: time.perf_counter() - started)
-            if report["balanced"] or state["attempt"] >= c.consolidation_attempts or state.get("restart") is None:
+            if state.get("restart") is None:
                 break
-            # overshot: start again from the generated specimen at the friction the secant gave
+            # denser than the band: start again from the generated specimen
             friction = state.pop("restart")
-            generated_sim = sim if not resume else Simulation.from_checkpoint(
-                pipeline.output_dir / "checkpoints" / "generate.h5", device=pipeline.device)
+            if resume:
+                path = pipeline.output_dir / "checkpoints" / "generate.h5"
+                if not path.exists():
+                    raise StageError(f"the consolidation must start again from the generated specimen, and {path} "
+                                     "is missing: resume in the run's own folder")
+                sim = Simulation.from_checkpoint(path, device=pipeline.device)
+                resume = None
             state.update(attempt=state["attempt"] + 1, friction=friction, final=False,
-                         starts=state["starts"] + [friction])
-            self.log(pipeline, f"void ratio {report['void_ratio']:.4f} overshot the target {c.target_void_ratio}: "
-                     f"starting again from the generated specimen at friction {friction:.4g}")
-            nxt = self.start(pipeline, generated_sim, friction)
+                         starts=state["starts"] + [friction], start_steps=state["steps"])
+            self.log(pipeline, f"void ratio {report['void_ratio']:.4f} is denser than the target "
+                     f"{c.target_void_ratio}: starting again from the generated specimen at friction {friction:.4g}")
+            nxt = self.start(pipeline, sim, friction)
         if not report["balanced"]:
             raise StageError(f"consolidation did not reach force balance in {state['steps']} steps (stress error "
                              f"{report['stress_error']:.3%}, unbalanced force ratio "
@@ -161,7 +173,8 @@ class Consolidate(Stage):
         if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
             pipeline.summary["warnings"].append(
                 f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
-                f"{c.void_ratio_tolerance}: adjust generation_void_ratio or consolidation_friction")
+                f"{c.void_ratio_tolerance}: adjust generation_void_ratio, consolidation_friction or "
+                "consolidation_attempts")
         return nxt
 
     def start(self, pipeline, sim, friction):
@@ -191,25 +204,24 @@ class Consolidate(Stage):
         """Run ``sim`` to force balance at the stress within what is left of
         consolidation_max_steps: the wall stresses within stress_tolerance, the unbalanced
         force ratio below its tolerance, and the void ratio settled (changed by less than a
-        fiftieth of the quarter tolerance over the last check), checked every wave transit
-        of the specimen's height (at least every 500 steps) and not before two transits
-        (a lowered friction sets the disks sliding only gradually: checked at once, a
-        packing still at rest would pass). Returns (balanced, stress error, unbalanced
-        force ratio, steps)."""
+        fiftieth of the band over the last check). Checked once a wave transit of the
+        specimen's height (every 500 steps where a transit is shorter) and not before two
+        transits: a lowered friction sets the disks sliding only gradually, and checked at
+        once a packing still at rest would pass. The last check may end up to one check
+        past the budget. Returns (balanced, stress error, unbalanced force ratio, steps)."""
         c = pipeline.config
         transit = box_dimensions(sim)[1] / compression_wave_speed(sim.scene) / sim.dt
         check = int(max(500, 500 * round(transit / 500)))
         settled = 0.02 * 0.25 * c.void_ratio_tolerance
         radius = sim.scene.radius
-        steps, ratio, error = 0, float("nan"), float("nan")
+        steps, ratio = 0, float("nan")
         e = void_ratio(radius, np.prod(box_dimensions(sim)))
         while state["steps"] < c.consolidation_max_steps:
             sim.run(check)
             steps += check
             state["steps"] += check
             previous, e = e, void_ratio(radius, np.prod(box_dimensions(sim)))
-            lateral, axial = wall_stresses(sim)
-            error = max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
+            error = self.stress_error(c, sim)
             if error < c.stress_tolerance and steps >= 2 * transit and abs(previous - e) < settled:
                 ratio = sim.unbalanced_force_ratio()
                 if ratio < c.unbalanced_force_tolerance:
@@ -217,15 +229,22 @@ class Consolidate(Stage):
             if steps % 10000 < check:
                 measured = "" if math.isnan(ratio) else f", unbalanced force ratio {ratio:.2e}"
                 self.log(pipeline, f"step {state['steps']}: stress error {error:.3%}, void ratio {e:.4f}{measured}")
-        return False, error, sim.unbalanced_force_ratio(), steps
+        return False, self.stress_error(c, sim), sim.unbalanced_force_ratio(), steps
+
+    @staticmethod
+    def stress_error(c, sim):
+        lateral, axial = wall_stresses(sim)
+        return max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
 
     def descend(self, pipeline, sim, state, elapsed):
         """Balance ``sim`` at ``state['friction']``, lower the friction toward the target and
-        balance again until on target, then balance with the shearing friction; ``state``
-        (levels, steps, friction) is updated and checkpointed at each level (``elapsed()``:
-        the stage's seconds so far)."""
+        balance again until in the band, then balance with the shearing friction; ``state``
+        (levels, steps, friction, the frictions known too dense and too loose) is updated
+        and checkpointed at each level (``elapsed()``: the stage's seconds so far). Sets
+        ``state['restart']`` to the friction of a new start when one is due."""
         c = pipeline.config
-        target, quarter = c.target_void_ratio, 0.25 * c.void_ratio_tolerance
+        target, band = c.target_void_ratio, 0.25 * c.void_ratio_tolerance
+        aim = target + 0.5 * band  # the void ratio falls ever faster as the friction goes to 0
         radius = sim.scene.radius
         while True:
             balanced, error, ratio, steps = self.balance(pipeline, sim, state)
@@ -242,32 +261,41 @@ class Consolidate(Stage):
             self.log(pipeline, f"friction {friction:.4g}: balanced at void ratio {e:.4f} in {steps} steps "
                      f"(target {target})")
             levels = [lv for lv in state["levels"] if lv["attempt"] == state["attempt"]]
-            if e < target - quarter and state["attempt"] < c.consolidation_attempts:
-                # overshot: the secant between this level and the one before gives the restart
-                # (a first level too dense: half as much friction again)
-                restart = 1.5 * friction + 0.01
+            low, high = state["too_dense"], state["too_loose"]
+            if e > target + band:
+                state["too_loose"] = high = friction if high is None else min(high, friction)
+            elif e < target - band:
+                state["too_dense"] = low = max(low, friction)
+            used = state["steps"] - state["start_steps"]
+            if (e < target - band and state["attempt"] < c.consolidation_attempts
+                    and state["generated_void_ratio"] > target + band
+                    and c.consolidation_max_steps - state["steps"] >= used):
+                # denser than the band: a new start, at the secant between this level and the
+                # one before (a first level too dense: more friction), inside the bracket
+                restart = max(2.0 * friction, friction + 0.05)
                 if len(levels) > 1:
                     a, b = levels[-2], levels[-1]
-                    restart = b["friction"] + (target + 0.5 * quarter - b["void_ratio"]) * (
+                    restart = b["friction"] + (aim - b["void_ratio"]) * (
                         (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
+                if high is not None and not low < restart < high:
+                    restart = 0.5 * (low + high)
                 state["restart"] = float(restart)
                 balanced = False
                 break
-            if e <= target + quarter or friction == 0.0:
+            if abs(e - target) <= band or e < target or friction == 0.0:
                 state["final"] = True
                 state["friction"] = c.friction
             else:
-                # aim in the upper half of the band: the void ratio falls ever faster as the
-                # friction goes to 0, so a secant undershoots the friction it needs
-                aim = target + 0.5 * quarter
                 lower = friction * 2.0 / 3.0
                 if len(levels) > 1 and levels[-2]["void_ratio"] > e:
                     a, b = levels[-2], levels[-1]
                     lower = b["friction"] + (aim - e) * (a["friction"] - b["friction"]) / (a["void_ratio"] - e)
-                # at most half the friction off in one level (a flat secant would jump to 0),
-                # at least a tenth; below 0.01 straight to 0
-                lower = min(max(lower, 0.5 * friction), 0.9 * friction)
-                state["friction"] = float(lower if lower >= 0.01 else 0.0)
+                # 10-40 % off in one level: a flat secant would jump far, and the void ratio
+                # falls ever faster toward 0; never at or below a friction known too dense
+                lower = min(max(lower, 0.6 * friction), 0.9 * friction)
+                if low > 0.0 and lower <= low:
+                    lower = 0.5 * (low + friction)
+                state["friction"] = float(lower if lower >= 0.01 or low > 0.0 else 0.0)
             sim.set_friction(state["friction"])
             state["seconds"] = elapsed()
             pipeline.checkpoint(sim, self.name, progress=dict(state))
