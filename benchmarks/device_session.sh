@@ -9,8 +9,9 @@
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
-#                                           # within LIMIT, then each later call resumes it from
-#                                           # its newest checkpoint (issue 16)
+#                                           # within LIMIT, then each later call made while the
+#                                           # machine is still warm resumes it from its newest
+#                                           # checkpoint (issue 16)
 # Environment: LIMIT (seconds of runs in this call), JOBS (runs at once, default 6), MU_R (the
 # campaign's mu_r when the calibration chose none). v2 needs `.device-wheels` (dask) in carry.
 set -uo pipefail
@@ -37,8 +38,9 @@ campaign() {  # $1: folder, $2: seconds, $3: mu_r (0: none)
 }
 case ${1:-v1} in
 v1)
-  timeout 240 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $res/pytest-cuda.txt 2>&1
-  echo "pytest rc=$?"; tail -n 12 $res/pytest-cuda.txt; pack
+  suite=$res/pytest-cuda-$MHWARP_COMMIT.txt  # the name benchmarks/targets.py reads
+  timeout 240 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
+  echo "pytest rc=$?"; tail -n 12 $suite; pack
   timeout 100 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --bonded \
     --precision float32 mixed float64 --no-baseline --out $res --name throughput-cuda-bonded-precision 2>&1 | tail -n 7
   timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --precision float32 mixed \

@@ -53,8 +53,12 @@ def measure(count, device, out, resume, max_steps, bonded_steps):
     generate_checkpoint = pipeline.output_dir / "checkpoints" / "generate.h5"
     if resume and generate_checkpoint.exists():
         sim = Simulation.from_checkpoint(generate_checkpoint, device=device)
-        pipeline.summary = sim.checkpoint_extra["summary"]
+        extra = sim.checkpoint_extra
+        pipeline.summary = extra["summary"]
         print(f"resumed from {generate_checkpoint}", flush=True)
+        if not extra.get("finished", True) and extra.get("progress"):  # stopped between two layers
+            sim = STAGES[0].run(pipeline, sim, resume=extra["progress"])
+            pipeline.checkpoint(sim, STAGES[0].name, finished=True)
     else:
         sim = STAGES[0].run(pipeline, None)
         pipeline.checkpoint(sim, STAGES[0].name, finished=True)
@@ -75,16 +79,18 @@ def measure(count, device, out, resume, max_steps, bonded_steps):
            "layer_spread": c["layer_spread"], "unbalanced_force_ratio": c["unbalanced_force_ratio"],
            "stress_error": c["stress_error"], "width": width, "height": height, "box": f"{width:.2f} x {height:.2f}",
            "checkpoint_bytes_per_disk": size / count, "checkpoint_seconds": checkpoint_seconds,
-           "generation_layers": [layer.get("steps") for layer in pipeline.summary["generation"].get("layers", [])]}
+           "generation_layers": [layer.get("steps") for layer in pipeline.summary["generation"].get("layers", [])],
+           "consolidation_levels": c["levels"], "device": device_name(device)}
     if bonded_steps:
         bonded = STAGES[2].run(pipeline, sim)  # the hydrate bonds; the servo walls stay
-        bonded.run(50)  # warm-up (compile)
+        bonded.run(2 * bonded.graph_steps)  # warm-up: compile, capture
         wp.synchronize_device(device)
         t0 = time.perf_counter()
         bonded.run(bonded_steps)
         wp.synchronize_device(device)
         step = (time.perf_counter() - t0) / bonded_steps
-        shear_steps = config.final_axial_strain / (config.strain_rate * bonded.dt)
+        # the shear stage's own count: the final strain plus half the ramp at the strain rate
+        shear_steps = (config.final_axial_strain + 0.5 * config.shear_ramp_strain) / (config.strain_rate * bonded.dt)
         row.update(bonded_step_ms=1e3 * step, bonds=int(bonded.model.bond_count), shear_steps=shear_steps,
                    shear_projected_seconds=shear_steps * step)
     return row
@@ -112,8 +118,8 @@ def report(name, results_dir):
     meta["note"] = ("; ".join(f"{label} ~ N^{v[0]:.2f}" for label, v in meta["fits"].items())
                      + ". Consolidation steps in wave transits of the height: compression waves of the mean "
                      "disk's chain, one mean diameter per sqrt(m/K_n). The shear is projected from the timed "
-                     "bonded step and the steps to the final strain at the scene's strain rate; each row names "
-                     "its commit and date.")
+                     "bonded step (records, frames and checkpoints left out) and the steps to the final strain "
+                     "and half the ramp at the scene's strain rate; each row names its commit and date.")
     write_results(name, rows, COLUMNS, meta, results_dir)
     import matplotlib
 

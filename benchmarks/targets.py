@@ -3,11 +3,14 @@
     python benchmarks/targets.py            # a markdown table on stdout
     python benchmarks/targets.py --write    # also benchmarks/results/targets.md
 
-Each measurement names its file, card, commit and date. A measurement is *stale* when a
-commit after it changed what it timed (``kernels/`` or ``mhwarp/engine/``): it describes
-older code. A bonded row counts only if fewer than 1 % of its bonds broke while it was
-timed; rows from before that was recorded (``bonds_broken_timed``) are flagged. Nothing
-here measures: run the benchmark each row names to refresh it.
+Each measurement names its file, card, commit and date. Of the rows that
+qualify, the newest commit's are taken (the fastest among them). A measurement is *stale*
+when a commit after it changed what it timed (``kernels/``, ``mhwarp/engine/``,
+``mhwarp/physics/``): it describes older code. A bonded row counts only if fewer than 1 %
+of its bonds broke while it was timed (``bonds_broken_timed``); for rows from before that
+was recorded, the bonds broken by the end of the run (``1 - intact_fraction``) bound it
+from above, and a row whose bound is 1 % or more is left out. Nothing here measures: run
+the benchmark each row names to refresh it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-TIMED = ["kernels", "mhwarp/engine"]  # what a throughput measurement times
+TIMED = ["kernels", "mhwarp/engine", "mhwarp/physics"]  # what a measurement times (physics: @wp.func laws)
 
 
 def git(*args):
@@ -45,9 +48,20 @@ def rows(pattern):
                 yield path.name, data.get("meta", {}), row
 
 
+def commit_time(commit):
+    """Seconds since the epoch of ``commit`` (0 when git does not know it)."""
+    stamp = git("show", "-s", "--format=%ct", commit) if commit else ""
+    return int(stamp) if stamp.isdigit() else 0
+
+
 def best(candidates, key):
+    """The fastest of the rows measured at the newest commit among ``candidates``."""
     candidates = [c for c in candidates if c[2].get(key) is not None]
-    return max(candidates, key=lambda c: c[2][key]) if candidates else None
+    if not candidates:
+        return None
+    when = {id(c): (commit_time(c[2].get("commit") or c[1].get("commit")), c[1].get("date", "")) for c in candidates}
+    newest = max(when.values())
+    return max((c for c in candidates if when[id(c)] == newest), key=lambda c: c[2][key])
 
 
 def describe(found, value, unit=""):
@@ -64,9 +78,12 @@ def gpu(pattern):
 
 
 def bonded_counts(row):
-    if "bonds_broken_timed" not in row:
-        return None  # not recorded
-    return row["bonds_broken_timed"] < 0.01
+    """True if under 1 % of the bonds broke while timed, False if not or not known to."""
+    if "bonds_broken_timed" in row:
+        return row["bonds_broken_timed"] < 0.01
+    if "intact_fraction" in row:  # broken by the end of the run: an upper bound
+        return 1.0 - row["intact_fraction"] < 0.01
+    return False
 
 
 def table():
@@ -95,7 +112,7 @@ def table():
         default = [c for c in large if c[2].get("precision") == "mixed"]
         pool = default or large
         if bonded:
-            pool = [c for c in pool if bonded_counts(c[2]) is not False]
+            pool = [c for c in pool if bonded_counts(c[2])]
         found = best(pool, "particle_steps_per_s")
         target = f">= {key_target:.0e} particle-steps/s {label}, N >= 4M, default precision, one H100"
         if found is None:
@@ -105,8 +122,8 @@ def table():
         verdict = "met" if r["particle_steps_per_s"] >= key_target else "missed"
         if r.get("precision") != "mixed":
             verdict = f"not in the default precision ({r.get('precision')})"
-        if bonded and bonded_counts(r) is None:
-            verdict += "; bonds broken while timed not recorded"
+        if bonded and "bonds_broken_timed" not in r:
+            verdict += f"; counts by its bonds intact at the end ({r['intact_fraction']:.4f})"
         add(target, found, f"{r['particle_steps_per_s']:.2e} at {r['particles']:,}", "", verdict)
     # 3. campaign
     add("paper's 12-run matrix on one H100 in < 2x one run (batched ensembles)", None, "")
@@ -118,7 +135,7 @@ def table():
             add(f">= LAMMPS per core on the CPU, {label}, {r['particles']:,} disks", c, f"{r['ratio']:.2f}",
                 " of LAMMPS", "met" if r["ratio"] >= 1.0 else "missed")
     # 5. the CUDA suite
-    suites = sorted(RESULTS.glob("pytest-cuda-*.txt"))
+    suites = sorted(RESULTS.glob("pytest-cuda-*.txt"), key=lambda p: commit_time(p.stem.split("-")[-1]))
     if suites:
         last = suites[-1]
         commit = last.stem.split("-")[-1]
