@@ -284,6 +284,8 @@ class Consolidate(Stage):
                 break
             if abs(e - target) <= band or e < target or friction == 0.0:
                 state["final"] = True
+                if friction == c.friction:
+                    break  # balanced with the shearing friction already
                 state["friction"] = c.friction
             else:
                 lower = friction * 2.0 / 3.0
