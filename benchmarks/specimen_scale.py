@@ -141,15 +141,21 @@ def report(name, results_dir):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     h = np.array([r["height"] for r in rows])
-    ax2.plot(h, [r["transits"] for r in rows], "o-", label="steps / steps per transit")
+    ax2.plot(h, [r["transits"] for r in rows], "o-", label="whole consolidation")
+    first = [r["consolidation_levels"][0]["steps"] / r["steps_per_transit"] if r.get("consolidation_levels")
+             else np.nan for r in rows]
+    ax2.plot(h, first, "s--", label="first balance, from the generated specimen")
     for r in rows:
-        ax2.annotate(f"{r['particles']:,}", (r["height"], r["transits"]), fontsize=7, xytext=(3, 3),
-                     textcoords="offset points")
+        ax2.annotate(f"{r['particles']:,}, {r['levels']} level(s)", (r["height"], r["transits"]), fontsize=7,
+                     xytext=(3, 3), textcoords="offset points")
+    ax2.legend(fontsize=8)
     ax2.set_xlabel("specimen height [m]")
     ax2.set_ylabel("consolidation steps in wave transits")
     ax2.set_ylim(bottom=0)
     ax2.grid(True, alpha=0.3)
-    fig.suptitle(f"{meta.get('device', '')}, commit {meta.get('commit', '')}, {meta.get('date', '')}", fontsize=9)
+    commits = ", ".join(sorted({r.get("commit", "?") for r in rows}))
+    dates = ", ".join(sorted({r.get("date", "?") for r in rows}))
+    fig.suptitle(f"{meta.get('device', '')}; commits {commits}; {dates}", fontsize=9)
     fig.tight_layout()
     fig.savefig(Path(results_dir) / f"{name}.png", dpi=120)
     print(f"wrote {Path(results_dir) / name}.md and .png")
@@ -174,9 +180,10 @@ def main(argv=None):
     name = args.name or f"specimen-scale-{kind}"
     path = Path(args.results) / f"{name}.json"
     if not args.report:
+        measured = commit()  # the code loaded now (HEAD may move while a size runs)
         for count in args.particles:
             row = measure(count, args.device, args.out, args.resume, args.consolidation_max_steps, args.bonded_steps)
-            row.update(commit=commit(), date=time.strftime("%Y-%m-%d"))
+            row.update(commit=measured, date=time.strftime("%Y-%m-%d"))
             print(json.dumps(row), flush=True)
             data = json.loads(path.read_text()) if path.exists() else {"meta": {}, "rows": []}
             data["rows"] = [r for r in data["rows"] if r["particles"] != count] + [row]

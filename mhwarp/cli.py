@@ -204,6 +204,11 @@ def _main(argv=None):
     except KeyboardInterrupt:
         print(f"mhwarp: interrupted. {_resume_hint(args)}", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (`mhwarp default | head`)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _resume_hint(args):

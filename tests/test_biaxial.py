@@ -53,6 +53,8 @@ def test_pipeline_runs_all_stages(small_run):
     from mhwarp.io.vtk import read_pvd
     frames = read_pvd(out / "vtk-stages" / "particles.pvd")
     assert len(frames) == len(config.stages)
+    # in stage order: each stage's Simulation starts at step 0, the series counts stages
+    assert [float(t) for t, _ in frames] == [float(k) for k in range(len(config.stages))]
     import pyvista as pv
     bond_frame = pv.read(out / "vtk-stages" / frames[2][1])
     np.testing.assert_allclose(bond_frame.points[:, :2], bonded.state().position, rtol=0, atol=1e-12)
@@ -161,6 +163,26 @@ def test_resume_accepts_a_checkpoint_from_before_the_friction_descent(small_run,
     sim.save_checkpoint(path, extra=extra)
     again = resume(path, log=None)
     np.testing.assert_equal(again["results"], summary["results"])
+
+
+def test_resume_refuses_a_folder_of_another_run(small_run, tmp_path):
+    """A checkpoint resumed in a folder whose other checkpoints are another run's (another
+    seed) is refused: the outputs would mix."""
+    import shutil
+
+    from mhwarp.io.checkpoint import CheckpointError
+    from mhwarp.simulation import Simulation
+
+    config, out, summary = small_run
+    copy = tmp_path / "mixed"
+    shutil.copytree(out, copy)
+    other = copy / "checkpoints" / "generate.h5"
+    sim = Simulation.from_checkpoint(other)
+    extra = dict(sim.checkpoint_extra)
+    extra["config"] = dict(extra["config"], seed=extra["config"]["seed"] + 1)
+    sim.save_checkpoint(other, extra=extra)
+    with pytest.raises(CheckpointError, match="checkpoints of another run.*generate.h5"):
+        resume(copy / "checkpoints" / "bond.h5", log=None)
 
 
 def test_scene_file_errors_name_the_field():
@@ -348,6 +370,18 @@ def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp
     assert "already denser than the target 0.3" in warnings and "off the target 0.3" in warnings
     # no start again can make a specimen looser than it was generated
     assert pipeline.summary["consolidation"]["starts"] == [config.friction]
+
+
+def test_consolidation_ends_when_the_band_is_finer_than_the_specimen_resolves(generated_1000, tmp_path):
+    """A void-ratio tolerance of 1e-6 cannot be met by any friction (the balanced void
+    ratio also depends on the path): the descent stops once the frictions known too loose
+    and too dense are within 2 %, keeps its level and warns, instead of running out of
+    steps."""
+    config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.215, void_ratio_tolerance=1e-6)
+    cons = pipeline.summary["consolidation"]
+    assert cons["balanced"] and cons["steps"] < 0.5 * config.consolidation_max_steps
+    assert len(cons["levels"]) < 40 and len(cons["starts"]) <= config.consolidation_attempts
+    assert any("off the target 0.215" in w for w in pipeline.summary["warnings"])
 
 
 def test_consolidation_starts_again_when_a_friction_is_too_low(generated_1000, tmp_path):

@@ -139,8 +139,13 @@ class Pipeline:
 
         folder = self.output_dir / "vtk-stages"
         series = VTKSeries(folder, resume=(folder / "particles.pvd").exists(), precision=self.config.precision)
-        names = list(self.config.stages)
-        series.write_sim(sim, fields={"stage_index": float(names.index(self.stage))}, units={"stage_index": "1"})
+        # each stage runs its own Simulation from step 0: the series is ordered (and its
+        # files named) by the stage's index, the stage's own step and time kept as fields
+        index = list(self.config.stages).index(self.stage)
+        series.write_sim(sim, fields={"stage_index": float(index), "stage_step": float(sim.step_count),
+                                      "stage_time": sim.time},
+                         units={"stage_index": "1", "stage_step": "1", "stage_time": "s"}, step=index,
+                         time=float(index))
 
     def checkpoint(self, sim, stage, progress=None, finished=False):
         """checkpoints/<stage>.h5: the simulation, the pipeline's records and summary, and
@@ -216,6 +221,26 @@ class Pipeline:
                  f"sigma3 = {c.confining_stress / 1e6:g} MPa")
 
 
+def other_runs_checkpoints(folder, path, config):
+    """Names of the checkpoints in ``folder``/checkpoints (``path`` aside) whose run config
+    differs from ``config`` (a dict, as stored)."""
+    import h5py
+
+    foreign = []
+    for other in sorted((Path(folder) / "checkpoints").glob("*.h5")):
+        if other.resolve() == Path(path).resolve():
+            continue
+        try:
+            with h5py.File(other, "r") as f:
+                theirs = dict(json.loads(f["extra"].attrs["json"]).get("config", {}))
+        except (OSError, KeyError, ValueError):
+            continue  # not a readable checkpoint: resume does not use it
+        theirs.pop("consolidation_lock_margin", None)
+        if theirs and theirs != config:
+            foreign.append(other.name)
+    return foreign
+
+
 def resume(checkpoint_path, device=None, log="stderr"):
     """Continue a pipeline from a stage checkpoint (after that stage, or inside it)."""
     sim = Simulation.from_checkpoint(checkpoint_path, device=device)
@@ -233,6 +258,10 @@ def resume(checkpoint_path, device=None, log="stderr"):
     # the path the checkpoint remembers: a copied run resumes in the copy
     path = Path(checkpoint_path).resolve()
     folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    foreign = other_runs_checkpoints(folder, path, stored)
+    if foreign:
+        raise CheckpointError(f"{folder} holds checkpoints of another run ({', '.join(foreign)}): the outputs would "
+                              "mix; copy the checkpoint into a new folder and resume it there")
     pipeline = Pipeline(config, folder, device=str(sim.device), log=log)
     pipeline.summary = extra["summary"]
     pipeline.records = extra["records"]

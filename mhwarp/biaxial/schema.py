@@ -22,6 +22,11 @@ SECTION_TITLES = {"specimen": "size, grading, generation", "contact": "unbonded 
                   "shear": "the biaxial shear", "run": "stages, seed, outputs"}
 
 
+
+# keys of earlier versions: what to do instead
+REMOVED = {"consolidation.consolidation_lock_margin": "delete the line: the consolidation now lowers the friction "
+           "until the balanced void ratio is on target (consolidation_friction is its first friction)"}
+
 def _toml_value(value):
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -89,8 +94,12 @@ def config_from_toml(text: str, source="scene", **overrides) -> BiaxialConfig:
             raise SceneError(section, "is a value, not a section", f"write it as [{section}] with keys under it")
         for key, value in table.items():
             if key not in SECTIONS[section]:
+                if f"{section}.{key}" in REMOVED:
+                    raise SceneError(f"{section}.{key}", "was removed", REMOVED[f"{section}.{key}"])
+                elsewhere = [name for name, keys in SECTIONS.items() if key in keys]
                 raise SceneError(f"{section}.{clip(key)}", "is not a known key",
-                                 f"use one of {', '.join(SECTIONS[section])}")
+                                 f"move it to [{elsewhere[0]}]" if elsewhere
+                                 else f"use one of {', '.join(SECTIONS[section])}")
             values[key] = value
     values.update({k: v for k, v in overrides.items() if v is not None})
     config = BiaxialConfig(**values)

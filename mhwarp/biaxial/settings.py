@@ -94,8 +94,8 @@ SETTINGS = (
       "walls' stiffness", low=0.0, high=1.0e13, low_open=True),
     S("shear_stiffness", "contact", "float", 2.0e8, "N/m", "tangential spring `K'_s`", low=0.0, high=1.0e13,
       low_open=True),
-    S("friction", "contact", "float", 0.5, "coefficient", "Coulomb friction `mu` of the shear stage (and of the "
-      "consolidation once its threshold is reached)", low=0.0, high=10.0),
+    S("friction", "contact", "float", 0.5, "coefficient", "Coulomb friction `mu` of the shear stage (the "
+      "consolidation starts from it and ends with it)", low=0.0, high=10.0),
     S("rolling_coefficient", "contact", "float", 0.0, "coefficient", "rolling resistance `mu_r` at unbonded "
       "contacts: the rolling moment is capped at `mu_r Rbar F_n` (0: no rolling resistance, none compiled in)",
       low=0.0, high=10.0),

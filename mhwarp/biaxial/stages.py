@@ -149,11 +149,7 @@ class Consolidate(Stage):
             # denser than the band: start again from the generated specimen
             friction = state.pop("restart")
             if resume:
-                path = pipeline.output_dir / "checkpoints" / "generate.h5"
-                if not path.exists():
-                    raise StageError(f"the consolidation must start again from the generated specimen, and {path} "
-                                     "is missing: resume in the run's own folder")
-                sim = Simulation.from_checkpoint(path, device=pipeline.device)
+                sim = self.generated_specimen(pipeline)
                 resume = None
             state.update(attempt=state["attempt"] + 1, friction=friction, final=False,
                          starts=state["starts"] + [friction], start_steps=state["steps"])
@@ -161,21 +157,50 @@ class Consolidate(Stage):
                      f"{c.target_void_ratio}: starting again from the generated specimen at friction {friction:.4g}")
             nxt = self.start(pipeline, sim, friction)
         if not report["balanced"]:
-            raise StageError(f"consolidation did not reach force balance in {state['steps']} steps (stress error "
-                             f"{report['stress_error']:.3%}, unbalanced force ratio "
-                             f"{report['unbalanced_force_ratio']:.2e}); raise consolidation_max_steps")
+            raise StageError(
+                f"consolidation did not reach force balance at friction {state['friction']:.4g} within "
+                f"consolidation_max_steps = {c.consolidation_max_steps} (stress error {report['stress_error']:.3g} "
+                f"against stress_tolerance {c.stress_tolerance:g}, unbalanced force ratio "
+                f"{report['unbalanced_force_ratio']:.3g} against unbalanced_force_tolerance "
+                f"{c.unbalanced_force_tolerance:g}, last change of void ratio {report['void_ratio_change']:.2g} "
+                f"against {max(0.02 * 0.25 * c.void_ratio_tolerance, 1e-5):.2g}); run again with a larger "
+                "consolidation_max_steps or looser tolerances (mhwarp run ... --overwrite)")
         report["seconds"] = time.perf_counter() - started
         pipeline.summary["consolidation"] = report
         e = report["void_ratio"]
         self.log(pipeline, f"{report['steps']} steps: void ratio {e:.4f} (target {c.target_void_ratio}), layers "
                  f"{np.round(report['layer_void_ratios'], 4).tolist()}, unbalanced force ratio "
                  f"{report['unbalanced_force_ratio']:.2e}")
-        if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
+        last = report["levels"][-1] if report["levels"] else None
+        band = 0.25 * c.void_ratio_tolerance
+        if last is not None and c.friction < last["friction"] and e < c.target_void_ratio - band:
+            pipeline.summary["warnings"].append(
+                f"the shearing friction {c.friction:g} let the specimen densify from {last['void_ratio']:.4f} (at "
+                f"friction {last['friction']:.4g}) to {e:.4f}: the target {c.target_void_ratio} cannot be held at "
+                "that friction; raise contact.friction or lower target_void_ratio")
+        elif abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
             pipeline.summary["warnings"].append(
                 f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
                 f"{c.void_ratio_tolerance}: adjust generation_void_ratio, consolidation_friction or "
                 "consolidation_attempts")
         return nxt
+
+    @staticmethod
+    def generated_specimen(pipeline):
+        """This run's generated specimen, from checkpoints/generate.h5 (a start again after a
+        resume): refused when missing, unfinished, or another run's."""
+        path = pipeline.output_dir / "checkpoints" / "generate.h5"
+        if not path.exists():
+            raise StageError(f"the consolidation must start again from the generated specimen, and {path} is "
+                             "missing: resume in the run's own folder")
+        sim = Simulation.from_checkpoint(path, device=pipeline.device)
+        extra, c = sim.checkpoint_extra, pipeline.config
+        stored = extra.get("config", {})
+        unfinished = not extra.get("finished", True) and extra.get("progress")
+        if unfinished or sim.scene.radius.size != c.particle_count or stored.get("seed") != c.seed:
+            why = "unfinished" if unfinished else "another seed or size"
+            raise StageError(f"{path} is not this run's generated specimen ({why}): resume in the run's own folder")
+        return sim
 
     def start(self, pipeline, sim, friction):
         """A Simulation of the generated ``sim`` (left as it is) at ``friction``, the
@@ -204,7 +229,7 @@ class Consolidate(Stage):
         """Run ``sim`` to force balance at the stress within what is left of
         consolidation_max_steps: the wall stresses within stress_tolerance, the unbalanced
         force ratio below its tolerance, and the void ratio settled (changed by less than a
-        fiftieth of the band over the last check). Checked once a wave transit of the
+        fiftieth of the band, at least 1e-5, over the last check). Checked once a wave transit of the
         specimen's height (every 500 steps where a transit is shorter) and not before two
         transits: a lowered friction sets the disks sliding only gradually, and checked at
         once a packing still at rest would pass. The last check may end up to one check
@@ -212,7 +237,7 @@ class Consolidate(Stage):
         c = pipeline.config
         transit = box_dimensions(sim)[1] / compression_wave_speed(sim.scene) / sim.dt
         check = int(max(500, 500 * round(transit / 500)))
-        settled = 0.02 * 0.25 * c.void_ratio_tolerance
+        settled = max(0.02 * 0.25 * c.void_ratio_tolerance, 1e-5)
         radius = sim.scene.radius
         steps, ratio = 0, float("nan")
         e = void_ratio(radius, np.prod(box_dimensions(sim)))
@@ -222,6 +247,7 @@ class Consolidate(Stage):
             state["steps"] += check
             previous, e = e, void_ratio(radius, np.prod(box_dimensions(sim)))
             error = self.stress_error(c, sim)
+            state["void_ratio_change"] = abs(previous - e)
             if error < c.stress_tolerance and steps >= 2 * transit and abs(previous - e) < settled:
                 ratio = sim.unbalanced_force_ratio()
                 if ratio < c.unbalanced_force_tolerance:
@@ -253,6 +279,7 @@ class Consolidate(Stage):
                 break
             friction = state["friction"]
             if state["final"]:
+                state["final_balance"] = {"friction": friction, "void_ratio": e, "steps": steps}
                 self.log(pipeline, f"shearing friction {friction:.4g}: balanced at void ratio {e:.4f} in {steps} "
                          "steps")
                 break
@@ -279,9 +306,11 @@ class Consolidate(Stage):
                         (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
                 if high is not None and not low < restart < high:
                     restart = 0.5 * (low + high)
-                state["restart"] = float(restart)
-                balanced = False
-                break
+                if high is None or high - low > 0.02 * high:
+                    state["restart"] = float(restart)
+                    balanced = False
+                    break
+                # too loose and too dense within 2 % of friction: no start can do better
             if abs(e - target) <= band or e < target or friction == 0.0:
                 state["final"] = True
                 if friction == c.friction:
@@ -297,7 +326,12 @@ class Consolidate(Stage):
                 lower = min(max(lower, 0.6 * friction), 0.9 * friction)
                 if low > 0.0 and lower <= low:
                     lower = 0.5 * (low + friction)
-                state["friction"] = float(lower if lower >= 0.01 or low > 0.0 else 0.0)
+                if low > 0.0 and friction - low < 0.02 * friction:
+                    # the friction known too dense is within 2 %: keep this level (the balanced
+                    # void ratio also depends on the path, finer steps do not converge)
+                    state["final"] = True
+                    lower = c.friction
+                state["friction"] = float(lower if lower >= 0.01 or low > 0.0 or state["final"] else 0.0)
             sim.set_friction(state["friction"])
             state["seconds"] = elapsed()
             pipeline.checkpoint(sim, self.name, progress=dict(state))
@@ -308,6 +342,8 @@ class Consolidate(Stage):
                 "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
                 "layer_spread": float(layers.max() - layers.min()), "balanced": balanced and state["final"],
                 "levels": list(state["levels"]), "starts": list(state["starts"]),
+                "final_balance": state.get("final_balance"),
+                "void_ratio_change": state.get("void_ratio_change", float("nan")),
                 "local_damping": sim.control.local_damping}
 
 

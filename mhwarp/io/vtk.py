@@ -400,9 +400,10 @@ class VTKSeries:
         self.seconds = _time.perf_counter() - started
         return meshes
 
-    def write_sim(self, sim, reference=None, fields=None, units=None, break_strain=None):
+    def write_sim(self, sim, reference=None, fields=None, units=None, break_strain=None, step=None, time=None):
         """One frame of ``sim`` (a mhwarp.Simulation). ``reference``: (position, angle) of
-        the displacement and rotation (default: the simulation's scene, its start)."""
+        the displacement and rotation (default: the simulation's scene, its start).
+        ``step``, ``time``: the frame's place in the series (default the simulation's)."""
         if reference is None:
             reference = (sim.scene.position, sim.scene.angle)
         bonds = sim.bond_state() if sim.model.bond_count else None
@@ -414,5 +415,5 @@ class VTKSeries:
             w = sim.wall_state()
             walls = SimpleNamespace(normal=np.asarray(sim.scene.walls.normal), position=w.position, force=w.force,
                                     velocity=w.velocity)
-        return self.write(sim.step_count, sim.time, sim.state(), sim.scene.radius, bonds, contacts, walls,
-                          reference, fields, units, break_strain)
+        return self.write(sim.step_count if step is None else step, sim.time if time is None else time, sim.state(),
+                          sim.scene.radius, bonds, contacts, walls, reference, fields, units, break_strain)
