@@ -8,6 +8,8 @@
 #                                           # mu_r at the defaults, side by side
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
+#   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
+#                                           # 24,000 disks at the defaults; cached, resumable)
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
 #                                           # within LIMIT, then each later call made while the
 #                                           # machine is still warm resumes it from its newest
@@ -63,6 +65,11 @@ large)
   # issue 16: generation and consolidation against N (continue with --resume in a later call)
   timeout "${LIMIT:-540}" python benchmarks/specimen_scale.py --device cuda:0 --particles 24000 100000 1000000 \
     --out $res ${RESUME:+--resume} > $res/specimen-scale.log 2>&1; echo "scale rc=$?"; tail -n 12 $res/specimen-scale.log
+  pack
+  ;;
+size)
+  timeout "${LIMIT:-540}" python benchmarks/convergence.py --device cuda:0 --axes size --jobs 2 --out /tmp/conv \
+    --results $res > $res/convergence-size.log 2>&1; echo "size rc=$?"; tail -n 12 $res/convergence-size.log
   pack
   ;;
 million)
