@@ -132,7 +132,7 @@ class Pipeline:
     def stage_frame(self, sim):
         """One VTK frame at the end of each stage, in vtk-stages/ (the series of the specimen
         from generation to the end of the shear: a stage starts where the one before ended;
-        displacement and rotation from the generated specimen)."""
+        displacement and rotation since the start of the stage's own Simulation)."""
         if not self.config.output_vtk:
             return
         from ..io.vtk import VTKSeries
