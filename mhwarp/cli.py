@@ -204,7 +204,10 @@ def _main(argv=None):
     except KeyboardInterrupt:
         print(f"mhwarp: interrupted. {_resume_hint(args)}", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader of stdout went away (`mhwarp default | head`)
+    except BrokenPipeError:
+        if getattr(args, "command", None) not in ("default", "check"):
+            raise
+        # the reader of a printed scene went away (`mhwarp default | head`): nothing lost
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

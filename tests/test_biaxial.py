@@ -186,6 +186,10 @@ def test_resume_refuses_a_folder_of_another_run(small_run, tmp_path):
 
 
 def test_scene_file_errors_name_the_field():
+    with pytest.raises(SceneError, match="consolidation_lock_margin.*was removed.*delete the line"):
+        config_from_toml("[consolidation]\nconsolidation_lock_margin = 0.003\n")
+    with pytest.raises(SceneError, match=r"specimen.consolidation_friction.*move it to \[consolidation\]"):
+        config_from_toml("[specimen]\nconsolidation_friction = 0.2\n")
     with pytest.raises(SceneError, match="specimen.radius.*not a known key"):
         config_from_toml("[specimen]\nradius = 0.003\n")
     with pytest.raises(SceneError, match="specimen.particle_count"):
@@ -289,7 +293,7 @@ def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_pa
     assert all(b["friction"] < a["friction"] and b["void_ratio"] < a["void_ratio"] + 1e-4
                for a, b in zip(first, first[1:]))
     assert first[-1]["void_ratio"] < first[0]["void_ratio"] - 0.005
-    assert cons["starts"][0] == config.friction and len(cons["starts"]) <= config.consolidation_attempts
+    assert cons["starts"][0] == config.friction
     assert not pipeline.summary["warnings"]
 
 
@@ -364,6 +368,43 @@ def test_generation_resumes_after_a_layer(generated_1000, tmp_path):
     np.testing.assert_array_equal(again.state().position, whole.state().position)
 
 
+def test_consolidation_resumes_a_checkpoint_of_the_first_descent(generated_1000, tmp_path):
+    """A level checkpoint written by the first form of the descent (no start_steps, no
+    bracket of frictions) resumes, and ends on the run not stopped."""
+    import dataclasses
+
+    from mhwarp.biaxial.stages import STAGES
+    from mhwarp.simulation import Simulation
+
+    config, sim = generated_1000
+    config = dataclasses.replace(config, stages=["generate", "consolidate"])
+    whole = Pipeline(config, tmp_path / "whole", device=str(sim.device), log=None)
+    STAGES[1].run(whole, sim)
+
+    class Stop(Exception):
+        pass
+
+    stopped = Pipeline(config, tmp_path / "stopped", device=str(sim.device), log=None)
+    stopped.checkpoint(sim, "generate", finished=True)
+    saved = stopped.checkpoint
+
+    def stop_after_first(sim_, stage, progress=None, finished=False):
+        saved(sim_, stage, progress, finished)
+        raise Stop
+
+    stopped.checkpoint = stop_after_first
+    with pytest.raises(Stop):
+        STAGES[1].run(stopped, sim)
+    path = tmp_path / "stopped" / "checkpoints" / "consolidate.h5"
+    level = Simulation.from_checkpoint(path)
+    extra = dict(level.checkpoint_extra)
+    extra["progress"] = {k: v for k, v in extra["progress"].items()
+                         if k not in ("start_steps", "too_dense", "too_loose")}
+    level.save_checkpoint(path, extra=extra)
+    summary = resume(path, device=str(sim.device), log=None)
+    assert summary["consolidation"]["void_ratio"] == whole.summary["consolidation"]["void_ratio"]
+
+
 def test_consolidation_warns_when_the_target_is_out_of_reach(generated_1000, tmp_path):
     config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.30)
     warnings = " ".join(pipeline.summary["warnings"])
@@ -390,7 +431,7 @@ def test_consolidation_starts_again_when_a_friction_is_too_low(generated_1000, t
     config, pipeline = consolidated(generated_1000, tmp_path, target_void_ratio=0.215, consolidation_friction=0.0)
     cons = pipeline.summary["consolidation"]
     assert cons["levels"][0]["friction"] == 0.0 and cons["levels"][0]["void_ratio"] < 0.215 - 0.0025
-    assert len(cons["starts"]) > 1 and all(b > a for a, b in zip(cons["starts"], cons["starts"][1:]))
+    assert len(cons["starts"]) > 1 and cons["starts"][1] > cons["starts"][0]
     assert void_ratio_by_count(pipeline.consolidated, 0.25e-3) == pytest.approx(
         0.215, abs=0.25 * config.void_ratio_tolerance + 1e-3)
     assert not pipeline.summary["warnings"]

@@ -235,10 +235,22 @@ def other_runs_checkpoints(folder, path, config):
                 theirs = dict(json.loads(f["extra"].attrs["json"]).get("config", {}))
         except (OSError, KeyError, ValueError):
             continue  # not a readable checkpoint: resume does not use it
-        theirs.pop("consolidation_lock_margin", None)
-        if theirs and theirs != config:
+        if theirs and normalized(theirs) != normalized(config):
             foreign.append(other.name)
     return foreign
+
+
+def normalized(stored):
+    """A stored run config as this version reads it: removed keys dropped, missing ones at
+    their defaults (checkpoints of one run written by different versions compare equal)."""
+    from .schema import REMOVED
+
+    removed = {name.split(".")[-1] for name in REMOVED}
+    known = {k: v for k, v in stored.items() if k not in removed}
+    try:
+        return BiaxialConfig(**known).to_dict()
+    except (SceneError, TypeError):
+        return known
 
 
 def resume(checkpoint_path, device=None, log="stderr"):
@@ -248,7 +260,8 @@ def resume(checkpoint_path, device=None, log="stderr"):
     if extra.get("pipeline") != "biaxial":
         raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
     stored = dict(extra["config"])
-    # a key of the consolidation before the friction descent: no later stage reads it
+    # a key of the consolidation before the friction descent (schema.REMOVED): no later
+    # stage reads it
     stored.pop("consolidation_lock_margin", None)
     try:
         config = BiaxialConfig(**stored)
@@ -261,7 +274,8 @@ def resume(checkpoint_path, device=None, log="stderr"):
     foreign = other_runs_checkpoints(folder, path, stored)
     if foreign:
         raise CheckpointError(f"{folder} holds checkpoints of another run ({', '.join(foreign)}): the outputs would "
-                              "mix; copy the checkpoint into a new folder and resume it there")
+                              "mix; copy the run's checkpoints (at least generate.h5 and this one) into a new folder "
+                              "and resume there")
     pipeline = Pipeline(config, folder, device=str(sim.device), log=log)
     pipeline.summary = extra["summary"]
     pipeline.records = extra["records"]

@@ -139,8 +139,11 @@ class Consolidate(Stage):
         first = c.friction if c.consolidation_friction is None else c.consolidation_friction
         state = dict(resume) if resume else {
             "attempt": 1, "friction": first, "levels": [], "steps": 0, "final": False,
-            "generated_void_ratio": generated, "starts": [first], "start_steps": 0, "too_dense": 0.0,
-            "too_loose": None}
+            "generated_void_ratio": generated, "starts": [first]}
+        # keys a checkpoint of the first form of the descent lacks
+        state.setdefault("start_steps", 0)
+        state.setdefault("too_dense", None)
+        state.setdefault("too_loose", None)
         nxt = sim if resume else self.start(pipeline, sim, state["friction"])
         while True:
             report = self.descend(pipeline, nxt, state, lambda: time.perf_counter() - started)
@@ -172,17 +175,16 @@ class Consolidate(Stage):
                  f"{np.round(report['layer_void_ratios'], 4).tolist()}, unbalanced force ratio "
                  f"{report['unbalanced_force_ratio']:.2e}")
         last = report["levels"][-1] if report["levels"] else None
-        band = 0.25 * c.void_ratio_tolerance
-        if last is not None and c.friction < last["friction"] and e < c.target_void_ratio - band:
-            pipeline.summary["warnings"].append(
-                f"the shearing friction {c.friction:g} let the specimen densify from {last['void_ratio']:.4f} (at "
-                f"friction {last['friction']:.4g}) to {e:.4f}: the target {c.target_void_ratio} cannot be held at "
-                "that friction; raise contact.friction or lower target_void_ratio")
-        elif abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
+        if abs(e - c.target_void_ratio) > c.void_ratio_tolerance:
+            if last is not None and c.friction < last["friction"] and e < last["void_ratio"]:
+                why = (f"the shearing friction {c.friction:g} let the specimen densify from {last['void_ratio']:.4f} "
+                       f"(at friction {last['friction']:.4g}): the target cannot be held at that friction; raise "
+                       "contact.friction or lower target_void_ratio")
+            else:
+                why = f"{report['stop'] or 'the descent ended'}; adjust generation_void_ratio or target_void_ratio"
             pipeline.summary["warnings"].append(
                 f"void ratio after consolidation {e:.4f} is off the target {c.target_void_ratio} by more than "
-                f"{c.void_ratio_tolerance}: adjust generation_void_ratio, consolidation_friction or "
-                "consolidation_attempts")
+                f"{c.void_ratio_tolerance}: {why}")
         return nxt
 
     @staticmethod
@@ -288,31 +290,44 @@ class Consolidate(Stage):
             self.log(pipeline, f"friction {friction:.4g}: balanced at void ratio {e:.4f} in {steps} steps "
                      f"(target {target})")
             levels = [lv for lv in state["levels"] if lv["attempt"] == state["attempt"]]
-            low, high = state["too_dense"], state["too_loose"]
+            low, high = state["too_dense"], state["too_loose"]  # None: none known yet
             if e > target + band:
                 state["too_loose"] = high = friction if high is None else min(high, friction)
             elif e < target - band:
-                state["too_dense"] = low = max(low, friction)
-            used = state["steps"] - state["start_steps"]
-            if (e < target - band and state["attempt"] < c.consolidation_attempts
-                    and state["generated_void_ratio"] > target + band
-                    and c.consolidation_max_steps - state["steps"] >= used):
-                # denser than the band: a new start, at the secant between this level and the
-                # one before (a first level too dense: more friction), inside the bracket
-                restart = max(2.0 * friction, friction + 0.05)
-                if len(levels) > 1:
-                    a, b = levels[-2], levels[-1]
-                    restart = b["friction"] + (aim - b["void_ratio"]) * (
-                        (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
-                if high is not None and not low < restart < high:
-                    restart = 0.5 * (low + high)
-                if high is None or high - low > 0.02 * high:
+                state["too_dense"] = low = friction if low is None else max(low, friction)
+            closed = low is not None and high is not None and high - low <= 0.02 * high
+            stop = None
+            if abs(e - target) <= band:
+                stop = "in the band"
+            elif e < target - band:
+                used = state["steps"] - state["start_steps"]
+                why = ("the frictions known too loose and too dense are within 2 %" if closed
+                       else "the generated specimen is not looser than the band"
+                       if state["generated_void_ratio"] <= target - band
+                       else "consolidation_attempts starts made" if state["attempt"] >= c.consolidation_attempts
+                       else "the steps left do not cover another start"
+                       if c.consolidation_max_steps - state["steps"] < used else None)
+                if why is None:
+                    # denser than the band: a new start, at the secant between this level and
+                    # the one before (a first level too dense: more friction), inside the bracket
+                    restart = max(2.0 * friction, friction + 0.05)
+                    if len(levels) > 1:
+                        a, b = levels[-2], levels[-1]
+                        restart = b["friction"] + (aim - b["void_ratio"]) * (
+                            (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
+                    if high is not None and not low < restart < high:
+                        restart = 0.5 * (low + high)
                     state["restart"] = float(restart)
                     balanced = False
                     break
-                # too loose and too dense within 2 % of friction: no start can do better
-            if abs(e - target) <= band or e < target or friction == 0.0:
-                state["final"] = True
+                stop = f"denser than the band, kept: {why}"
+            elif friction == 0.0:
+                stop = "looser than the band at friction 0"
+            elif closed:
+                stop = "looser than the band, kept: the frictions known too loose and too dense are within 2 %"
+            if stop is not None:
+                state["final"], state["stop"] = True, stop
+                self.log(pipeline, f"void ratio {e:.4f}: {stop}")
                 if friction == c.friction:
                     break  # balanced with the shearing friction already
                 state["friction"] = c.friction
@@ -322,16 +337,11 @@ class Consolidate(Stage):
                     a, b = levels[-2], levels[-1]
                     lower = b["friction"] + (aim - e) * (a["friction"] - b["friction"]) / (a["void_ratio"] - e)
                 # 10-40 % off in one level: a flat secant would jump far, and the void ratio
-                # falls ever faster toward 0; never at or below a friction known too dense
+                # falls ever faster toward 0; halfway to a friction known too dense, not past it
                 lower = min(max(lower, 0.6 * friction), 0.9 * friction)
-                if low > 0.0 and lower <= low:
+                if low is not None and lower <= low:
                     lower = 0.5 * (low + friction)
-                if low > 0.0 and friction - low < 0.02 * friction:
-                    # the friction known too dense is within 2 %: keep this level (the balanced
-                    # void ratio also depends on the path, finer steps do not converge)
-                    state["final"] = True
-                    lower = c.friction
-                state["friction"] = float(lower if lower >= 0.01 or low > 0.0 or state["final"] else 0.0)
+                state["friction"] = float(lower if lower >= 0.01 or low is not None else 0.0)
             sim.set_friction(state["friction"])
             state["seconds"] = elapsed()
             pipeline.checkpoint(sim, self.name, progress=dict(state))
@@ -342,7 +352,8 @@ class Consolidate(Stage):
                 "height": height, "void_ratio": e, "layer_void_ratios": layers.tolist(),
                 "layer_spread": float(layers.max() - layers.min()), "balanced": balanced and state["final"],
                 "levels": list(state["levels"]), "starts": list(state["starts"]),
-                "final_balance": state.get("final_balance"),
+                "final_balance": state.get("final_balance"), "stop": state.get("stop"),
+                "too_loose": state.get("too_loose"), "too_dense": state.get("too_dense"),
                 "void_ratio_change": state.get("void_ratio_change", float("nan")),
                 "local_damping": sim.control.local_damping}
 
