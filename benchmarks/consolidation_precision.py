@@ -44,11 +44,11 @@ def column(count, aspect, device, out, resume):
     return config, sim
 
 
-def consolidate(config, generated, precision, device, max_steps, log):
+def consolidate(config, generated, precision, device, max_steps, log, alpha=None):
     c = config
     scene = generated.scene_now()
     scene.contact = c.contact_with_friction(0.1)
-    scene.local_damping = Consolidate.damping(c, generated)
+    scene.local_damping = Consolidate.damping(c, generated) if alpha is None else alpha
     scene.precision = precision
     sim = Simulation(scene, device=device)
     sim.carry_contacts_from(generated)
@@ -82,6 +82,7 @@ def consolidate(config, generated, precision, device, max_steps, log):
                 break
     after = steps - (raised or 0)
     return {"particles": int(radius.size), "aspect_ratio": c.aspect_ratio, "height": height, "precision": precision,
+            "local_damping": scene.local_damping,
             "balanced": balanced, "steps_after_raise": after if balanced else None,
             "transits_after_raise": after / transit if balanced else None, "steps_per_transit": transit,
             "last_ratio": ratio, "lowest_ratio": min((h[1] for h in history), default=None),
@@ -97,6 +98,8 @@ def main(argv=None):
     parser.add_argument("--out", default="/tmp")
     parser.add_argument("--results", default=None)
     parser.add_argument("--resume", action="store_true", help="reuse the generated columns' checkpoints")
+    parser.add_argument("--alpha", type=float, default=None, help="local damping (default: the stage's choice)")
+    parser.add_argument("--name", default=None, help="result file name")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     rows = []
@@ -105,14 +108,15 @@ def main(argv=None):
         config, generated = column(int(count), float(aspect), args.device, args.out, args.resume)
         for precision in args.precision:
             started = time.perf_counter()
-            row = consolidate(config, generated, precision, args.device, args.max_steps, sys.stdout)
+            row = consolidate(config, generated, precision, args.device, args.max_steps, sys.stdout, args.alpha)
             row["seconds"] = time.perf_counter() - started
             rows.append(row)
     columns = [("N", "particles", "{:,}"), ("aspect", "aspect_ratio", "{:g}"), ("height [m]", "height", "{:.2f}"),
-               ("precision", "precision", "{}"), ("balanced", "balanced", "{}"),
+               ("precision", "precision", "{}"), ("alpha", "local_damping", "{:g}"), ("balanced", "balanced", "{}"),
                ("steps to balance", "steps_after_raise", "{:,}"), ("wave transits", "transits_after_raise", "{:.1f}"),
                ("last unbalanced ratio", "last_ratio", "{:.2e}"), ("lowest", "lowest_ratio", "{:.2e}")]
-    print(write_results("consolidation-precision-cpu" if args.device == "cpu" else "consolidation-precision-cuda",
+    kind = "cpu" if args.device == "cpu" else "cuda"
+    print(write_results(args.name or f"consolidation-precision-{kind}",
                         rows, columns, {"title": "Consolidation of tall columns: mixed against float32 positions "
                                         "(steps after the shearing friction is raised)",
                                         "device": device_name(args.device)}, args.results))

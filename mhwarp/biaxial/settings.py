@@ -95,7 +95,7 @@ SETTINGS = (
     S("shear_stiffness", "contact", "float", 2.0e8, "N/m", "tangential spring `K'_s`", low=0.0, high=1.0e13,
       low_open=True),
     S("friction", "contact", "float", 0.5, "coefficient", "Coulomb friction `mu` of the shear stage (the "
-      "consolidation starts from it and ends with it)", low=0.0, high=10.0),
+      "consolidation ends with it, and starts from it unless `consolidation_friction` is set)", low=0.0, high=10.0),
     S("rolling_coefficient", "contact", "float", 0.0, "coefficient", "rolling resistance `mu_r` at unbonded "
       "contacts: the rolling moment is capped at `mu_r Rbar F_n` (0: no rolling resistance, none compiled in)",
       low=0.0, high=10.0),
@@ -112,10 +112,10 @@ SETTINGS = (
     S("confining_stress", "consolidation", "float", 1.0e6, "Pa", "isotropic stress of the consolidation, and "
       "lateral stress held while shearing", low=0.0, high=1.0e9, low_open=True),
     S("consolidation_friction", "consolidation", "float", None, "coefficient", "friction of the first balance of "
-      "the consolidation; it is lowered from there until the balanced void ratio is on target", optional=True,
-      unset="`contact.friction`", low=0.0, high=10.0),
+      "the consolidation; lowered from there toward the target void ratio (raised when a start again needs more)",
+      optional=True, unset="`contact.friction`", low=0.0, high=10.0),
     S("consolidation_attempts", "consolidation", "int", 4, "starts", "most starts from the generated specimen "
-      "(a start again follows a friction that overshot the target)", low=1, high=100),
+      "(a start again follows a level that ended denser than the target)", low=1, high=100),
     S("consolidation_dt_fraction", "consolidation", "float", 0.8, "of dt_crit", "time step while consolidating",
       **DT),
     S("consolidation_local_damping", "consolidation", "float", None, "Cundall alpha", "local damping while "

@@ -95,29 +95,27 @@ class Consolidate(Stage):
     The disks are brought to force balance at the stress with the friction
     ``consolidation_friction`` (unset: the shearing friction); while the balanced void
     ratio is looser than the target by more than a quarter of ``void_ratio_tolerance``
-    (the band), the friction is lowered
-    (the first time by a third, then along the secant of balanced void ratio against
-    friction, aimed in the upper half of the band, by 10-40 % a level) and the specimen,
-    carried on from where it is, is balanced again: a lower friction only densifies, so no
-    level is lost. In the band the shearing friction is switched on and the specimen
-    balanced once more (a balanced packing barely moves: 1e-4 in void ratio or less).
-    Should a level end denser than the band, the consolidation starts again from the
-    generated specimen at the friction the secant between the last two levels gives
-    (within the frictions already known to be too loose and too dense), if the generated
-    specimen is looser than the band, fewer than ``consolidation_attempts`` starts were
-    made, and the steps left cover another start as long as this one; otherwise that
-    level is kept (with a warning if it is off by more than the tolerance). Each balance
-    takes a few wave transits of the specimen's height. A checkpoint is written at every
-    balanced level, from which ``mhwarp resume`` continues the descent (a start again after
-    a resume reads ``checkpoints/generate.h5``).
+    (the band), the friction is lowered (the first time by a third, then along the secant
+    of balanced void ratio against friction, aimed in the upper half of the band, 10-40 %
+    a level, never past halfway to a friction known to end too dense) and the specimen,
+    carried on from where it is, is balanced again. In the band the shearing friction is
+    switched on and the specimen balanced once more (raising the friction at balance
+    moves the void ratio by 1e-4 or less). A level that ends denser than the band starts
+    again from the generated specimen at the secant between the last two levels (a first
+    level too dense: twice the friction), within the frictions known to end too loose and
+    too dense, if the generated specimen is looser than the band, fewer than
+    ``consolidation_attempts`` starts were made and the steps left cover another start as
+    long as this one; otherwise, or once the frictions known too loose and too dense are
+    within 2 %, the level is kept and ``stop`` in the report says why. Each balance takes a
+    few wave transits of the specimen's height. A checkpoint is written at every balanced
+    level that goes on (not at one that starts again), from which ``mhwarp resume``
+    continues the descent (a start again after a resume reads ``checkpoints/generate.h5``).
 
     Balancing at a friction (force balance, not a void ratio reached in motion) is what
     makes the result reproducible: the void ratio at balance is a property of the packing
     and the friction, while a friction raised at a void-ratio threshold catches a moving
-    packing whose further densification depends on its momentum (6,000 disks: raised at
-    0.2130, 0.2101 and 0.2117, it balanced at 0.2129, 0.2067 and 0.2080). A fixed friction
-    would give a void ratio that depends on the specimen size (the shearing friction
-    throughout: 0.2274, 0.2196, 0.2137 at 6,000, 24,000, 100,000 disks).
+    packing whose further densification depends on its momentum (6,000 disks, the earlier
+    scheme: raised at 0.2130, 0.2101 and 0.2117, it balanced at 0.2129, 0.2067 and 0.2080).
     """
 
     name = "consolidate"
@@ -222,7 +220,7 @@ class Consolidate(Stage):
     def damping(c, sim):
         # heavy Cundall damping slows the long waves of tall specimens: a column 0.2 m wide
         # and 6.6 m tall (24,000 disks) balanced in 12,000 steps with alpha 0.7 and 9,000
-        # with 0.3 (mixed precision)
+        # with 0.3 (benchmarks/results/consolidation-damping-cpu.md, -precision-cpu.md)
         if c.consolidation_local_damping is not None:
             return c.consolidation_local_damping
         return c.local_damping if box_dimensions(sim)[1] <= 2.0 else min(c.local_damping, 0.3)
