@@ -146,21 +146,27 @@ def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
     assert np.isfinite(summary["results"]["max_dilatancy"])
 
 
-def test_resume_accepts_a_checkpoint_from_before_the_friction_descent(small_run, tmp_path):
-    """A checkpoint whose config still holds the consolidation's old lock margin (removed
-    with the friction descent; read by no later stage) resumes to the same results."""
+def copied_with_config(run, copy, name, **changes):
+    """A copy of the run folder ``run`` at ``copy`` whose checkpoint ``name`` holds its run
+    config with ``changes``; returns that checkpoint's path."""
     import shutil
 
     from mhwarp.simulation import Simulation
 
-    config, out, summary = small_run
-    copy = tmp_path / "old"
-    shutil.copytree(out, copy)
-    path = copy / "checkpoints" / "bond.h5"
+    shutil.copytree(run, copy)
+    path = copy / "checkpoints" / name
     sim = Simulation.from_checkpoint(path)
     extra = dict(sim.checkpoint_extra)
-    extra["config"] = dict(extra["config"], consolidation_lock_margin=0.003)
+    extra["config"] = dict(extra["config"], **changes)
     sim.save_checkpoint(path, extra=extra)
+    return path
+
+
+def test_resume_accepts_a_checkpoint_from_before_the_friction_descent(small_run, tmp_path):
+    """A checkpoint whose config still holds the consolidation's old lock margin (removed
+    with the friction descent; read by no later stage) resumes to the same results."""
+    config, out, summary = small_run
+    path = copied_with_config(out, tmp_path / "old", "bond.h5", consolidation_lock_margin=0.003)
     again = resume(path, log=None)
     np.testing.assert_equal(again["results"], summary["results"])
 
@@ -168,21 +174,12 @@ def test_resume_accepts_a_checkpoint_from_before_the_friction_descent(small_run,
 def test_resume_refuses_a_folder_of_another_run(small_run, tmp_path):
     """A checkpoint resumed in a folder whose other checkpoints are another run's (another
     seed) is refused: the outputs would mix."""
-    import shutil
-
     from mhwarp.io.checkpoint import CheckpointError
-    from mhwarp.simulation import Simulation
 
     config, out, summary = small_run
-    copy = tmp_path / "mixed"
-    shutil.copytree(out, copy)
-    other = copy / "checkpoints" / "generate.h5"
-    sim = Simulation.from_checkpoint(other)
-    extra = dict(sim.checkpoint_extra)
-    extra["config"] = dict(extra["config"], seed=extra["config"]["seed"] + 1)
-    sim.save_checkpoint(other, extra=extra)
+    copied_with_config(out, tmp_path / "mixed", "generate.h5", seed=config.seed + 1)
     with pytest.raises(CheckpointError, match="checkpoints of another run.*generate.h5"):
-        resume(copy / "checkpoints" / "bond.h5", log=None)
+        resume(tmp_path / "mixed" / "checkpoints" / "bond.h5", log=None)
 
 
 def test_scene_file_errors_name_the_field():
@@ -271,6 +268,25 @@ def consolidated(generated, out, **changes):
     return config, pipeline
 
 
+def stop_at_first_checkpoint(pipeline, run):
+    """Call ``run()`` and stop it just after the pipeline's next checkpoint is written (as
+    a killed run would stop)."""
+
+    class Stop(Exception):
+        pass
+
+    saved = pipeline.checkpoint
+
+    def stop(*args, **kwargs):
+        saved(*args, **kwargs)
+        raise Stop
+
+    pipeline.checkpoint = stop
+    with pytest.raises(Stop):
+        run()
+    pipeline.checkpoint = saved
+
+
 @pytest.mark.parametrize("target", [0.215, 0.21])
 def test_consolidation_hits_the_void_ratio_in_closed_loop(generated_1000, tmp_path, target):
     """The friction is lowered from the shearing friction, the specimen balanced at each
@@ -310,20 +326,9 @@ def test_consolidation_resumes_inside_the_descent(generated_1000, tmp_path):
     whole = Pipeline(config, tmp_path / "whole", device=str(sim.device), log=None)
     whole_sim = STAGES[1].run(whole, sim)
 
-    class Stop(Exception):
-        pass
-
     stopped = Pipeline(config, tmp_path / "stopped", device=str(sim.device), log=None)
     stopped.checkpoint(sim, "generate", finished=True)
-    saved = stopped.checkpoint
-
-    def stop_after_first(sim_, stage, progress=None, finished=False):
-        saved(sim_, stage, progress, finished)
-        raise Stop
-
-    stopped.checkpoint = stop_after_first
-    with pytest.raises(Stop):
-        STAGES[1].run(stopped, sim)
+    stop_at_first_checkpoint(stopped, lambda: STAGES[1].run(stopped, sim))
     path = tmp_path / "stopped" / "checkpoints" / "consolidate.h5"
     levels = Simulation.from_checkpoint(path).checkpoint_extra["progress"]["levels"]
     assert len(levels) == 1 and levels[0]["friction"] == config.friction
@@ -345,19 +350,8 @@ def test_generation_resumes_after_a_layer(generated_1000, tmp_path):
     config, whole = generated_1000
     config = dataclasses.replace(config, stages=["generate"])
 
-    class Stop(Exception):
-        pass
-
     stopped = Pipeline(config, tmp_path / "stopped", device=str(whole.device), log=None)
-    saved = stopped.checkpoint
-
-    def stop_after_first(sim_, stage, progress=None, finished=False):
-        saved(sim_, stage, progress, finished)
-        raise Stop
-
-    stopped.checkpoint = stop_after_first
-    with pytest.raises(Stop):
-        STAGES[0].run(stopped, None)
+    stop_at_first_checkpoint(stopped, lambda: STAGES[0].run(stopped, None))
     path = tmp_path / "stopped" / "checkpoints" / "generate.h5"
     first = Simulation.from_checkpoint(path)
     assert first.checkpoint_extra["progress"]["layers_done"] == 1
@@ -381,20 +375,9 @@ def test_consolidation_resumes_a_checkpoint_of_the_first_descent(generated_1000,
     whole = Pipeline(config, tmp_path / "whole", device=str(sim.device), log=None)
     STAGES[1].run(whole, sim)
 
-    class Stop(Exception):
-        pass
-
     stopped = Pipeline(config, tmp_path / "stopped", device=str(sim.device), log=None)
     stopped.checkpoint(sim, "generate", finished=True)
-    saved = stopped.checkpoint
-
-    def stop_after_first(sim_, stage, progress=None, finished=False):
-        saved(sim_, stage, progress, finished)
-        raise Stop
-
-    stopped.checkpoint = stop_after_first
-    with pytest.raises(Stop):
-        STAGES[1].run(stopped, sim)
+    stop_at_first_checkpoint(stopped, lambda: STAGES[1].run(stopped, sim))
     path = tmp_path / "stopped" / "checkpoints" / "consolidate.h5"
     level = Simulation.from_checkpoint(path)
     extra = dict(level.checkpoint_extra)
