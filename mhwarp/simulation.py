@@ -184,7 +184,7 @@ class Simulation:
     def set_contact(self, contact, allow_unstable=False):
         """Another ContactLaw with the same history slots for the next steps (its stable
         step is checked against dt)."""
-        self.control.set_contact(contact, self.step_count, allow_unstable)
+        self.control.set_contact(contact, allow_unstable)
 
     def set_dt(self, dt, allow_unstable=False):
         """Change the time step [s] (checked against the critical step like at creation);

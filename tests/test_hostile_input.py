@@ -258,3 +258,17 @@ def test_warnings_are_one_line(tmp_path, capsys):
     lines = [line for line in err.splitlines() if line]
     assert code == 0 and len(lines) == 2 and all(line.startswith("mhwarp: warning: ") for line in lines), err
     assert "act only with contact.rolling_coefficient > 0" in err and "extrapolate" in err
+
+
+def test_printed_scene_read_in_part_ends_quietly(monkeypatch):
+    """`mhwarp default | head`: the reader has gone away, so writing fails with a broken
+    pipe; mhwarp ends with status 0 and no traceback."""
+    import os
+    import sys
+
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone: every write raises BrokenPipeError
+    out = os.fdopen(write, "w", buffering=1)
+    monkeypatch.setattr(sys, "stdout", out)
+    assert main(["default"]) == 0
+    out.close()

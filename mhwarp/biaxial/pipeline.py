@@ -240,13 +240,19 @@ def other_runs_checkpoints(folder, path, config):
     return foreign
 
 
-def normalized(stored):
-    """A stored run config as this version reads it: removed keys dropped, missing ones at
-    their defaults (checkpoints of one run written by different versions compare equal)."""
+def without_removed(stored):
+    """A stored run config without the keys of earlier versions (schema.REMOVED; no stage
+    reads them)."""
     from .schema import REMOVED
 
     removed = {name.split(".")[-1] for name in REMOVED}
-    known = {k: v for k, v in stored.items() if k not in removed}
+    return {k: v for k, v in stored.items() if k not in removed}
+
+
+def normalized(stored):
+    """A stored run config as this version reads it: removed keys dropped, missing ones at
+    their defaults (checkpoints of one run written by different versions compare equal)."""
+    known = without_removed(stored)
     try:
         return BiaxialConfig(**known).to_dict()
     except (SceneError, TypeError):
@@ -259,10 +265,7 @@ def resume(checkpoint_path, device=None, log="stderr"):
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
         raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
-    stored = dict(extra["config"])
-    # a key of the consolidation before the friction descent (schema.REMOVED): no later
-    # stage reads it
-    stored.pop("consolidation_lock_margin", None)
+    stored = without_removed(extra["config"])
     try:
         config = BiaxialConfig(**stored)
     except (SceneError, TypeError) as error:

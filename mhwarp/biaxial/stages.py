@@ -258,6 +258,13 @@ class Consolidate(Stage):
         return False, self.stress_error(c, sim), sim.unbalanced_force_ratio(), steps
 
     @staticmethod
+    def secant(a, b, aim):
+        """The friction at which the line through levels ``a`` and ``b`` (friction, balanced
+        void ratio) reaches void ratio ``aim``."""
+        slope = (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6)
+        return b["friction"] + (aim - b["void_ratio"]) * slope
+
+    @staticmethod
     def stress_error(c, sim):
         lateral, axial = wall_stresses(sim)
         return max(abs(lateral / c.confining_stress - 1), abs(axial / c.confining_stress - 1))
@@ -310,9 +317,7 @@ class Consolidate(Stage):
                     # the one before (a first level too dense: more friction), inside the bracket
                     restart = max(2.0 * friction, friction + 0.05)
                     if len(levels) > 1:
-                        a, b = levels[-2], levels[-1]
-                        restart = b["friction"] + (aim - b["void_ratio"]) * (
-                            (a["friction"] - b["friction"]) / max(a["void_ratio"] - b["void_ratio"], 1e-6))
+                        restart = self.secant(levels[-2], levels[-1], aim)
                     if high is not None and not low < restart < high:
                         restart = 0.5 * (low + high)
                     state["restart"] = float(restart)
@@ -332,8 +337,7 @@ class Consolidate(Stage):
             else:
                 lower = friction * 2.0 / 3.0
                 if len(levels) > 1 and levels[-2]["void_ratio"] > e:
-                    a, b = levels[-2], levels[-1]
-                    lower = b["friction"] + (aim - e) * (a["friction"] - b["friction"]) / (a["void_ratio"] - e)
+                    lower = self.secant(levels[-2], levels[-1], aim)
                 # 10-40 % off in one level: a flat secant would jump far, and the void ratio
                 # falls ever faster toward 0; halfway to a friction known too dense, not past it
                 lower = min(max(lower, 0.6 * friction), 0.9 * friction)

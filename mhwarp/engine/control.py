@@ -103,7 +103,7 @@ class Control:
         return times
 
     # -- contact law and damping ------------------------------------------------------------
-    def set_contact(self, contact, step=0, allow_unstable=False):
+    def set_contact(self, contact, allow_unstable=False):
         """A new contact law for the next steps; histories are kept. The same sub-models
         keep the compiled kernel (only their parameters change); others recompile. The
         stable step is taken again for the new law, and a dt above it is refused."""

@@ -27,10 +27,7 @@ def _check(field, value, unit, allow_zero=True, upper=None):
     """``value`` as a float within its bounds (bools and strings are refused)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise SceneError(field, f"{value!r} is not a number", f"give a number in {unit}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise SceneError(field, f"{value!r} is not a number", f"give a number in {unit}") from None
+    number = float(value)
     low_ok = number >= 0.0 if allow_zero else number > 0.0
     if not math.isfinite(number) or not low_ok or (upper is not None and number > upper):
         bound = (">= 0" if allow_zero else "> 0") + ("" if upper is None else f" and <= {upper:g}")
