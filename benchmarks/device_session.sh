@@ -90,6 +90,18 @@ million)
   du -sh /tmp/million/vtk/* 2>/dev/null >> $res/million-files.txt
   pack
   ;;
+diag)
+  # a short look before engine work: the suite, where a small bonded step goes, default precision at 6k and 4M
+  suite=$res/pytest-cuda-$MHWARP_COMMIT.txt
+  timeout 240 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
+  echo "pytest rc=$?"; tail -n 12 $suite; pack
+  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --out $res 2>&1 | tail -n 12
+  timeout 90 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --bonded --precision mixed \
+    --no-baseline --out $res --name throughput-cuda-bonded-diag 2>&1 | tail -n 5
+  timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --precision mixed \
+    --no-baseline --out $res --name throughput-cuda-unbonded-diag 2>&1 | tail -n 5
+  pack
+  ;;
 job)
   mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
   tail -n 25 $res/job.log; cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; pack
