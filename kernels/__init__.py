@@ -16,8 +16,7 @@ STATUS_REBUILDS = 4       # number of neighbour-list builds
 STATUS_STEP = 5           # completed steps
 STATUS_CELL_MAX = 6       # largest cell occupancy seen at the last build
 STATUS_DEEP_OVERLAP = 7   # lowest disk overlapping a neighbour by more than the allowed fraction
-STATUS_STEP_AT_FORCES = 8  # completed steps when the forces of the step under way were computed
-STATUS_SIZE = 9
+STATUS_SIZE = 8
 
 # Module options of the kernels that end a step (integrator, walls): no multiply-add
 # contraction, so that the fused integrator kernel and the separate ones round alike on

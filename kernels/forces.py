@@ -6,7 +6,9 @@ and the forces are exactly opposite without atomics. On the CPU, where Warp runs
 threads one after the other in index order, ``half_pairs`` evaluates each pair once, from
 its lower disk, and hands the reaction to the higher one through an accumulator that the
 higher disk reads (and clears) when its turn comes: half the pair work, still in a fixed
-order. Then only the lower disk's row keeps the pair's tangential history. Terms a scene lacks (walls, wall
+order. Then only the lower disk's row keeps the pair's tangential history, and the wall
+forces are summed in disk order as they are found (no per-disk column, no reduction
+launch; the same bits as a one-level column sum). Terms a scene lacks (walls, wall
 friction, bonds, damping, external loads) are compiled out.
 """
 
@@ -14,7 +16,7 @@ import functools
 
 import warp as wp
 
-from . import STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
+from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
 from .contact_laws import compose
 from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate
 
@@ -22,7 +24,7 @@ from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangent
 @functools.cache
 def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_bonds: bool,
                          local: bool, external: bool, half_pairs: bool = False,
-                         pdtype=None, bond_parallel: bool = True):
+                         pdtype=None, bond_parallel: bool = True, box_walls: bool = False):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
     ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
@@ -50,6 +52,50 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     # per-wall contact history: the tangential value, then the rolling one
     WH = 1 + int(rolling)
 
+    @wp.func
+    def wall_contact(i: int, w: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec, tq: dtype,
+                     wall_count: int, particle_count: int, contact_parameters: wp.array(dtype=dtype), dt: dtype,
+                     inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
+                     wall_friction_coef: wp.array(dtype=dtype), wall_shear: wp.array(dtype=dtype),
+                     wall_particle_force: wp.array(dtype=dtype), wall_force: wp.array(dtype=dtype),
+                     wall_contacts: wp.array(dtype=wp.int32)):
+        """Disk i against wall w (inward normal nw, gap n . x - wall position): the force and
+        torque ``f``, ``tq`` plus the wall's, its history and its force record."""
+        zero = dtype(0.0)
+        overlap = dtype(pdtype(ri) - gap)
+        wslot = i * wall_count + w      # friction history, per disk
+        if overlap > zero:
+            fn = linear_normal_force(wall_stiffness[w], overlap)
+            f = f + fn * nw
+            if wp.static(wall_friction):
+                tw = perp(nw)
+                # The wall moves along its normal only: slip is the disk's own.
+                slip = wp.dot(vi, tw) - ri * wi
+                shear_stiffness = contact_parameters[wp.static(tangential_base)]
+                fs = coulomb_cap(wall_shear[wslot * wp.static(WH)] - shear_stiffness * slip * dt,
+                                 wall_friction_coef[w], fn)
+                wall_shear[wslot * wp.static(WH)] = fs
+                f = f + fs * tw
+                tq = tq - ri * fs
+                if wp.static(rolling):
+                    # the disk as b on a wall that does not turn: rolling rate wi, Rbar = ri
+                    tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
+                                           wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
+            if wp.static(half_pairs):
+                # summed in disk order: the bits of reduce.py's one-level sum
+                wall_force[w] = wall_force[w] + fn
+                wall_contacts[w] = wall_contacts[w] + 1
+            else:
+                # one contiguous column per wall, summed by reduce.py
+                wall_particle_force[w * particle_count + i] = fn
+        else:
+            if wp.static(not half_pairs):
+                wall_particle_force[w * particle_count + i] = zero
+            if wp.static(wall_friction):
+                for h in range(wp.static(WH)):
+                    wall_shear[wslot * wp.static(WH) + h] = zero
+        return f, tq
+
     @wp.kernel(module="unique")
     def particle_forces(
         status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
@@ -62,6 +108,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         wall_count: int, wall_normal: wp.array(dtype=vec), wall_position: wp.array(dtype=pdtype),
         wall_stiffness: wp.array(dtype=dtype), wall_friction_coef: wp.array(dtype=dtype),
         wall_shear: wp.array(dtype=dtype), wall_particle_force: wp.array(dtype=dtype),
+        wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
         bond_a: wp.array(dtype=wp.int32), bond_intact: wp.array(dtype=wp.int32),
         bond_force: wp.array(dtype=vec), bond_shear_force: wp.array(dtype=dtype),
@@ -73,10 +120,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        if i == 0:
-            # for the fused integrator's finiteness check (no thread here reads either)
-            status[wp.static(STATUS_STEP_AT_FORCES)] = status[wp.static(STATUS_STEP)]
         zero = dtype(0.0)
+        one = dtype(1.0)
         f = vec(zero, zero)
         tq = zero
         if wp.static(half_pairs):
@@ -147,34 +192,34 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
 
         if wp.static(has_walls):
             particle_count = position.shape[0]
-            for w in range(wall_count):
-                nw = wall_normal[w]
-                overlap = dtype(pdtype(ri) - (wp.dot(pvec(nw), xi) - wall_position[w]))
-                wslot = i * wall_count + w      # friction history, per disk
-                fslot = w * particle_count + i  # wall force, one contiguous column per wall
-                if overlap > zero:
-                    fn = linear_normal_force(wall_stiffness[w], overlap)
-                    f = f + fn * nw
-                    if wp.static(wall_friction):
-                        tw = perp(nw)
-                        # The wall moves along its normal only: slip is the disk's own.
-                        slip = wp.dot(vi, tw) - ri * wi
-                        shear_stiffness = contact_parameters[wp.static(tangential_base)]
-                        fs = coulomb_cap(wall_shear[wslot * wp.static(WH)] - shear_stiffness * slip * dt,
-                                         wall_friction_coef[w], fn)
-                        wall_shear[wslot * wp.static(WH)] = fs
-                        f = f + fs * tw
-                        tq = tq - ri * fs
-                        if wp.static(rolling):
-                            # the disk as b on a wall that does not turn: rolling rate wi, Rbar = ri
-                            tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
-                                                   wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
-                    wall_particle_force[fslot] = fn
-                else:
-                    wall_particle_force[fslot] = zero
-                    if wp.static(wall_friction):
-                        for h in range(wp.static(WH)):
-                            wall_shear[wslot * wp.static(WH) + h] = zero
+            if wp.static(half_pairs):
+                if i == 0:
+                    # threads run in index order: disk 0 opens this evaluation's wall sums
+                    for w in range(wall_count):
+                        wall_force[w] = zero
+                        wall_contacts[w] = 0
+            if wp.static(box_walls):
+                # Walls.box: normals (1, 0), (-1, 0), (0, 1), (0, -1), so n . x is +-x or +-y
+                # exactly (the bits of the dot product) and the four walls unroll
+                f, tq = wall_contact(i, 0, vec(one, zero), xi[0] - wall_position[0], ri, vi, wi, f, tq, wall_count,
+                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                f, tq = wall_contact(i, 1, vec(-one, zero), -xi[0] - wall_position[1], ri, vi, wi, f, tq, wall_count,
+                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                f, tq = wall_contact(i, 2, vec(zero, one), xi[1] - wall_position[2], ri, vi, wi, f, tq, wall_count,
+                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                f, tq = wall_contact(i, 3, vec(zero, -one), -xi[1] - wall_position[3], ri, vi, wi, f, tq, wall_count,
+                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+            else:
+                for w in range(wall_count):
+                    nw = wall_normal[w]
+                    f, tq = wall_contact(i, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, vi, wi, f, tq,
+                                         wall_count, particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                                         wall_friction_coef, wall_shear, wall_particle_force, wall_force,
+                                         wall_contacts)
 
         if wp.static(has_bonds):
             for e in range(bond_offset[i], bond_offset[i + 1]):
@@ -199,5 +244,15 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
             tq = local_damping(tq, wi, local_damping_alpha)
         force[i] = f
         torque[i] = tq
+        # The first non-finite state of a run shows here first: a finite state gives finite
+        # forces, and the kicks and the drift make nothing non-finite out of finite values
+        # short of an overflow (which the kick that ends a run of steps still sees). One test
+        # for all: a NaN or an infinity anywhere makes the sum non-finite. Earlier steps win,
+        # within a step the lowest index.
+        if not wp.isfinite(dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi + f[0] + f[1] + tq):
+            step = status[wp.static(STATUS_STEP)] + 1
+            if status[wp.static(STATUS_BAD_STEP)] >= step:
+                wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
+                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
 
     return particle_forces

@@ -2,8 +2,9 @@
 
 A step is ``kick_drift`` (half kick with F(t), drift to t+dt), forces at t+dt, then
 ``kick`` (second half kick) and the walls' update. ``kick_drift`` also raises the rebuild
-flag when a disk has moved more than half the skin since the last build; ``kick`` records
-the first non-finite state (step and lowest disk index) for the host to report.
+flag when a disk has moved more than half the skin since the last build. The force kernel
+records the first non-finite state (step and lowest disk index) for the host to report,
+and ``kick``, which ends every captured run of steps, checks the state it leaves.
 
 Inside a captured run of steps, ``kick_walls_kick_drift`` does the second half kick and the
 walls of one step and the first half kick and drift of the next in one pass over the disks
@@ -18,7 +19,7 @@ import functools
 
 import warp as wp
 
-from . import EXACT, STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP, STATUS_STEP_AT_FORCES
+from . import EXACT, STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
 from .walls import make_wall_kernels
 
 
@@ -111,7 +112,7 @@ def make_fused_step(dtype, has_gravity: bool, pdtype=None):
     pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
     pvec = wp.types.vector(2, pdtype)
-    half_kick, drift, check_finite = _integrator_funcs(dtype, has_gravity, pdtype)
+    half_kick, drift, _ = _integrator_funcs(dtype, has_gravity, pdtype)
     advance_walls = make_wall_kernels(dtype, pdtype)[1]
 
     @wp.kernel(module="unique", module_options=EXACT)
@@ -140,9 +141,8 @@ def make_fused_step(dtype, has_gravity: bool, pdtype=None):
         half = dtype(0.5) * dt
         f = force[i]
         tq = torque[i]
+        # (non-finite states: the force kernel checked them just before)
         v, w = half_kick(velocity[i], angular_velocity[i], f, tq, inverse_mass[i], inverse_inertia[i], gravity, half)
-        # the step count as the forces kernel saw it (thread 0 may have counted this step already)
-        check_finite(status, i, status[wp.static(STATUS_STEP_AT_FORCES)] + 1, position[i], v, w)
         v, w = half_kick(v, w, f, tq, inverse_mass[i], inverse_inertia[i], gravity, half)
         velocity[i] = v
         angular_velocity[i] = w

@@ -83,6 +83,9 @@ class Model:
             self.wall_fixed_length = array(walls.fixed_length)
             self.servo_relaxation = walls.servo_relaxation
             self.servo_max_speed = walls.servo_max_speed
+        # the four walls of Walls.box, whose gaps the force kernel takes without a dot product
+        self.box_walls = bool(walls is not None and not generic and walls.count == 4
+                              and np.array_equal(walls.normal, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]))
         self.has_wall_friction = bool(walls is not None and (generic or np.any(walls.friction > 0.0)))
         # the tangential value, then the rolling one (walls turn no disk without friction)
         self.wall_history_slots = 1 + int(self.has_rolling)
@@ -185,12 +188,13 @@ class State:
         self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
         self.wall_shear = wp.zeros(n * w * model.wall_history_slots if model.has_wall_friction else 0, dtype=dtype,
                                    device=device)
-        self.wall_particle_force = wp.zeros(n * w, dtype=dtype, device=device)
-        # partial sums of the wall-force reduction, one array per level (mhwarp.kernels.reduce)
+        # per-disk wall forces and the partial sums of their reduction, one array per level
+        # (mhwarp.kernels.reduce); the CPU's force kernel sums the wall forces itself
+        self.wall_particle_force = wp.zeros(0 if half else n * w, dtype=dtype, device=device)
         self.wall_levels = []
         self.reduction_group = reduction_group(device)
         length = n
-        while w and length > 1:
+        while w and length > 1 and not half:
             length = -(-length // self.reduction_group)
             if length == 1:
                 break

@@ -86,7 +86,7 @@ class Solver:
         self._k_forces = make_particle_forces(
             m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
             c.local_damping > 0.0 or g, c.has_external_load, half_pairs=self.device.is_cpu, pdtype=m.pdtype,
-            bond_parallel=self.bond_parallel)
+            bond_parallel=self.bond_parallel, box_walls=m.box_walls)
         self._servo_walls = bool(m.wall_count and c.has_servo_walls)
         self.features = {"precision": "float64" if m.dtype == wp.float64 else
                          ("mixed" if m.pdtype == wp.float64 else "float32"),
@@ -143,16 +143,19 @@ class Solver:
             s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
             s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
-            m.wall_friction, s.wall_shear, s.wall_particle_force, m.bond_offset, m.bond_id, m.bond_a,
-            s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, c.external_force,
+            m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force, s.wall_contacts, m.bond_offset,
+            m.bond_id, m.bond_a, s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
         if self._servo_walls:
             # a servo needs its wall force every step; otherwise it is summed when asked for
             self.sum_wall_forces()
 
     def sum_wall_forces(self):
-        """wall_force[w] and wall_contacts[w] from the per-disk wall forces, level by level."""
+        """wall_force[w] and wall_contacts[w] from the per-disk wall forces, level by level
+        (on the CPU the force kernel has summed them already)."""
         m, s = self.model, self.state
+        if self.device.is_cpu:
+            return
         w = m.wall_count
         values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count
         row_stride, column_stride, first = 1, m.particle_count, 1
