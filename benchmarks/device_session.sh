@@ -8,6 +8,7 @@
 #                                           # mu_r at the defaults, side by side
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
+#   bash benchmarks/device_session.sh visit # issue 17: suite, step profile, throughput tables, job
 #   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
 #                                           # 24,000 disks at the defaults; cached, resumable)
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
@@ -101,6 +102,23 @@ diag)
   timeout 60 python benchmarks/throughput.py --device cuda:0 --sizes 6000 4000000 --precision mixed \
     --no-baseline --out $res --name throughput-cuda-unbonded-diag 2>&1 | tail -n 5
   pack
+  ;;
+visit)
+  # issue 17, one visit at one commit: the CUDA suite, where a small bonded step goes, the
+  # throughput tables in the default precision and float32, then the default job
+  suite=$res/pytest-cuda-$MHWARP_COMMIT.txt
+  timeout 300 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
+  echo "pytest rc=$?"; tail -n 14 $suite; pack
+  for p in mixed float32; do
+    timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --precision $p \
+      --out $res 2>&1 | tail -n 9
+  done; pack
+  timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
+    --precision mixed float32 --no-baseline --out $res --name throughput-cuda-bonded 2>&1 | tail -n 8; pack
+  timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 \
+    --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10; pack
+  timeout "${LIMIT:-200}" mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
+  echo "job rc=$?"; tail -n 8 $res/job.log; cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; pack
   ;;
 job)
   mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1

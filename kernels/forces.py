@@ -1,4 +1,5 @@
-"""Per-disk force gather: unbonded contacts (Eq. 3), walls, and the forces of intact bonds.
+"""Per-disk force gather: the intact hydrate bonds (kernels/bonds.py), unbonded contacts
+(Eq. 3) and walls, in one launch.
 
 One thread per disk walks its neighbour row; each pair is evaluated from both sides with
 the same operands in the same (a < b) order, so the two rows hold bitwise-equal histories
@@ -16,7 +17,8 @@ import functools
 
 import warp as wp
 
-from . import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
+from . import BREAK_NONE, STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
+from .bonds import make_bond_law
 from .contact_laws import compose
 from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate
 
@@ -51,6 +53,16 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         rolling_func, rolling_base, rolling_slot = tangential_func, 0, 0  # never compiled in
     # per-wall contact history: the tangential value, then the rolling one
     WH = 1 + int(rolling)
+
+    bond_law = make_bond_law(dtype, pdtype)
+
+    @wp.func
+    def bond_end(i: int, j: int, bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32)):
+        """Disk i's end of its bond with disk j (its row in the adjacency)."""
+        e = bond_offset[i]
+        while bond_partner[e] != j:
+            e += 1
+        return e
 
     @wp.func
     def wall_contact(i: int, w: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec, tq: dtype,
@@ -110,9 +122,17 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         wall_shear: wp.array(dtype=dtype), wall_particle_force: wp.array(dtype=dtype),
         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
-        bond_a: wp.array(dtype=wp.int32), bond_intact: wp.array(dtype=wp.int32),
-        bond_force: wp.array(dtype=vec), bond_shear_force: wp.array(dtype=dtype),
-        bond_moment: wp.array(dtype=dtype),
+        bond_partner: wp.array(dtype=wp.int32), rest_length: wp.array(dtype=pdtype),
+        normal_stiffness: wp.array(dtype=dtype), shear_stiffness: wp.array(dtype=dtype),
+        rolling_stiffness: wp.array(dtype=dtype), tensile_strength: wp.array(dtype=dtype),
+        compressive_strength: wp.array(dtype=dtype), shear_coefficient: wp.array(dtype=dtype),
+        shear_exponent: wp.array(dtype=dtype), rolling_coefficient: wp.array(dtype=dtype),
+        rolling_exponent: wp.array(dtype=dtype),
+        end_intact: wp.array(dtype=wp.int32), end_shear: wp.array(dtype=dtype), end_moment: wp.array(dtype=dtype),
+        bond_intact: wp.array(dtype=wp.int32), bond_normal_force: wp.array(dtype=dtype),
+        bond_shear_force: wp.array(dtype=dtype), bond_moment: wp.array(dtype=dtype),
+        bond_break_step: wp.array(dtype=wp.int32), bond_break_position: wp.array(dtype=pvec),
+        bond_break_mode: wp.array(dtype=wp.int32),
         external_force: wp.array(dtype=vec), external_torque: wp.array(dtype=dtype),
         reaction_force: wp.array(dtype=vec), reaction_torque: wp.array(dtype=dtype),
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
@@ -134,6 +154,57 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         vi = velocity[i]
         wi = angular_velocity[i]
         ri = radius[i]
+        if wp.static(has_bonds):
+            # the intact bonds first: this step's failures decide whether a contact acts
+            # beside them (takeover formation)
+            for e in range(bond_offset[i], bond_offset[i + 1]):
+                if end_intact[e] == 0:
+                    continue
+                j = bond_partner[e]
+                if wp.static(half_pairs):
+                    if j < i:
+                        continue  # the lower end has evaluated it
+                a = wp.min(i, j)
+                b = wp.max(i, j)
+                bond = bond_id[e]
+                xab = position[b] - position[a]
+                d = wp.length(xab)
+                n = vec(xab / d)
+                t = perp(n)
+                ra = radius[a]
+                rb = radius[b]
+                wa = angular_velocity[a]
+                wb = angular_velocity[b]
+                slip = tangential_slip_rate(velocity[a], velocity[b], wa, wb, ra, rb, t)
+                fn, fs, m, mode = bond_law(bond, d, slip, wb - wa, end_shear[e], end_moment[e], dt, rest_length,
+                                           normal_stiffness, shear_stiffness, rolling_stiffness, tensile_strength,
+                                           compressive_strength, shear_coefficient, shear_exponent,
+                                           rolling_coefficient, rolling_exponent)
+                end_shear[e] = fs
+                end_moment[e] = m
+                if i == a:
+                    # the lower end keeps the bond's record
+                    bond_normal_force[bond] = fn
+                    bond_shear_force[bond] = fs
+                    bond_moment[bond] = m
+                if mode != wp.static(BREAK_NONE):
+                    end_intact[e] = 0
+                    if i == a:
+                        bond_intact[bond] = 0
+                        bond_break_step[bond] = status[wp.static(STATUS_STEP)] + 1
+                        bond_break_position[bond] = position[a] + (xab / d) * (d * pdtype(ra) / pdtype(ra + rb))
+                        bond_break_mode[bond] = mode
+                    continue
+                force_on_b = fn * n + fs * t
+                if wp.static(half_pairs):
+                    reaction_force[b] = reaction_force[b] + force_on_b
+                    reaction_torque[b] = reaction_torque[b] - rb * fs - m
+                if i == b:
+                    f = f + force_on_b
+                    tq = tq - rb * fs - m
+                else:
+                    f = f - force_on_b
+                    tq = tq - ra * fs + m
         n_neighbors = count[i]
         for k in range(n_neighbors):
             slot = i * capacity + k
@@ -142,9 +213,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 if j < i:
                     continue
             if wp.static(has_bonds and not bond_parallel):
-                b = slot_bond[slot]
-                if b >= 0:
-                    if bond_intact[b] != 0:
+                if slot_bond[slot] >= 0:
+                    if end_intact[bond_end(i, j, bond_offset, bond_partner)] != 0:
                         # the bond carries this pair; once it breaks, the contact starts
                         # with no history (docs/physics.md)
                         for h in range(wp.static(H)):
@@ -220,19 +290,6 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                                          wall_count, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                          wall_friction_coef, wall_shear, wall_particle_force, wall_force,
                                          wall_contacts)
-
-        if wp.static(has_bonds):
-            for e in range(bond_offset[i], bond_offset[i + 1]):
-                b = bond_id[e]
-                if bond_intact[b] != 0:
-                    fs = bond_shear_force[b]
-                    m = bond_moment[b]
-                    if bond_a[b] == i:
-                        f = f - bond_force[b]
-                        tq = tq - ri * fs + m
-                    else:
-                        f = f + bond_force[b]
-                        tq = tq - ri * fs - m
 
         if wp.static(external):
             f = f + external_force[i]

@@ -66,18 +66,21 @@ class Simulation:
     term in (to measure what specialisation saves); neighbor_capacity, cell_capacity:
     initial slots per disk and per hashed cell (both grow on overflow, nothing is dropped);
     max_initial_overlap: refuse a scene whose disks overlap by more than this fraction of
-    the smaller radius; None accepts any overlap.
+    the smaller radius; None accepts any overlap. half_pairs: None (default) evaluates each
+    pair once on the CPU (threads run in disk order) and from both sides on a GPU; False on
+    the CPU runs the GPU's way (what the tests use to check it without a GPU).
     Outputs: ``writers`` (mhwarp.io.writers, e.g. ``standard_writers(100, 600)``) into
     ``output_dir``; seed and parameters go to the results.
     """
 
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
-                 specialize=True, output_dir=None, writers=None, seed=None, parameters=None, _resume=False):
+                 specialize=True, output_dir=None, writers=None, seed=None, parameters=None, half_pairs=None,
+                 _resume=False):
         self.scene = scene
         self.device = resolve_device(device)
         critical_dt, reason = critical_time_step(scene)
-        self.model = Model(scene, self.device, generic=not specialize)
+        self.model = Model(scene, self.device, generic=not specialize, half_pairs=half_pairs)
         self.state_data = self.model.state(scene, int(neighbor_capacity))
         self.control = Control(self.model, scene, 0.5 * critical_dt if dt is None else dt, critical_dt, reason,
                                allow_unstable)

@@ -256,7 +256,7 @@ def test_undamped_bonded_lattice_conserves_energy(device):
 def test_scene_without_bonds_compiles_no_bond_code(device):
     scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R, 0.0]], radius=[R, R])
     sim = mhwarp.Simulation(scene, device=device)
-    assert sim.features["bonds"] is False and sim.solver._k_bonds is None
+    assert sim.features["bonds"] is False and sim.state_data.end_intact.size == 0
     assert sim.model.bond_count == 0 and sim.state_data.neighbor_bond.size == 0
 
 

@@ -1,11 +1,13 @@
 """Engine mechanics: the public API, neighbour list against brute force, capacity growth,
 determinism, stability refusal, non-finite reporting, CPU/CUDA agreement."""
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import warp as wp
 
 import mhwarp
 from conftest import random_disks
@@ -143,6 +145,47 @@ def test_devices_agree_with_cpu_reference(device, name, precision):
     scale = np.max(np.abs(ref["position"]))
     assert difference <= 10 * growth + 100 * eps * scale, (difference, growth)
     assert np.array_equal(runs[0].bond_state().intact, ref["intact"])
+
+
+@pytest.mark.parametrize("formation", ["parallel", "takeover"])
+@pytest.mark.parametrize("name", ["gas", "lattice"])
+def test_both_sided_pairs_agree_with_half_pairs(device, name, formation):
+    """The GPU's way (every pair and bond evaluated from both ends, end copies of the bond
+    state, per-disk wall forces reduced level by level), run on the CPU, reproduces the
+    CPU's half-pair run within what one rounding error of the input grows to; on a GPU the
+    two ends' copies of every contact and bond history stay bitwise equal."""
+    from reference_scenes import reference_scene
+    if formation == "takeover" and name == "gas":
+        pytest.skip("the gas has no bonds")
+    runs = []
+    for half_pairs, perturbation in ((None, 0.0), (None, 1.2e-7), (False, 0.0)):
+        if half_pairs is False and not wp.get_device(device).is_cpu:
+            half_pairs = None  # a GPU evaluates both ends anyway
+        scene = reference_scene(name, "float32", perturbation)
+        if scene.bonds is not None:
+            scene.bonds = dataclasses.replace(scene.bonds, formation=formation)
+        sim = mhwarp.Simulation(scene, device="cpu" if half_pairs is False else device, half_pairs=half_pairs)
+        if sim.model.wall_count:
+            sim.set_wall_servo(3, 2.0e4)
+        sim.run(300)
+        runs.append(sim)
+    reference, perturbed, both = runs
+    growth = np.max(np.abs(perturbed.state().position - reference.state().position))
+    scale = np.max(np.abs(reference.state().position))
+    difference = np.max(np.abs(both.state().position - reference.state().position))
+    assert difference <= 10 * growth + 100 * 1.2e-7 * scale, (difference, growth)
+    assert np.array_equal(both.bond_state().intact, reference.bond_state().intact)
+    assert both.bond_state().intact.size == 0 or not both.bond_state().intact.all()  # bonds did break
+    s = both.state_data
+    if both.model.bond_count:  # the two ends of every bond hold the same state
+        ends = s.end_shear.numpy().reshape(-1)
+        ids = both.model.bond_id.numpy()
+        order = np.argsort(ids, kind="stable")
+        pairs = ends[order].reshape(-1, 2)
+        assert np.array_equal(pairs[:, 0], pairs[:, 1])
+        intact = s.end_intact.numpy()[order].reshape(-1, 2)
+        assert np.array_equal(intact[:, 0], intact[:, 1])
+        np.testing.assert_array_equal(intact[:, 0], s.bond_intact.numpy())
 
 
 def test_unknown_device_is_a_clear_error():

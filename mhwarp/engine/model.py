@@ -46,9 +46,13 @@ class Model:
     the contact law's parameters, loads, dt) is in mhwarp.engine.control.Control.
     """
 
-    def __init__(self, scene, device, generic=False):
+    def __init__(self, scene, device, generic=False, half_pairs=None):
         self.device = device
         self.generic = generic  # every optional term compiled in, for measuring specialisation
+        # each pair evaluated once, by its lower disk: needs threads run in index order (CPU)
+        self.half_pairs = device.is_cpu if half_pairs is None else bool(half_pairs)
+        if self.half_pairs and not device.is_cpu:
+            raise ValueError(f"half_pairs needs the CPU (threads in index order), not {device}")
         self.dtype, self.vec = warp_types(scene.precision)
         self.pdtype, self.pvec = position_types(scene.precision)
         dtype, vec = self.dtype, self.vec
@@ -150,8 +154,10 @@ class State:
     histories, disk-major), ``wall_particle_force`` (W*N, wall-major: one contiguous column
     per wall).
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
-    ``bond_moment`` [N m/m], ``bond_force`` (on disk b, vec2), ``bond_break_step`` (the
-    time of a break is Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``.
+    ``bond_moment`` [N m/m], ``bond_break_step`` (the time of a break is
+    Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``: the bond's
+    record, kept by its lower end; ``end_intact``, ``end_shear``, ``end_moment``: each end's
+    working copy (2 bond_count, adjacency order), derived from the record.
     Cells: ``cell_count`` (grid_dim^2,), ``cell_particles`` (grid_dim^2 * cell_capacity,).
     ``status``: int32 flags and counters (layout in mhwarp.kernels); ``rebuild_flag`` (1,).
     """
@@ -172,7 +178,7 @@ class State:
         self.torque = wp.zeros(n, dtype=dtype, device=device)
         self.position_at_build = wp.zeros(n, dtype=pvec, device=device)
         # reactions handed from lower to higher disks by the CPU's half-pair force kernel
-        half = device.is_cpu
+        half = model.half_pairs
         self.reaction_force = wp.zeros(n if half else 0, dtype=vec, device=device)
         self.reaction_torque = wp.zeros(n if half else 0, dtype=dtype, device=device)
         self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=device)
@@ -206,10 +212,14 @@ class State:
         self.bond_normal_force = array(bonds.initial_normal_force if b else np.zeros(0))
         self.bond_shear_force = array(bonds.initial_shear_force if b else np.zeros(0))
         self.bond_moment = wp.zeros(b, dtype=dtype, device=device)
-        self.bond_force = wp.zeros(b, dtype=vec, device=device)
         self.bond_break_step = array(-np.ones(b, dtype=np.int32), wp.int32)
         self.bond_break_position = array(np.full((b, 2), np.nan), pvec)
         self.bond_break_mode = wp.zeros(b, dtype=wp.int32, device=device)
+        # each end's copy of the bond state, in adjacency order (kernels/bonds.py)
+        self.end_intact = wp.zeros(2 * b, dtype=wp.int32, device=device)
+        self.end_shear = wp.zeros(2 * b, dtype=dtype, device=device)
+        self.end_moment = wp.zeros(2 * b, dtype=dtype, device=device)
+        self.spread_bond_state(model)
 
         status = np.zeros(STATUS_SIZE, dtype=np.int32)
         status[STATUS_BAD_STEP] = INT_MAX
@@ -217,6 +227,16 @@ class State:
         status[STATUS_DEEP_OVERLAP] = INT_MAX
         self.status = wp.array(status, dtype=wp.int32, device=device)
         self.rebuild_flag = wp.ones(1, dtype=wp.int32, device=device)
+
+    def spread_bond_state(self, model: Model):
+        """Every end's copy of its bond's intact flag, shear force and moment, from the
+        bond record (after the record was set from the host: creation, checkpoint)."""
+        if not model.bond_count:
+            return
+        ids = model.bond_id.numpy()
+        for end, record in ((self.end_intact, self.bond_intact), (self.end_shear, self.bond_shear_force),
+                            (self.end_moment, self.bond_moment)):
+            end.assign(record.numpy()[ids])
 
     def allocate_cells(self, model: Model, grid_dim: int, cell_capacity: int):
         self.grid_dim = grid_dim

@@ -17,7 +17,6 @@ import warp as wp
 from ..errors import SceneError
 from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_DEEP_OVERLAP,
                        STATUS_MAX_COUNT, STATUS_OVERFLOW, STATUS_STEP)
-from ..kernels.bonds import make_bond_kernels
 from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
@@ -66,7 +65,6 @@ class Solver:
         self._k_fused = make_fused_step(dtype, self.has_gravity, pdtype)
         self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
-        self._k_bonds = make_bond_kernels(dtype, pdtype) if m.bond_count else None
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
@@ -85,7 +83,7 @@ class Solver:
         g = m.generic
         self._k_forces = make_particle_forces(
             m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
-            c.local_damping > 0.0 or g, c.has_external_load, half_pairs=self.device.is_cpu, pdtype=m.pdtype,
+            c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
             bond_parallel=self.bond_parallel, box_walls=m.box_walls)
         self._servo_walls = bool(m.wall_count and c.has_servo_walls)
         self.features = {"precision": "float64" if m.dtype == wp.float64 else
@@ -131,20 +129,16 @@ class Solver:
     def forces(self, dt):
         m, s, c = self.model, self.state, self.control
         dtype = self._dtype
-        if m.bond_count:
-            self._launch(self._k_bonds, m.bond_count, [
-                s.status, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius,
-                m.bond_a, m.bond_b, m.bond_rest_length, m.bond_normal_stiffness, m.bond_shear_stiffness,
-                m.bond_rolling_stiffness, m.bond_tensile_strength, m.bond_compressive_strength,
-                m.bond_shear_coefficient, m.bond_shear_exponent, m.bond_rolling_coefficient,
-                m.bond_rolling_exponent, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
-                s.bond_moment, s.bond_force, s.bond_break_step, s.bond_break_position, s.bond_break_mode])
         self._launch(self._k_forces, m.particle_count, [
             s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
             s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force, s.wall_contacts, m.bond_offset,
-            m.bond_id, m.bond_a, s.bond_intact, s.bond_force, s.bond_shear_force, s.bond_moment, c.external_force,
+            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_normal_stiffness, m.bond_shear_stiffness,
+            m.bond_rolling_stiffness, m.bond_tensile_strength, m.bond_compressive_strength,
+            m.bond_shear_coefficient, m.bond_shear_exponent, m.bond_rolling_coefficient, m.bond_rolling_exponent,
+            s.end_intact, s.end_shear, s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
+            s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
         if self._servo_walls:
             # a servo needs its wall force every step; otherwise it is summed when asked for
@@ -152,9 +146,9 @@ class Solver:
 
     def sum_wall_forces(self):
         """wall_force[w] and wall_contacts[w] from the per-disk wall forces, level by level
-        (on the CPU the force kernel has summed them already)."""
+        (with half pairs the force kernel has summed them already)."""
         m, s = self.model, self.state
-        if self.device.is_cpu:
+        if m.half_pairs:
             return
         w = m.wall_count
         values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count

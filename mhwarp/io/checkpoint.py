@@ -29,8 +29,12 @@ def device_arrays(obj):
     return {name: value for name, value in vars(obj).items() if isinstance(value, wp.array)}
 
 
-# Scratch arrays: rebuilt before use, not part of the state.
-SCRATCH = {"cell_count", "cell_particles"}
+# Scratch arrays: rebuilt before use, not part of the state; and the bonds' end copies,
+# derived from the bond record on loading (State.spread_bond_state).
+SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment"}
+# Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
+# wall forces that only a GPU keeps): another device's copy is not loaded.
+DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
 
 
 def save(sim, path, extra=None):
@@ -323,17 +327,18 @@ def load(path, simulation_class, device=None, precision=None):
                     if name in SCRATCH:
                         continue
                     data = stored[group][name]
-                    if name == "neighbor_history" and sim.device.is_cuda:
+                    if name == "neighbor_history" and not sim.model.half_pairs:
                         capacity = state.capacity
                         data = symmetrize_history(f["state"]["neighbor_index"][()].reshape(-1, capacity),
                                                   f["state"]["neighbor_count"][()],
                                                   data.reshape(-1, capacity, sim.model.history_slots)).ravel()
-                    if name in ("reaction_force", "reaction_torque") and data.shape[0] != array.shape[0]:
-                        continue  # CPU-only accumulators (always zero between launches)
+                    if name in DEVICE_SIZED and data.shape[0] != array.shape[0]:
+                        continue  # recomputed at the next force evaluation
                     if data.shape[0] != array.shape[0]:
                         raise CheckpointError(f"checkpoint {path}: /{group}/{name} has {data.shape[0]} rows, "
                                               f"expected {array.shape[0]}")
                     array.assign(wp.array(data, dtype=array.dtype, device=sim.device))
+            state.spread_bond_state(sim.model)
             sim.step_count = int(settings["step_count"])
             sim.control._wall_mode_host = sim.control.wall_mode.numpy().copy()
             sim.control.kernels_changed = True
