@@ -116,7 +116,9 @@ visit)
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
     --precision mixed float32 --no-baseline --out $res --name throughput-cuda-bonded 2>&1 | tail -n 8; pack
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 \
-    --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10; pack
+    --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10
+  timeout 40 python benchmarks/bandwidth.py --device cuda:0 --out $res \
+    --throughput $res/throughput-cuda.json $res/throughput-cuda-bonded.json 2>&1 | tail -n 14; pack
   timeout "${LIMIT:-200}" mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
   echo "job rc=$?"; tail -n 8 $res/job.log; cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; pack
   ;;

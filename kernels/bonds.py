@@ -27,29 +27,42 @@ from .laws import bond_failure_mode, envelope_strength
 @functools.cache
 def make_bond_law(dtype, pdtype=None):
     """The bond law over ``dtype`` forces and ``pdtype`` rest lengths (default ``dtype``):
-    ``bond_law(e, d, slip, rolling_rate, shear, moment, dt, properties...) -> (F_n, F_s, M,
-    mode)`` for bond ``e`` at centre distance ``d`` (the stretch d_0 - d taken in the
-    position dtype), with the shear force and moment carried from the last step."""
+    ``bond_law(e, d, slip, rolling_rate, shear, moment, dt, rest_length, laws, rbar) ->
+    (F_n, F_s, M, mode)`` for bond ``e`` at centre distance ``d`` (the stretch d_0 - d taken
+    in the position dtype), with the shear force and moment carried from the last step.
+
+    The bond's stiffnesses, strengths and envelope terms are ``c Rbar^p`` of its common
+    radius ``rbar`` (one beta, hydrate state and thickness per scene): ``laws`` holds the
+    (c, p) of each, in the order of mhwarp.physics.bonds.KERNEL_PROPERTIES, so a bond costs
+    its rest length alone in memory."""
     pdtype = dtype if pdtype is None else pdtype
 
     @wp.func
+    def scaled(laws: wp.array(dtype=dtype), k: int, rbar: dtype):
+        """Property k: c Rbar^p."""
+        value = laws[2 * k]
+        for _ in range(int(laws[2 * k + 1])):
+            value = value * rbar
+        return value
+
+    @wp.func
     def bond_law(e: int, d: pdtype, slip: dtype, rolling_rate: dtype, shear: dtype, moment: dtype, dt: dtype,
-                 rest_length: wp.array(dtype=pdtype), normal_stiffness: wp.array(dtype=dtype),
-                 shear_stiffness: wp.array(dtype=dtype), rolling_stiffness: wp.array(dtype=dtype),
-                 tensile_strength: wp.array(dtype=dtype), compressive_strength: wp.array(dtype=dtype),
-                 shear_coefficient: wp.array(dtype=dtype), shear_exponent: wp.array(dtype=dtype),
-                 rolling_coefficient: wp.array(dtype=dtype), rolling_exponent: wp.array(dtype=dtype)):
-        fn = normal_stiffness[e] * dtype(rest_length[e] - d)
-        fs = shear - shear_stiffness[e] * slip * dt
-        m = moment + rolling_stiffness[e] * rolling_rate * dt
-        rt = tensile_strength[e]
-        rc = compressive_strength[e]
-        rsb = envelope_strength(fn, rt, rc, shear_coefficient[e], shear_exponent[e])
-        if rolling_exponent[e] == shear_exponent[e]:
+                 rest_length: wp.array(dtype=pdtype), laws: wp.array(dtype=dtype), rbar: dtype):
+        fn = scaled(laws, 0, rbar) * dtype(rest_length[e] - d)
+        fs = shear - scaled(laws, 1, rbar) * slip * dt
+        m = moment + scaled(laws, 2, rbar) * rolling_rate * dt
+        rt = scaled(laws, 3, rbar)
+        rc = scaled(laws, 4, rbar)
+        shear_coefficient = scaled(laws, 5, rbar)
+        shear_exponent = laws[12]
+        rolling_coefficient = scaled(laws, 7, rbar)
+        rolling_exponent = laws[16]
+        rsb = envelope_strength(fn, rt, rc, shear_coefficient, shear_exponent)
+        if rolling_exponent == shear_exponent:
             # Eq. 5b is Eq. 5a scaled by f_r L_r ell / (f_s L_s) when n = m (MH: 0.38 both)
-            rrb = rsb * (rolling_coefficient[e] / shear_coefficient[e])
+            rrb = rsb * (rolling_coefficient / shear_coefficient)
         else:
-            rrb = envelope_strength(fn, rt, rc, rolling_coefficient[e], rolling_exponent[e])
+            rrb = envelope_strength(fn, rt, rc, rolling_coefficient, rolling_exponent)
         return fn, fs, m, bond_failure_mode(fn, fs, m, rt, rc, rsb, rrb)
 
     return bond_law

@@ -123,11 +123,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
         bond_partner: wp.array(dtype=wp.int32), rest_length: wp.array(dtype=pdtype),
-        normal_stiffness: wp.array(dtype=dtype), shear_stiffness: wp.array(dtype=dtype),
-        rolling_stiffness: wp.array(dtype=dtype), tensile_strength: wp.array(dtype=dtype),
-        compressive_strength: wp.array(dtype=dtype), shear_coefficient: wp.array(dtype=dtype),
-        shear_exponent: wp.array(dtype=dtype), rolling_coefficient: wp.array(dtype=dtype),
-        rolling_exponent: wp.array(dtype=dtype),
+        bond_power_laws: wp.array(dtype=dtype),
         end_intact: wp.array(dtype=wp.int32), end_shear: wp.array(dtype=dtype), end_moment: wp.array(dtype=dtype),
         bond_intact: wp.array(dtype=wp.int32), bond_normal_force: wp.array(dtype=dtype),
         bond_shear_force: wp.array(dtype=dtype), bond_moment: wp.array(dtype=dtype),
@@ -177,9 +173,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 wb = angular_velocity[b]
                 slip = tangential_slip_rate(velocity[a], velocity[b], wa, wb, ra, rb, t)
                 fn, fs, m, mode = bond_law(bond, d, slip, wb - wa, end_shear[e], end_moment[e], dt, rest_length,
-                                           normal_stiffness, shear_stiffness, rolling_stiffness, tensile_strength,
-                                           compressive_strength, shear_coefficient, shear_exponent,
-                                           rolling_coefficient, rolling_exponent)
+                                           bond_power_laws, dtype(2.0) * ra * rb / (ra + rb))
                 end_shear[e] = fs
                 end_moment[e] = m
                 if i == a:

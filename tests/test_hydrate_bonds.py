@@ -55,6 +55,27 @@ def test_worked_example_bond():
     assert r.rolling_coefficient[0] == pytest.approx(CEMENT.rolling_factor * CEMENT.rolling_slope * 0.00375)
 
 
+@pytest.mark.parametrize("thickness, rolling_length", [(None, "width"), (1e-4, "common_radius")])
+def test_power_laws_give_every_bond_its_properties(thickness, rolling_length):
+    """What the device reads (c Rbar^p per property) is bond_properties for any pair of radii;
+    the exponents are the model's: K_n size-free with the default thickness, ~Rbar with a
+    given one, strengths ~Rbar, k_r ~Rbar^2 K_n."""
+    from mhwarp.physics.bonds import KERNEL_PROPERTIES
+    rng = np.random.default_rng(5)
+    radius = rng.uniform(0.002, 0.006, size=40)
+    bonds = Bonds(pairs=np.stack([np.arange(0, 40, 2), np.arange(1, 40, 2)], axis=1), beta=0.7,
+                  hydrate=HydrateState(8.0e6, 5.0, 900.0), thickness=thickness, rolling_length=rolling_length)
+    props = bonds.properties(radius)
+    laws = bonds.power_laws()
+    for (c, p), name in zip(laws, KERNEL_PROPERTIES):
+        np.testing.assert_allclose(c * props.common_radius**p, getattr(props, name), rtol=1e-12, err_msg=name)
+    powers = dict(zip(KERNEL_PROPERTIES, laws[:, 1]))
+    q = 0 if thickness is None else 1
+    assert powers == {"normal_stiffness": q, "shear_stiffness": q, "rolling_stiffness": q + 2,
+                      "tensile_strength": 1, "compressive_strength": 1, "shear_coefficient": 0,
+                      "shear_exponent": 0, "rolling_coefficient": 1, "rolling_exponent": 0}
+
+
 def test_envelope_vanishes_at_the_strength_limits():
     p = bond_properties(0.003, 0.004, 0.8, HydrateState())
     rt, rc = p.tensile_strength[0], p.compressive_strength[0]

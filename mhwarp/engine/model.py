@@ -37,9 +37,10 @@ class Model:
     Walls (shape (wall_count,)): ``wall_normal`` (inward unit vectors), ``wall_stiffness``
     [N/m], ``wall_friction``, ``wall_length_walls`` (vec2i, the opposite pair giving the length, or -1),
     ``wall_fixed_length`` [m].
-    Bonds (shape (bond_count,)): ``bond_a < bond_b`` disk indices, ``bond_rest_length`` [m],
-    stiffnesses [N/m; N m/rad per m], strengths [N/m], envelope coefficients and exponents;
-    ``bond_offset`` (particle_count + 1,) and ``bond_id``/``bond_partner`` (2 bond_count,):
+    Bonds (shape (bond_count,)): ``bond_a < bond_b`` disk indices, ``bond_rest_length`` [m];
+    ``bond_power_laws`` (18,): the bond law's stiffnesses, strengths and envelope terms as
+    (c, p) of c Rbar^p (Bonds.power_laws; ``bond_properties``: the same per bond, float64,
+    for the host); ``bond_offset`` (particle_count + 1,) and ``bond_id``/``bond_partner`` (2 bond_count,):
     the bonds of each disk (CSR).
     ``history_slots``: contact history values per listed pair (the contact law's sub-models);
     ``wall_history_slots`` per disk and wall. What changes between steps (wall targets,
@@ -114,11 +115,8 @@ class Model:
         self.bond_a = array(pairs[:, 0].astype(np.int32), wp.int32)
         self.bond_b = array(pairs[:, 1].astype(np.int32), wp.int32)
         self.bond_rest_length = array(rest, self.pdtype)
-        for name in ("normal_stiffness", "shear_stiffness", "rolling_stiffness", "tensile_strength",
-                     "compressive_strength", "shear_coefficient", "shear_exponent",
-                     "rolling_coefficient", "rolling_exponent"):
-            values = np.zeros(0) if props is None else getattr(props, name)
-            setattr(self, "bond_" + name, array(values))
+        # the bond law's properties as c Rbar^p, derived on the device from the two radii
+        self.bond_power_laws = array(np.zeros(0) if props is None else bonds.power_laws().ravel())
         # CSR adjacency: for each disk, its bonds in ascending partner order
         ends = np.concatenate([pairs[:, 0], pairs[:, 1]])
         partners = np.concatenate([pairs[:, 1], pairs[:, 0]])

@@ -134,10 +134,8 @@ class Solver:
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
             s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force, s.wall_contacts, m.bond_offset,
-            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_normal_stiffness, m.bond_shear_stiffness,
-            m.bond_rolling_stiffness, m.bond_tensile_strength, m.bond_compressive_strength,
-            m.bond_shear_coefficient, m.bond_shear_exponent, m.bond_rolling_coefficient, m.bond_rolling_exponent,
-            s.end_intact, s.end_shear, s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
+            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws, s.end_intact, s.end_shear,
+            s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
         if self._servo_walls:

@@ -307,6 +307,8 @@ def load(path, simulation_class, device=None, precision=None):
                     if name in SCRATCH:
                         continue
                     if name not in f[group]:
+                        if group == "model":
+                            continue  # derived from the scene (a later layout): checked on the others
                         raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
                     stored[group][name] = f[group][name][()]
             check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
@@ -314,7 +316,7 @@ def load(path, simulation_class, device=None, precision=None):
             for name, array in device_arrays(sim.model).items():
                 if converted:
                     continue  # rounded anew
-                if not np.array_equal(stored["model"][name], array.numpy()):
+                if name in stored["model"] and not np.array_equal(stored["model"][name], array.numpy()):
                     raise CheckpointError(f"checkpoint {path} is inconsistent: /model/{name} is not what its scene "
                                           "gives")
             if "contact_parameters" in stored["control"] and not converted and not np.array_equal(
@@ -324,7 +326,7 @@ def load(path, simulation_class, device=None, precision=None):
             for group, obj in (("model", sim.model), ("state", state), ("control", sim.control)):
                 arrays = device_arrays(obj)
                 for name, array in arrays.items():
-                    if name in SCRATCH:
+                    if name in SCRATCH or name not in stored[group]:
                         continue
                     data = stored[group][name]
                     if name == "neighbor_history" and not sim.model.half_pairs:

@@ -248,3 +248,25 @@ class Bonds:
     def properties(self, radius) -> BondProperties:
         return bond_properties(radius[self.pairs[:, 0]], radius[self.pairs[:, 1]], self.beta,
                                self.hydrate, self.thickness, self.calibration, self.rolling_length)
+
+    def power_laws(self):
+        """Every property the bond law reads (KERNEL_PROPERTIES) as c Rbar^p: a (9, 2) array
+        of (c, p), read off bond_properties at Rbar = 1 m and 2 m. With one beta, hydrate
+        state and thickness per scene each is a power of the common radius alone, so the
+        device derives them from the two radii instead of reading them per bond."""
+        one, two = (bond_properties(r, r, self.beta, self.hydrate, self.thickness, self.calibration,
+                                    self.rolling_length) for r in (1.0, 2.0))
+        laws = []
+        for name in KERNEL_PROPERTIES:
+            c, doubled = float(getattr(one, name)[0]), float(getattr(two, name)[0])
+            p = np.log2(doubled / c) if c != 0.0 else 0.0
+            if not (0 <= round(p) <= 3 and abs(p - round(p)) < 1e-9):
+                raise ValueError(f"bond property {name} is not c Rbar^p with p in 0..3 (p = {p})")
+            laws.append((c, float(round(p))))
+        return np.array(laws)
+
+
+# what the bond law reads, in the order of the device's power laws (kernels/bonds.py)
+KERNEL_PROPERTIES = ("normal_stiffness", "shear_stiffness", "rolling_stiffness", "tensile_strength",
+                     "compressive_strength", "shear_coefficient", "shear_exponent", "rolling_coefficient",
+                     "rolling_exponent")
