@@ -114,15 +114,18 @@ def main(argv=None):
             rows.append({"particles": count, "precision": precision, "steps": args.steps,
                          "mhwarp_particle_steps_per_s": count * args.steps / seconds,
                          "lammps_particle_steps_per_s": count * args.steps / lmp_seconds,
-                         "ratio": lmp_seconds / seconds, "kinetic_energy_mhwarp": ke_mhwarp,
+                         "ratio": lmp_seconds / seconds, "ratio_best": min(theirs) / min(ours),
+                         "mhwarp_seconds": ours, "lammps_seconds": theirs, "kinetic_energy_mhwarp": ke_mhwarp,
                          "kinetic_energy_lammps": ke_lammps, "lammps_version": version})
             print(rows[-1], flush=True)
     columns = [("N", "particles", "{:,}"), ("mhwarp precision", "precision", "{}"), ("steps", "steps", "{}"),
                ("mhwarp particle-steps/s", "mhwarp_particle_steps_per_s", "{:.3e}"),
                ("LAMMPS particle-steps/s", "lammps_particle_steps_per_s", "{:.3e}"),
-               ("mhwarp / LAMMPS", "ratio", "{:.2f}"), ("KE mhwarp [J/m]", "kinetic_energy_mhwarp", "{:.4e}"),
+               ("mhwarp / LAMMPS (medians)", "ratio", "{:.2f}"), ("best / best", "ratio_best", "{:.2f}"),
+               ("KE mhwarp [J/m]", "kinetic_energy_mhwarp", "{:.4e}"),
                ("KE LAMMPS [J]", "kinetic_energy_lammps", "{:.4e}")]
-    note = (f"Both on one core of this machine, alternated {args.repeats} times in one script (medians); "
+    note = (f"Both on one core of this machine, alternated {args.repeats} times in one script (medians, and the "
+            "ratio of the fastest runs: the machine's noise only slows a run down); "
             f"LAMMPS {rows[0]['lammps_version']} "
             "serial (Debian package), gran/hooke/history, same packing, dt, skin and stiffnesses; kinetic "
             "energies after the run as a check that both simulate the same system.")
