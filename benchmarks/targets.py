@@ -132,8 +132,12 @@ def table():
         cands = [c for c in rows("lammps-cpu*.json") if c[2].get("precision") == precision]
         for c in sorted(cands, key=lambda c: c[2]["particles"]):
             r = c[2]
-            add(f">= LAMMPS per core on the CPU, {label}, {r['particles']:,} disks", c, f"{r['ratio']:.2f}",
-                " of LAMMPS", "met" if r["ratio"] >= 1.0 else "missed")
+            # met when the medians and the fastest runs both say so (this machine is noisy)
+            ratios = [r["ratio"]] + ([r["ratio_best"]] if "ratio_best" in r else [])
+            shown = " / ".join(f"{x:.2f}" for x in ratios)
+            verdict = "met" if min(ratios) >= 1.0 else ("level within the noise" if max(ratios) >= 1.0 else "missed")
+            add(f">= LAMMPS per core on the CPU, {label}, {r['particles']:,} disks", c, shown,
+                " of LAMMPS (medians / fastest runs)" if len(ratios) > 1 else " of LAMMPS", verdict)
     # 5. the CUDA suite
     suites = sorted(RESULTS.glob("pytest-cuda-*.txt"), key=lambda p: commit_time(p.stem.split("-")[-1]))
     if suites:

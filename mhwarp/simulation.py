@@ -162,10 +162,11 @@ class Simulation:
         return checkpoint.save(self, path, extra=dict(self.checkpoint_extra, **(extra or {})))
 
     @classmethod
-    def from_checkpoint(cls, path, device=None, precision=None):
+    def from_checkpoint(cls, path, device=None, precision=None, half_pairs=None):
         """Restore a Simulation from a checkpoint; its outputs continue in the same folder.
-        ``precision``: continue in another precision (the state is converted)."""
-        sim, extra = checkpoint.load(path, cls, device=device, precision=precision)
+        ``precision``: continue in another precision (the state is converted); ``half_pairs``:
+        as for a new Simulation."""
+        sim, extra = checkpoint.load(path, cls, device=device, precision=precision, half_pairs=half_pairs)
         sim.checkpoint_extra = extra
         return sim
 

@@ -209,3 +209,44 @@ def test_checkpoint_keeps_stage_settings(device, tmp_path):
     resumed.run(300)
     assert np.array_equal(resumed.state().position, sim.state().position)
     assert np.array_equal(resumed.wall_state().position, sim.wall_state().position)
+
+
+def test_a_checkpoint_of_the_earlier_layout_loads(device, tmp_path):
+    """A checkpoint written before the bonds went into the force gather (per-bond property
+    arrays and bond_force stored, no power laws, a ninth status slot) resumes to the same
+    bits as one in today's layout; a checkpoint moves between the CPU's half pairs and the
+    GPU's both-sided evaluation (the bond end copies are rebuilt from the bond record)."""
+    from mhwarp.io.checkpoint import _checksum
+    scene = bonded_box_scene(speed=0.2)
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
+    sim.set_wall_servo(3, 2.0e4)
+    sim.run(200)
+    path = sim.save_checkpoint(tmp_path / "now.h5")
+    sim.run(300)
+    old = tmp_path / "old.h5"
+    old.write_bytes(path.read_bytes())
+    with h5py.File(old, "r+") as f:
+        del f["model"]["bond_power_laws"]
+        for name in ("bond_normal_stiffness", "bond_shear_stiffness"):
+            f["model"].create_dataset(name, data=np.ones(sim.model.bond_count))
+        f["state"].create_dataset("bond_force", data=np.zeros((sim.model.bond_count, 2)))
+        status = np.append(f["state"]["status"][()], 0)
+        del f["state"]["status"]
+        f["state"].create_dataset("status", data=status)
+        for group, name in (("model", "bond_normal_stiffness"), ("model", "bond_shear_stiffness"),
+                            ("state", "bond_force"), ("state", "status")):
+            f[group][name].attrs["crc32"] = _checksum(f[group][name][()])
+    for p in (path, old):
+        resumed = mhwarp.Simulation.from_checkpoint(p, device=device)
+        resumed.run(300)
+        assert np.array_equal(resumed.state().position, sim.state().position), p.name
+        assert np.array_equal(resumed.bond_state().intact, sim.bond_state().intact), p.name
+    # the GPU's way (on the CPU here) from the CPU's checkpoint: the higher rows' contact
+    # histories and the higher ends' bond copies rebuilt, then within rounding of the run
+    both = mhwarp.Simulation.from_checkpoint(path, device="cpu", half_pairs=False)
+    ends = both.state_data.end_shear.numpy()[np.argsort(both.model.bond_id.numpy(), kind="stable")]
+    np.testing.assert_array_equal(ends[0::2], ends[1::2])
+    both.run(300)
+    scale = np.max(np.abs(sim.state().position))
+    np.testing.assert_allclose(both.state().position, sim.state().position, rtol=0, atol=1e-9 * scale)
+    assert np.array_equal(both.bond_state().intact, sim.bond_state().intact)

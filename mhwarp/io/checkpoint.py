@@ -239,7 +239,7 @@ def _open(path):
     return f
 
 
-def load(path, simulation_class, device=None, precision=None):
+def load(path, simulation_class, device=None, precision=None, half_pairs=None):
     """(Simulation, extra dict) restored from ``path``; bitwise the saved state, or with
     ``precision`` the saved state rounded to (or widened into) another precision."""
     from ..physics.bonds import Bonds, Calibration
@@ -293,7 +293,7 @@ def load(path, simulation_class, device=None, precision=None):
                              rebuild=settings["rebuild"], allow_unstable=bool(settings.get("allow_unstable")),
                              graph_steps=settings["graph_steps"],
                              neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
-                             seed=settings["seed"], parameters=settings["parameters"])
+                             seed=settings["seed"], parameters=settings["parameters"], half_pairs=half_pairs)
             sim.control.time_segments = [(int(a), float(b), float(c)) for a, b, c in control["time_segments"]]
             state = sim.state_data
             cell_capacity = int(settings["cell_capacity"])
@@ -336,6 +336,8 @@ def load(path, simulation_class, device=None, precision=None):
                                                   data.reshape(-1, capacity, sim.model.history_slots)).ravel()
                     if name in DEVICE_SIZED and data.shape[0] != array.shape[0]:
                         continue  # recomputed at the next force evaluation
+                    if name == "status" and data.shape[0] > array.shape[0]:
+                        data = data[:array.shape[0]]  # an older layout's retired last slot
                     if data.shape[0] != array.shape[0]:
                         raise CheckpointError(f"checkpoint {path}: /{group}/{name} has {data.shape[0]} rows, "
                                               f"expected {array.shape[0]}")
