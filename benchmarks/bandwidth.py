@@ -52,7 +52,12 @@ def main(argv=None):
     bandwidth = copy_bandwidth(args.device)
     print(f"copy bandwidth {bandwidth / 1e9:.0f} GB/s (read + write)")
     rows = [{"what": "wp.copy of 1 GiB, read + write", "bytes_per_s": bandwidth}]
+    print(write_results("bandwidth-cuda", rows, [("what", "what", "{}"), ("bytes/s", "bytes_per_s", "{:.3e}")],
+                        {"title": "Copy bandwidth of the card", "device": device_name(args.device)}, args.out))
     for name in args.throughput:
+        if not Path(name).exists():
+            print(f"{name}: not there (its benchmark did not finish), skipped")
+            continue
         data = json.loads(Path(name).read_text())
         for row in data["rows"]:
             row["bytes_per_particle_step"] = bandwidth / row["particle_steps_per_s"]
@@ -60,8 +65,11 @@ def main(argv=None):
                   f"{row['bytes_per_particle_step']:.0f} B per particle-step at copy bandwidth")
         data["meta"]["copy_bandwidth_bytes_per_s"] = bandwidth
         Path(name).write_text(json.dumps(data, indent=2))
-    print(write_results("bandwidth-cuda", rows, [("what", "what", "{}"), ("bytes/s", "bytes_per_s", "{:.3e}")],
-                        {"title": "Copy bandwidth of the card", "device": device_name(args.device)}, args.out))
+        with open(Path(name).with_suffix(".md"), "a") as md:
+            moved = "; ".join(f"{r['particles']:,} {r['precision']}: {r['bytes_per_particle_step']:.0f} B"
+                              for r in data["rows"])
+            md.write(f"\nAt the card's copy bandwidth ({bandwidth:.3e} B/s, benchmarks/bandwidth.py) a particle-step "
+                     f"moves at most: {moved}.\n")
 
 
 if __name__ == "__main__":

@@ -93,8 +93,8 @@ def write_results(name, rows, columns, meta, out_dir=None):
     out.mkdir(parents=True, exist_ok=True)
     meta = dict(meta, date=datetime.date.today().isoformat(), commit=commit())
     driver = ""
-    if not str(meta.get("device", "CPU")).startswith("CPU"):
-        version = wp.get_cuda_driver_version()  # e.g. 12080 for 12.8
+    version = None if str(meta.get("device", "CPU")).startswith("CPU") else wp.get_cuda_driver_version()
+    if version:  # e.g. 12080 for 12.8
         meta["cuda_driver"] = f"{version // 1000}.{version % 1000 // 10}"
         driver = f"; CUDA driver {meta['cuda_driver']}"
     (out / f"{name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))

@@ -8,7 +8,10 @@
 #                                           # mu_r at the defaults, side by side
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
-#   bash benchmarks/device_session.sh visit # issue 17: suite, step profile, throughput tables, job
+#   bash benchmarks/device_session.sh visit # issue 17: suite, step profile, throughput tables,
+#                                           # bandwidth, job (about 10 minutes: make it two calls,
+#                                           # LIMIT=60 on the first if needed; caches persist)
+#   bash benchmarks/device_session.sh diag  # a short look: suite, step profile, 6k and 4M throughput
 #   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
 #                                           # 24,000 disks at the defaults; cached, resumable)
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs

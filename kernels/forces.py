@@ -9,7 +9,7 @@ its lower disk, and hands the reaction to the higher one through an accumulator 
 higher disk reads (and clears) when its turn comes: half the pair work, still in a fixed
 order. Then only the lower disk's row keeps the pair's tangential history, and the wall
 forces are summed in disk order as they are found (no per-disk column, no reduction
-launch; the same bits as a one-level column sum). Terms a scene lacks (walls, wall
+launch). Terms a scene lacks (walls, wall
 friction, bonds, damping, external loads) are compiled out.
 """
 
@@ -35,6 +35,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     only their small results rounded to ``dtype``. ``bond_parallel``: the contact of a
     bonded pair acts beside its intact bond (stress-free bonds); otherwise the bond takes
     the contact over while intact (the contact is skipped and its history cleared).
+    ``box_walls``: the walls are the four of ``Walls.box`` (normals +-x, +-y), whose gaps
+    are taken without a dot product.
     Walls take the normal law's stiffness of their own, the tangential law with their own
     friction coefficient, and the rolling law (a wall does not rotate; Rbar = the radius).
     """
@@ -58,11 +60,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
 
     @wp.func
     def bond_end(i: int, j: int, bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32)):
-        """Disk i's end of its bond with disk j (its row in the adjacency)."""
-        e = bond_offset[i]
-        while bond_partner[e] != j:
-            e += 1
-        return e
+        """Disk i's end of its bond with disk j (its row in the adjacency), -1 if none."""
+        for e in range(bond_offset[i], bond_offset[i + 1]):
+            if bond_partner[e] == j:
+                return e
+        return -1
 
     @wp.func
     def wall_contact(i: int, w: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec, tq: dtype,
@@ -94,9 +96,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                     tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
                                            wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
             if wp.static(half_pairs):
-                # summed in disk order: the bits of reduce.py's one-level sum
+                # summed in disk order (up to 4,096 disks the bits of reduce.py's one-level
+                # sum on the CPU); a contact counts where its force does, as there
                 wall_force[w] = wall_force[w] + fn
-                wall_contacts[w] = wall_contacts[w] + 1
+                if fn > zero:
+                    wall_contacts[w] = wall_contacts[w] + 1
             else:
                 # one contiguous column per wall, summed by reduce.py
                 wall_particle_force[w * particle_count + i] = fn
@@ -207,8 +211,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 if j < i:
                     continue
             if wp.static(has_bonds and not bond_parallel):
+                end = -1
                 if slot_bond[slot] >= 0:
-                    if end_intact[bond_end(i, j, bond_offset, bond_partner)] != 0:
+                    end = bond_end(i, j, bond_offset, bond_partner)
+                if end >= 0:
+                    if end_intact[end] != 0:
                         # the bond carries this pair; once it breaks, the contact starts
                         # with no history (docs/physics.md)
                         for h in range(wp.static(H)):
@@ -297,9 +304,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         torque[i] = tq
         # The first non-finite state of a run shows here first: a finite state gives finite
         # forces, and the kicks and the drift make nothing non-finite out of finite values
-        # short of an overflow (which the kick that ends a run of steps still sees). One test
-        # for all: a NaN or an infinity anywhere makes the sum non-finite. Earlier steps win,
-        # within a step the lowest index.
+        # short of an overflow to infinity, which is seen here one step later (or by the kick
+        # that ends a run of steps, in its last step). One test for all: a NaN or an infinity
+        # anywhere makes the sum non-finite. Earlier steps win, within a step the lowest index.
         if not wp.isfinite(dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi + f[0] + f[1] + tq):
             step = status[wp.static(STATUS_STEP)] + 1
             if status[wp.static(STATUS_BAD_STEP)] >= step:

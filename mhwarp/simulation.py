@@ -133,7 +133,7 @@ class Simulation:
                 "cell_capacity": self.state_data.cell_capacity, "control": self.control.settings(),
                 "output_dir": None if self.output_dir is None else str(self.output_dir),
                 "writers": [w.spec() for w in self.writers if w.spec() is not None],
-                "seed": self.seed, "parameters": self.parameters}
+                "seed": self.seed, "parameters": self.parameters, "half_pairs": self.model.half_pairs_setting}
 
     def scene_parameters(self):
         return scene_parameters(self.scene, self.contact)

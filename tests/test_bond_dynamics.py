@@ -254,9 +254,16 @@ def test_undamped_bonded_lattice_conserves_energy(device):
 
 
 def test_scene_without_bonds_compiles_no_bond_code(device):
+    """Without bonds the force kernel is compiled without its bond loop (has_bonds False:
+    a kernel of its own, not the bonded one) and no bond array is allocated."""
     scene = mhwarp.Scene(position=[[0.0, 0.0], [2 * R, 0.0]], radius=[R, R])
     sim = mhwarp.Simulation(scene, device=device)
-    assert sim.features["bonds"] is False and sim.state_data.end_intact.size == 0
+    bonded = mhwarp.Scene(position=[[0.0, 0.0], [2 * R, 0.0]], radius=[R, R])
+    bonded.bonds = mhwarp.Bonds.at_contacts(bonded, beta=0.5)
+    other = mhwarp.Simulation(bonded, device=device)
+    assert sim.features["bonds"] is False and other.features["bonds"] is True
+    assert sim.solver._k_forces is not other.solver._k_forces
+    assert sim.state_data.end_intact.size == 0 and sim.model.bond_power_laws.size == 0
     assert sim.model.bond_count == 0 and sim.state_data.neighbor_bond.size == 0
 
 

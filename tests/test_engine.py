@@ -151,20 +151,22 @@ def test_devices_agree_with_cpu_reference(device, name, precision):
 @pytest.mark.parametrize("name", ["gas", "lattice"])
 def test_both_sided_pairs_agree_with_half_pairs(device, name, formation):
     """The GPU's way (every pair and bond evaluated from both ends, end copies of the bond
-    state, per-disk wall forces reduced level by level), run on the CPU, reproduces the
-    CPU's half-pair run within what one rounding error of the input grows to; on a GPU the
-    two ends' copies of every contact and bond history stay bitwise equal."""
+    state, per-disk wall forces reduced level by level), on the CPU or on a GPU, reproduces
+    the CPU's half-pair run within what one rounding error of the input grows to, and the
+    two ends' copies of every bond stay bitwise equal."""
     from reference_scenes import reference_scene
     if formation == "takeover" and name == "gas":
         pytest.skip("the gas has no bonds")
     runs = []
-    for half_pairs, perturbation in ((None, 0.0), (None, 1.2e-7), (False, 0.0)):
-        if half_pairs is False and not wp.get_device(device).is_cpu:
-            half_pairs = None  # a GPU evaluates both ends anyway
+    # the CPU's half pairs, the same perturbed by one rounding error, and both-sided pairs:
+    # the GPU's own on a GPU, the GPU's way on the CPU
+    gpu = not wp.get_device(device).is_cpu
+    for where, half_pairs, perturbation in (("cpu", None, 0.0), ("cpu", None, 1.2e-7),
+                                             (device, None if gpu else False, 0.0)):
         scene = reference_scene(name, "float32", perturbation)
         if scene.bonds is not None:
             scene.bonds = dataclasses.replace(scene.bonds, formation=formation)
-        sim = mhwarp.Simulation(scene, device="cpu" if half_pairs is False else device, half_pairs=half_pairs)
+        sim = mhwarp.Simulation(scene, device=where, half_pairs=half_pairs)
         if sim.model.wall_count:
             sim.set_wall_servo(3, 2.0e4)
         sim.run(300)

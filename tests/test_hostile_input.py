@@ -1,5 +1,6 @@
 """Bad input is refused in one line before any work, and never mixes or loses results."""
 
+import numpy as np
 import pytest
 
 from mhwarp.cli import main
@@ -117,6 +118,9 @@ def tamper(path, group, name, change, restamp):
     ("model", "bond_a", lambda d: d + 10**6, True, "bond_a, bond_b are not pairs"),
     ("state", "bond_intact", lambda d: d + 7, True, "bond_intact holds values"),
     ("model", "radius", lambda d: -d, True, "/model/radius is not what its scene gives"),
+    # a listed pair naming another pair's bond (the force kernel looks the bond's ends up by it)
+    ("state", "neighbor_bond", lambda d: np.where(d >= 0, (d + 1) % (d.max() + 1), d), True,
+     "neighbor_bond names a bond of another pair"),
 ])
 def test_corrupt_or_crafted_checkpoints_are_refused_in_one_line(finished_run, tmp_path, capsys, group, name, change,
                                                                  restamp, message):

@@ -212,16 +212,19 @@ def test_checkpoint_keeps_stage_settings(device, tmp_path):
 
 
 def test_a_checkpoint_of_the_earlier_layout_loads(device, tmp_path):
-    """A checkpoint written before the bonds went into the force gather (per-bond property
-    arrays and bond_force stored, no power laws, a ninth status slot) resumes to the same
-    bits as one in today's layout; a checkpoint moves between the CPU's half pairs and the
-    GPU's both-sided evaluation (the bond end copies are rebuilt from the bond record)."""
-    from mhwarp.io.checkpoint import _checksum
+    """A checkpoint of format version 4, written before the bonds went into the force gather
+    (per-bond property arrays and bond_force stored, no power laws, a ninth status slot),
+    resumes to the same bits as one in today's layout (version 5); a checkpoint moves between
+    the CPU's half pairs and the GPU's both-sided evaluation (the bond end copies are rebuilt
+    from the bond record, the wall forces evaluated again)."""
+    from mhwarp.io.checkpoint import _attrs_checksum, _checksum
     scene = bonded_box_scene(speed=0.2)
+    scene.walls = mhwarp.Walls.box(-0.9 * R, 10.9 * R, -0.9 * R, 10.9 * R, friction=0.2)  # pressing the disks
     sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device)
     sim.set_wall_servo(3, 2.0e4)
     sim.run(200)
     path = sim.save_checkpoint(tmp_path / "now.h5")
+    walls_at_save = sim.wall_state().force
     sim.run(300)
     old = tmp_path / "old.h5"
     old.write_bytes(path.read_bytes())
@@ -236,6 +239,8 @@ def test_a_checkpoint_of_the_earlier_layout_loads(device, tmp_path):
         for group, name in (("model", "bond_normal_stiffness"), ("model", "bond_shear_stiffness"),
                             ("state", "bond_force"), ("state", "status")):
             f[group][name].attrs["crc32"] = _checksum(f[group][name][()])
+        f.attrs["format_version"] = 4
+        f.attrs["attrs_crc32"] = _attrs_checksum(f)
     for p in (path, old):
         resumed = mhwarp.Simulation.from_checkpoint(p, device=device)
         resumed.run(300)
@@ -244,6 +249,8 @@ def test_a_checkpoint_of_the_earlier_layout_loads(device, tmp_path):
     # the GPU's way (on the CPU here) from the CPU's checkpoint: the higher rows' contact
     # histories and the higher ends' bond copies rebuilt, then within rounding of the run
     both = mhwarp.Simulation.from_checkpoint(path, device="cpu", half_pairs=False)
+    assert walls_at_save.max() > 0.0
+    np.testing.assert_allclose(both.wall_state().force, walls_at_save, rtol=1e-5)
     ends = both.state_data.end_shear.numpy()[np.argsort(both.model.bond_id.numpy(), kind="stable")]
     np.testing.assert_array_equal(ends[0::2], ends[1::2])
     both.run(300)

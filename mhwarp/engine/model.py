@@ -51,6 +51,7 @@ class Model:
         self.device = device
         self.generic = generic  # every optional term compiled in, for measuring specialisation
         # each pair evaluated once, by its lower disk: needs threads run in index order (CPU)
+        self.half_pairs_setting = None if half_pairs is None else bool(half_pairs)  # as asked (checkpoints)
         self.half_pairs = device.is_cpu if half_pairs is None else bool(half_pairs)
         if self.half_pairs and not device.is_cpu:
             raise ValueError(f"half_pairs needs the CPU (threads in index order), not {device}")
@@ -150,7 +151,7 @@ class State:
     [m/s]), ``wall_ramp`` (progress of the speed ramp, 1 at speed), ``wall_force`` (total
     normal force from the disks [N/m]), ``wall_contacts``, ``wall_shear`` (N*W*wall_history_slots
     histories, disk-major), ``wall_particle_force`` (W*N, wall-major: one contiguous column
-    per wall).
+    per wall; empty with half pairs, whose force kernel sums the walls itself).
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_break_step`` (the time of a break is
     Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``: the bond's

@@ -143,7 +143,7 @@ class Observer:
     def walls(self):
         """position (n . x [m]), velocity [m/s], force (normal force from the disks [N/m])
         and contacts (count) at the last force evaluation."""
-        if self.model.wall_count and not self.solver._servo_walls:
+        if self.model.wall_count and not self.solver.wall_force_current:
             self.solver.sum_wall_forces()  # from the disk forces of the last evaluation
         s = self.state_data
         return SimpleNamespace(position=s.wall_position.numpy().astype(np.float64),

@@ -73,6 +73,7 @@ class Solver:
         state.allocate_cells(m, grid_dim, int(cell_capacity))
         self.use_graph = bool(use_graph)
         self._graphs = {}
+        self.wall_force_current = False  # wall_force holds the sums of the last evaluation
         self.max_initial_overlap = max_initial_overlap
         self.select_kernels()
 
@@ -138,6 +139,7 @@ class Solver:
             s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
+        self.wall_force_current = self.model.half_pairs
         if self._servo_walls:
             # a servo needs its wall force every step; otherwise it is summed when asked for
             self.sum_wall_forces()
@@ -146,6 +148,7 @@ class Solver:
         """wall_force[w] and wall_contacts[w] from the per-disk wall forces, level by level
         (with half pairs the force kernel has summed them already)."""
         m, s = self.model, self.state
+        self.wall_force_current = True
         if m.half_pairs:
             return
         w = m.wall_count
@@ -261,6 +264,9 @@ class Solver:
         s, o = self.state, other.state
         if other.model.history_slots != self.model.history_slots:
             raise ValueError("the contact laws keep different history slots: contacts cannot be carried over")
+        if other.model.half_pairs != self.model.half_pairs:
+            raise ValueError("half pairs keep a pair's history in one row only: contacts cannot be carried over "
+                             "between half_pairs and both-sided simulations")
         if o.capacity > s.capacity:
             s.allocate_neighbors(self.model, o.capacity)
         self._launch(self._k_grow, (self.model.particle_count, o.capacity),
@@ -291,6 +297,9 @@ class Solver:
         the status (STATUS_BAD_STEP != INT_MAX) for the caller to raise."""
         if self.control.kernels_changed:
             self.select_kernels()
+        # the steps refresh the per-disk wall forces; their sums are made when asked (or by a
+        # servo every step, or by the kernel itself with half pairs)
+        self.wall_force_current = self._servo_walls or self.model.half_pairs
         if self.use_graph and chunk > 1:
             self._replay(chunk)
         else:

@@ -17,8 +17,13 @@ import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 4  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
-# 4: the engine split (control group, contact law sub-models and their history slots, accumulated time)
+FORMAT_VERSION = 5  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
+# 4: the engine split (control group, contact law sub-models and their history slots, accumulated time);
+# 5: bonds inside the force gather (bond power laws instead of per-bond properties, no bond_force)
+READ_VERSIONS = (4, 5)
+# what a version-4 file lacks, rebuilt from its scene; and its status array's retired last slot
+ADDED_IN_5 = {"bond_power_laws"}
+STATUS_SLOTS_4 = 9
 
 
 class CheckpointError(RuntimeError):
@@ -46,6 +51,8 @@ def save(sim, path, extra=None):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = atomic_path(path)
     scene = sim.scene
+    if sim.model.wall_count:
+        sim.solver.sum_wall_forces()  # the stored wall sums are current in every layout
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
@@ -167,9 +174,19 @@ def check_indices(data, path, particle_count, bond_count, wall_count):
         if np.any((model["bond_id"] < 0) | (model["bond_id"] >= bond_count)) or \
                 np.any((model["bond_partner"] < 0) | (model["bond_partner"] >= n)):
             fail("/model/bond_id or bond_partner out of range")
-        if "neighbor_bond" in state and len(state["neighbor_bond"]) and \
-                np.any((state["neighbor_bond"] < -1) | (state["neighbor_bond"] >= bond_count)):
-            fail("/state/neighbor_bond names a bond that does not exist")
+        if "neighbor_bond" in state and len(state["neighbor_bond"]):
+            slot_bond = state["neighbor_bond"]
+            if np.any((slot_bond < -1) | (slot_bond >= bond_count)):
+                fail("/state/neighbor_bond names a bond that does not exist")
+            # a listed pair names its own bond (the force kernel looks its ends up by it)
+            capacity = len(state["neighbor_index"]) // max(n, 1)
+            used = np.arange(capacity)[None, :] < state["neighbor_count"][:, None]
+            rows = np.broadcast_to(np.arange(n)[:, None], used.shape)[used]
+            j, named = state["neighbor_index"].reshape(n, capacity)[used], slot_bond.reshape(n, capacity)[used]
+            bonded = named >= 0
+            if np.any((a[named[bonded]] != np.minimum(rows[bonded], j[bonded]))
+                      | (b[named[bonded]] != np.maximum(rows[bonded], j[bonded]))):
+                fail("/state/neighbor_bond names a bond of another pair")
         if np.any((state["bond_intact"] != 0) & (state["bond_intact"] != 1)):
             fail("/state/bond_intact holds values other than 0 and 1")
         if np.any((state["bond_break_mode"] < 0) | (state["bond_break_mode"] > 4)):
@@ -224,9 +241,9 @@ def _open(path):
         if f.attrs.get("format") != FORMAT:
             raise CheckpointError(f"{path} is not an mhwarp checkpoint (format = {f.attrs.get('format')!r})")
         version = int(f.attrs.get("format_version", -1))
-        if version != FORMAT_VERSION:
+        if version not in READ_VERSIONS:
             raise CheckpointError(f"checkpoint {path} has format version {version}; this mhwarp reads "
-                                  f"version {FORMAT_VERSION} (version 4 came with the engine split of 2026-12-15): "
+                                  f"versions {READ_VERSIONS} (version 4 came with the engine split of 2026-12-15): "
                                   "run the stage again from its scene, or resume with the mhwarp commit that wrote it")
         if not bool(f.attrs.get("complete", False)):
             raise CheckpointError(f"checkpoint {path} is incomplete (its write was interrupted)")
@@ -251,6 +268,7 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
     Simulation = simulation_class  # given by Simulation.from_checkpoint: no import back up
     path = Path(path)
     f = _open(path)
+    version = int(f.attrs["format_version"])
     try:
         try:
             verify_checksums(f, path)
@@ -293,7 +311,8 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                              rebuild=settings["rebuild"], allow_unstable=bool(settings.get("allow_unstable")),
                              graph_steps=settings["graph_steps"],
                              neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
-                             seed=settings["seed"], parameters=settings["parameters"], half_pairs=half_pairs)
+                             seed=settings["seed"], parameters=settings["parameters"],
+                             half_pairs=settings.get("half_pairs") if half_pairs is None else half_pairs)
             sim.control.time_segments = [(int(a), float(b), float(c)) for a, b, c in control["time_segments"]]
             state = sim.state_data
             cell_capacity = int(settings["cell_capacity"])
@@ -307,8 +326,8 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                     if name in SCRATCH:
                         continue
                     if name not in f[group]:
-                        if group == "model":
-                            continue  # derived from the scene (a later layout): checked on the others
+                        if group == "model" and name in ADDED_IN_5 and version == 4:
+                            continue  # rebuilt from the scene; the stored arrays are checked against it
                         raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
                     stored[group][name] = f[group][name][()]
             check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
@@ -323,6 +342,7 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                     stored["control"]["contact_parameters"], sim.control.contact_parameters.numpy()):
                 raise CheckpointError(f"checkpoint {path} is inconsistent: /control/contact_parameters is not what "
                                       "its contact law gives")
+            skipped_wall_columns = False
             for group, obj in (("model", sim.model), ("state", state), ("control", sim.control)):
                 arrays = device_arrays(obj)
                 for name, array in arrays.items():
@@ -334,15 +354,20 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                         data = symmetrize_history(f["state"]["neighbor_index"][()].reshape(-1, capacity),
                                                   f["state"]["neighbor_count"][()],
                                                   data.reshape(-1, capacity, sim.model.history_slots)).ravel()
+                    if name == "status" and version == 4 and data.shape[0] == STATUS_SLOTS_4:
+                        data = data[:array.shape[0]]  # version 4's retired last slot
                     if name in DEVICE_SIZED and data.shape[0] != array.shape[0]:
-                        continue  # recomputed at the next force evaluation
-                    if name == "status" and data.shape[0] > array.shape[0]:
-                        data = data[:array.shape[0]]  # an older layout's retired last slot
+                        skipped_wall_columns |= name == "wall_particle_force"
+                        continue  # another layout's: recomputed at the next force evaluation
                     if data.shape[0] != array.shape[0]:
                         raise CheckpointError(f"checkpoint {path}: /{group}/{name} has {data.shape[0]} rows, "
                                               f"expected {array.shape[0]}")
                     array.assign(wp.array(data, dtype=array.dtype, device=sim.device))
             state.spread_bond_state(sim.model)
+            if skipped_wall_columns:
+                # the per-disk wall forces are another layout's: the stored wall sums (made
+                # current before saving) stand until the next force evaluation
+                sim.solver.wall_force_current = True
             sim.step_count = int(settings["step_count"])
             sim.control._wall_mode_host = sim.control.wall_mode.numpy().copy()
             sim.control.kernels_changed = True
@@ -353,6 +378,8 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                 for spec in settings["writers"]:
                     sim.add_writer(writer_from_spec(spec), resume=True)
             extra = json.loads(f["extra"].attrs["json"])
+        except CheckpointError:
+            raise
         except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as error:
             raise CheckpointError(f"checkpoint {path} is truncated or corrupt: {error}") from None
     finally:

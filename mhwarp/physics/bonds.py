@@ -254,15 +254,18 @@ class Bonds:
         of (c, p), read off bond_properties at Rbar = 1 m and 2 m. With one beta, hydrate
         state and thickness per scene each is a power of the common radius alone, so the
         device derives them from the two radii instead of reading them per bond."""
-        one, two = (bond_properties(r, r, self.beta, self.hydrate, self.thickness, self.calibration,
-                                    self.rolling_length) for r in (1.0, 2.0))
+        one, two, three = (bond_properties(r, r, self.beta, self.hydrate, self.thickness, self.calibration,
+                                           self.rolling_length) for r in (1.0, 2.0, 3.0))
         laws = []
         for name in KERNEL_PROPERTIES:
-            c, doubled = float(getattr(one, name)[0]), float(getattr(two, name)[0])
-            p = np.log2(doubled / c) if c != 0.0 else 0.0
-            if not (0 <= round(p) <= 3 and abs(p - round(p)) < 1e-9):
-                raise ValueError(f"bond property {name} is not c Rbar^p with p in 0..3 (p = {p})")
-            laws.append((c, float(round(p))))
+            c, doubled, tripled = (float(getattr(props, name)[0]) for props in (one, two, three))
+            p = round(np.log2(doubled / c)) if c != 0.0 and doubled / c > 0.0 else 0
+            exponent = name.endswith("_exponent")  # read as is by the kernel
+            if not (0 <= p <= (0 if exponent else 3)) or not np.isclose(doubled, c * 2.0**p, rtol=1e-12, atol=0.0) \
+                    or not np.isclose(tripled, c * 3.0**p, rtol=1e-12, atol=0.0):
+                raise ValueError(f"bond property {name} is not c Rbar^p with p in 0..3 ({c}, {doubled}, {tripled} "
+                                 "at Rbar = 1, 2, 3 m): the device cannot derive it from the radii")
+            laws.append((c, float(p)))
         return np.array(laws)
 
 
