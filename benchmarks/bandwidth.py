@@ -40,21 +40,9 @@ def copy_bandwidth(device, megabytes=1024, repeats=20):
     return 2 * 4 * n / float(np.median(times))
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--device", default="cuda:0")
-    parser.add_argument("--throughput", nargs="*", default=[], help="throughput result files (.json) to annotate")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args(argv)
-    wp.config.log_level = wp.LOG_WARNING
-    if not wp.get_device(args.device).is_cuda:
-        parser.error("copy bandwidth is measured on a CUDA device")
-    bandwidth = copy_bandwidth(args.device)
-    print(f"copy bandwidth {bandwidth / 1e9:.0f} GB/s (read + write)")
-    rows = [{"what": "wp.copy of 1 GiB, read + write", "bytes_per_s": bandwidth}]
-    print(write_results("bandwidth-cuda", rows, [("what", "what", "{}"), ("bytes/s", "bytes_per_s", "{:.3e}")],
-                        {"title": "Copy bandwidth of the card", "device": device_name(args.device)}, args.out))
-    for name in args.throughput:
+def annotate(paths, bandwidth):
+    """Add to each throughput result file the bytes per particle-step at ``bandwidth``."""
+    for name in paths:
         if not Path(name).exists():
             print(f"{name}: not there (its benchmark did not finish), skipped")
             continue
@@ -71,6 +59,28 @@ def main(argv=None):
             md.write(f"\nAt the card's copy bandwidth ({bandwidth:.3e} B/s, benchmarks/bandwidth.py) a particle-step "
                      f"moves at most: {moved}.\n")
 
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--throughput", nargs="*", default=[], help="throughput result files (.json) to annotate")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    wp.config.log_level = wp.LOG_WARNING
+    try:
+        cuda = wp.get_device(args.device).is_cuda
+    except (ValueError, RuntimeError):
+        cuda = False
+    if not cuda:
+        parser.error(f"--device {args.device}: copy bandwidth is measured on a CUDA device that is here "
+                     f"(have: {', '.join(str(d) for d in wp.get_devices())})")
+    bandwidth = copy_bandwidth(args.device)
+    print(f"copy bandwidth {bandwidth / 1e9:.0f} GB/s (read + write)")
+    rows = [{"what": "wp.copy of 1 GiB, read + write", "bytes_per_s": bandwidth}]
+    print(write_results("bandwidth-cuda", rows, [("what", "what", "{}"), ("bytes/s", "bytes_per_s", "{:.3e}")],
+                        {"title": "Copy bandwidth of the card", "device": device_name(args.device)}, args.out))
+    annotate(args.throughput, bandwidth)
 
 if __name__ == "__main__":
     main()

@@ -67,7 +67,7 @@ class NaiveStepper:
         self.status = wp.zeros_like(s.status)
         self.rebuild_flag = wp.zeros_like(s.rebuild_flag)
         self.points = wp.zeros(m.particle_count, dtype=wp.vec3, device=self.device)
-        self.grid = wp.HashGrid(sim.grid_dim, sim.grid_dim, 1, device=self.device)
+        self.grid = wp.HashGrid(sim.state_data.grid_dim, sim.state_data.grid_dim, 1, device=self.device)
         self.grid.reserve(m.particle_count)
         self.cell = float(2.0 * sim.scene.radius.max())
         if m.pdtype != m.dtype:

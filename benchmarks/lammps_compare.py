@@ -95,6 +95,8 @@ def main(argv=None):
                         help="mhwarp's precisions (LAMMPS is double precision throughout)")
     parser.add_argument("--name", default="lammps-cpu")
     args = parser.parse_args(argv)
+    if args.repeats < 1 or args.steps < 1:
+        parser.error("--repeats and --steps must be at least 1")
     wp.config.log_level = wp.LOG_WARNING
     rows = []
     for count in args.sizes:

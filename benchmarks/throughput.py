@@ -58,7 +58,7 @@ def measure(count, device, precision, steps, baseline=True, bonded=False, generi
         row["generic_particle_steps_per_s"] = count * steps / generic_seconds
         row["specialization_gain"] = generic_seconds / seconds
         del generic_sim
-    if baseline:
+    if baseline and precision != "mixed":  # the naive loop has one dtype: no mixed variant
         naive = NaiveStepper(sim)
         naive.run(2 * sim.graph_steps)
         naive_seconds = time_steps(naive.run, steps, device)

@@ -11,7 +11,8 @@ compile time through ``wp.static``.
 STATUS_OVERFLOW = 0       # 1 once a cell or a neighbour row overflowed: every kernel stops
 STATUS_MAX_COUNT = 1      # largest neighbour count seen at the last build
 STATUS_BAD_STEP = 2       # first step at which a non-finite state was seen (INT_MAX if none)
-STATUS_BAD_INDEX = 3      # lowest disk index non-finite at that step
+STATUS_BAD_INDEX = 3      # at that step, the lowest disk whose own state is non-finite (its index),
+                          # else the lowest whose force is (N + its index)
 STATUS_REBUILDS = 4       # number of neighbour-list builds
 STATUS_STEP = 5           # completed steps
 STATUS_CELL_MAX = 6       # largest cell occupancy seen at the last build

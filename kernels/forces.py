@@ -305,12 +305,22 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         # The first non-finite state of a run shows here first: a finite state gives finite
         # forces, and the kicks and the drift make nothing non-finite out of finite values
         # short of an overflow to infinity, which is seen here one step later (or by the kick
-        # that ends a run of steps, in its last step). One test for all: a NaN or an infinity
-        # anywhere makes the sum non-finite. Earlier steps win, within a step the lowest index.
-        if not wp.isfinite(dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi + f[0] + f[1] + tq):
-            step = status[wp.static(STATUS_STEP)] + 1
+        # that ends a run of steps, in its last step). One test per group: a NaN or an
+        # infinity anywhere makes the sum non-finite. Earlier steps win.
+        # A disk whose own state is non-finite ranks before one with only a non-finite force
+        # (which its neighbours hand it): the key is i, or N + i for a force.
+        state_finite = wp.isfinite(dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi)
+        if not (state_finite and wp.isfinite(f[0] + f[1] + tq)):
+            # inside a step the state is that of the step under way; dt = 0 evaluates the
+            # present state (after it was set from the host) and names the completed step
+            step = status[wp.static(STATUS_STEP)]
+            if dt > zero:
+                step += 1
+            key = i
+            if state_finite:
+                key = position.shape[0] + i
             if status[wp.static(STATUS_BAD_STEP)] >= step:
                 wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
-                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
+                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), key)
 
     return particle_forces

@@ -18,15 +18,19 @@ class StabilityError(ValueError):
 class NonFiniteStateError(FloatingPointError):
     """The state became non-finite (NaN or infinity) during a run."""
 
-    def __init__(self, step: int, disk: int, time: float):
+    def __init__(self, step: int, disk: int, time: float, what: str = "state", stopped: int | None = None):
         self.step = step
         self.disk = disk
         self.time = time
+        self.what = what
+        self.stopped = step if stopped is None else stopped
+        where = ("its position or velocity" if what == "state" else
+                 "its force (a contact or bond of it; its own state was finite)")
         super().__init__(
-            f"non-finite state at step {step} (t = {time:.6g} s), first at disk {disk}: the run "
-            f"stopped there. Usual causes: dt too close to the critical step, initial overlaps "
-            f"far larger than the radii, or non-finite input. Outputs written before this step "
-            f"are intact.")
+            f"non-finite state at step {step} (t = {time:.6g} s), first at disk {disk}, {where}; the run "
+            f"stopped at step {self.stopped}, the end of the run of steps that holds it. Usual causes: dt "
+            f"too close to the critical step, initial overlaps far larger than the radii, or non-finite "
+            f"input. Outputs written before step {step} are intact.")
 
 
 class StageError(RuntimeError):

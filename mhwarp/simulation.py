@@ -133,7 +133,8 @@ class Simulation:
                 "cell_capacity": self.state_data.cell_capacity, "control": self.control.settings(),
                 "output_dir": None if self.output_dir is None else str(self.output_dir),
                 "writers": [w.spec() for w in self.writers if w.spec() is not None],
-                "seed": self.seed, "parameters": self.parameters, "half_pairs": self.model.half_pairs_setting}
+                "seed": self.seed, "parameters": self.parameters,
+                "half_pairs": False if self.model.half_pairs_setting is False else None}
 
     def scene_parameters(self):
         return scene_parameters(self.scene, self.contact)
@@ -263,6 +264,13 @@ class Simulation:
         return scene
 
     # -- the time loop --------------------------------------------------------------------------
+    def _raise_if_non_finite(self, status):
+        bad = self.solver.bad_step(status)
+        if bad is not None:
+            error = NonFiniteStateError(bad[0], bad[1], self.control.time_at(bad[0]), bad[2], self.step_count)
+            self.close(status=f"failed: {error}")
+            raise error
+
     def run(self, steps, progress=None):
         """Advance ``steps`` steps, running the writers whose triggers fire. ``progress``:
         None (a line on stderr for long runs at a terminal), True or False."""
@@ -273,6 +281,7 @@ class Simulation:
         target = self.step_count + steps
         self.checkpoint_extra["target_step"] = target  # `mhwarp resume` finishes this run
         started = _time.perf_counter()
+        self._raise_if_non_finite(self.solver.status())  # a state set from the host, before any step
         while self.step_count < target:
             chunk = min(target - self.step_count, self.graph_steps)
             for writer in self.writers:
@@ -281,11 +290,7 @@ class Simulation:
                     chunk = min(chunk, stop - self.step_count)
             status = self.solver.advance(chunk)
             self.step_count = self.solver.step_of(status)
-            bad = self.solver.bad_step(status)
-            if bad is not None:
-                error = NonFiniteStateError(bad[0], bad[1], self.control.time_at(bad[0]))
-                self.close(status=f"failed: {error}")
-                raise error
+            self._raise_if_non_finite(status)  # before any writer sees the state
             self.emit("step")
             if show:
                 done = steps - (target - self.step_count)

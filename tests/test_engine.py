@@ -113,15 +113,44 @@ def test_dt_above_critical_is_refused(device):
 
 
 def test_injected_nan_is_reported(device, rng):
+    """A non-finite velocity set after step 120 is reported at step 120, at that disk, before
+    any further step; one that a step makes is reported at that step, at the disk whose own
+    state went first (not at the lower-numbered neighbours its bonds hand NaN forces to)."""
     sim = mhwarp.Simulation(gas_scene(rng, count=50), device=device)
     sim.run(120)
     velocity = sim.state().velocity
     velocity[37] = [np.nan, 0.0]
     velocity[41] = [np.inf, 0.0]
     sim.set_state(velocity=velocity)
-    with pytest.raises(mhwarp.NonFiniteStateError, match="step 121") as error:
+    with pytest.raises(mhwarp.NonFiniteStateError, match="step 120") as error:
         sim.run(200)
-    assert error.value.disk == 37 and error.value.step == 121
+    assert error.value.disk == 37 and error.value.step == 120 and error.value.what == "state"
+    assert sim.step_count == 120 and error.value.stopped == 120
+    # a bonded grid: disk 13's velocity set to NaN after step 5; its bonds hand NaN forces to
+    # the lower-numbered neighbours 9 and 12 in the same evaluation
+    n = 4
+    position = np.array([[i * 0.002, j * 0.002] for i in range(n) for j in range(n)])
+    scene = mhwarp.Scene(position=position, radius=np.full(16, 0.001), precision="float64",
+                         external_force=np.zeros((16, 2)))
+    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=0.5)
+    grid = mhwarp.Simulation(scene, device=device, graph_steps=10)
+    grid.run(5)
+    velocity = grid.state().velocity
+    velocity[13, 1] = np.nan
+    grid.set_state(velocity=velocity)
+    with pytest.raises(mhwarp.NonFiniteStateError) as error:
+        grid.run(100)
+    assert (error.value.step, error.value.disk, error.value.what, grid.step_count) == (5, 13, "state", 5)
+    # an infinite load on disk 13 from step 6 on: its force is the first non-finite value,
+    # found inside step 6, and the run stops at the end of that chunk of steps
+    grid = mhwarp.Simulation(scene, device=device, graph_steps=10)
+    grid.run(5)
+    load = np.zeros((16, 2))
+    load[13, 0] = np.inf
+    grid.set_external_load(force=load)
+    with pytest.raises(mhwarp.NonFiniteStateError, match="its force") as error:
+        grid.run(100)
+    assert (error.value.step, error.value.disk, error.value.what, grid.step_count) == (6, 13, "force", 15)
 
 
 @pytest.mark.parametrize("precision", ["float32", "mixed", "float64"])

@@ -276,3 +276,19 @@ def test_printed_scene_read_in_part_ends_quietly(monkeypatch):
     monkeypatch.setattr(sys, "stdout", out)
     assert main(["default"]) == 0
     out.close()
+
+
+def test_bad_bond_pairs_and_pair_evaluation_are_refused_by_name():
+    import mhwarp
+    from mhwarp.errors import SceneError
+    position = np.array([[0.0, 0.0], [0.002, 0.0], [0.004, 0.0]])
+    scene = mhwarp.Scene(position=position, radius=np.full(3, 0.001), precision="float64")
+    with pytest.raises(ValueError, match="disk index -1 is negative"):
+        mhwarp.Bonds(pairs=[(-1, 1), (0, 1)], beta=0.5)  # -1 would be disk 2 to numpy
+    scene.bonds = mhwarp.Bonds(pairs=[(0, 5)], beta=0.5)
+    with pytest.raises(SceneError, match="'bonds.pairs': names disk 5, but the scene has 3 disks"):
+        mhwarp.Simulation(scene, device="cpu")
+    scene.bonds = None
+    for value in ("False", 2, "no"):
+        with pytest.raises(ValueError, match="half_pairs = "):
+            mhwarp.Simulation(scene, device="cpu", half_pairs=value)

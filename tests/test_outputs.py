@@ -150,6 +150,29 @@ def test_nothing_non_finite_is_written(device, tmp_path):
         mesh = pv.read(frame)
         assert np.all(np.isfinite(mesh.points)) and np.all(np.isfinite(mesh.point_data["velocity"]))
     with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert f.attrs["status"].startswith("failed: non-finite state at step 100")  # set, then caught
+        assert np.all(np.isfinite(f["observables/kinetic_energy/value"][()]))
+    # made non-finite inside a step (an infinite load from step 101 on): the chunk runs to
+    # the next output step, and the run stops there before any writer sees the state
+    base = bonded_box_scene()
+    scene = mhwarp.Scene(position=base.position, radius=base.radius, velocity=base.velocity,
+                         angular_velocity=base.angular_velocity, external_force=np.zeros((base.count, 2)))
+    scene.bonds, scene.walls = base.bonds, base.walls
+    out = tmp_path / "inside"
+    sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=out, writers=standard_writers(50))
+    sim.run(100)
+    load = np.zeros((scene.count, 2))
+    load[3, 1] = np.inf
+    sim.set_external_load(force=load)
+    with pytest.raises(mhwarp.NonFiniteStateError, match="step 101"):
+        sim.run(100)
+    assert sim.step_count == 150
+    frames = sorted((out / "particles").glob("*.vtp"))
+    assert len(frames) == 3  # steps 0, 50, 100
+    for frame in frames:
+        mesh = pv.read(frame)
+        assert np.all(np.isfinite(mesh.points)) and np.all(np.isfinite(mesh.point_data["velocity"]))
+    with h5py.File(out / "run.h5", "r") as f:
         assert f.attrs["status"].startswith("failed: non-finite state at step 101")
         assert np.all(np.isfinite(f["observables/kinetic_energy/value"][()]))
 

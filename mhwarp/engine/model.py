@@ -51,6 +51,8 @@ class Model:
         self.device = device
         self.generic = generic  # every optional term compiled in, for measuring specialisation
         # each pair evaluated once, by its lower disk: needs threads run in index order (CPU)
+        if half_pairs not in (None, True, False):
+            raise ValueError(f"half_pairs = {half_pairs!r}: use None (the device's way), True or False")
         self.half_pairs_setting = None if half_pairs is None else bool(half_pairs)  # as asked (checkpoints)
         self.half_pairs = device.is_cpu if half_pairs is None else bool(half_pairs)
         if self.half_pairs and not device.is_cpu:

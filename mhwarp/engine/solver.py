@@ -316,9 +316,10 @@ class Solver:
     def step_of(status):
         return int(status[STATUS_STEP])
 
-    @staticmethod
-    def bad_step(status):
-        """(step, disk) of the first non-finite state, or None."""
+    def bad_step(self, status):
+        """(step, disk, what) of the first non-finite state, or None; what: 'state' (the
+        disk's own position or velocity) or 'force' (its force, from a contact or bond)."""
         if status[STATUS_BAD_STEP] == INT_MAX:
             return None
-        return int(status[STATUS_BAD_STEP]), int(status[STATUS_BAD_INDEX])
+        key, n = int(status[STATUS_BAD_INDEX]), self.model.particle_count
+        return int(status[STATUS_BAD_STEP]), key % n, "state" if key < n else "force"

@@ -303,6 +303,13 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                                     initial_normal_force=g["bonds"]["initial_normal_force"][()],
                                     initial_shear_force=g["bonds"]["initial_shear_force"][()])
             settings = json.loads(f.attrs["settings"])
+            # only the both-sided evaluation on the CPU is a choice a checkpoint carries
+            stored_half_pairs = settings.get("half_pairs")
+            if stored_half_pairs not in (None, False):
+                raise CheckpointError(f"checkpoint {path}: settings half_pairs = {stored_half_pairs!r} (None or false)")
+            if not isinstance(settings.get("step_count"), int) or settings["step_count"] < 0:
+                raise CheckpointError(f"checkpoint {path}: settings step_count = {settings.get('step_count')!r} "
+                                      "is not a count of steps")
             control = settings["control"]
             # the contact law and damping in force when the checkpoint was taken
             scene.contact = ContactLaw.from_dict(control["contact"])
@@ -312,7 +319,7 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                              graph_steps=settings["graph_steps"],
                              neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
                              seed=settings["seed"], parameters=settings["parameters"],
-                             half_pairs=settings.get("half_pairs") if half_pairs is None else half_pairs)
+                             half_pairs=stored_half_pairs if half_pairs is None else half_pairs)
             sim.control.time_segments = [(int(a), float(b), float(c)) for a, b, c in control["time_segments"]]
             state = sim.state_data
             cell_capacity = int(settings["cell_capacity"])

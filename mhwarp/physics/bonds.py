@@ -204,6 +204,8 @@ class Bonds:
         if self.formation not in BOND_FORMATIONS:
             raise ValueError(f"Bonds.formation = {self.formation!r}: use one of {BOND_FORMATIONS}")
         pairs = np.asarray(self.pairs, dtype=np.int64).reshape(-1, 2)
+        if np.any(pairs < 0):
+            raise ValueError(f"Bonds.pairs: disk index {int(pairs.min())} is negative: give disk indices 0 ... N-1")
         if np.any(pairs[:, 0] == pairs[:, 1]):
             raise ValueError("Bonds.pairs: a disk cannot be bonded to itself")
         flipped = pairs[:, 0] > pairs[:, 1]
@@ -246,6 +248,10 @@ class Bonds:
         return cls(pairs=pairs, beta=beta, **kwargs)
 
     def properties(self, radius) -> BondProperties:
+        if len(self.pairs) and self.pairs.max() >= len(radius):
+            from ..errors import SceneError
+            raise SceneError("bonds.pairs", f"names disk {int(self.pairs.max())}, but the scene has "
+                             f"{len(radius)} disks", "give disk indices 0 ... N-1 of this scene")
         return bond_properties(radius[self.pairs[:, 0]], radius[self.pairs[:, 1]], self.beta,
                                self.hydrate, self.thickness, self.calibration, self.rolling_length)
 
