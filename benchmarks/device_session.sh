@@ -8,9 +8,10 @@
 #                                           # mu_r at the defaults, side by side
 #   bash benchmarks/device_session.sh large # generation and consolidation at 24,000 to 1,000,000 disks
 #   bash benchmarks/device_session.sh job   # the default job (mhwarp run) and its time
-#   bash benchmarks/device_session.sh visit # issue 17: suite, step profile, throughput tables,
-#                                           # bandwidth, job (about 10 minutes: make it two calls,
-#                                           # LIMIT=60 on the first if needed; caches persist)
+#   bash benchmarks/device_session.sh visit # issue 17, call 1: CUDA suite, step profiles, bonded
+#                                           # throughput (about 8 minutes)
+#   bash benchmarks/device_session.sh visit2 # call 2, right after: unbonded throughput, copy
+#                                           # bandwidth and bytes per particle-step, the default job
 #   bash benchmarks/device_session.sh diag  # a short look: suite, step profile, 6k and 4M throughput
 #   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
 #                                           # 24,000 disks at the defaults; cached, resumable)
@@ -118,6 +119,9 @@ visit)
   done; pack
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
     --precision mixed float32 --no-baseline --out $res --name throughput-cuda-bonded 2>&1 | tail -n 8; pack
+  ;;
+visit2)
+  # the second call of the visit (the machine still warm): unbonded tables, bandwidth, the job
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 \
     --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10
   timeout 40 python benchmarks/bandwidth.py --device cuda:0 --out $res \
