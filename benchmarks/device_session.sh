@@ -116,7 +116,9 @@ visit)
   for p in mixed float32; do
     timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --precision $p \
       --out $res 2>&1 | tail -n 9
-  done; pack
+  done
+  timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --servo --out $res \
+    2>&1 | tail -n 10; pack
   timeout 150 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
     --precision mixed float32 --no-baseline --out $res --name throughput-cuda-bonded 2>&1 | tail -n 8; pack
   ;;

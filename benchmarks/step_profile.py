@@ -22,12 +22,20 @@ from common import dense_packing, device_name, time_steps, write_results  # noqa
 import mhwarp  # noqa: E402
 
 
-def profile(count, device, bonded, steps, precision):
+def profile(count, device, bonded, steps, precision, servo=False):
     scene = dense_packing(count, bonded=bonded, speed=0.002 if bonded else 0.05, precision=precision)
-    sim = mhwarp.Simulation(scene, device=device)
+
+    def make(**kwargs):
+        sim = mhwarp.Simulation(scene, device=device, **kwargs)
+        if servo:  # the shear's lateral walls: their force is reduced every step
+            for wall in (0, 1):
+                sim.set_wall_servo(wall, 1.0e6)
+        return sim
+
+    sim = make()
     sim.run(2 * sim.graph_steps)
     graph_seconds = time_steps(sim.run, steps, device)
-    plain = mhwarp.Simulation(scene, device=device, use_graph=False)
+    plain = make(use_graph=False)
     plain.run(20)
     wp.synchronize_device(device)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
@@ -58,21 +66,24 @@ def main(argv=None):
     parser.add_argument("--bonded", action="store_true")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--precision", default="mixed", help="mixed (the default), float32 or float64")
+    parser.add_argument("--servo", action="store_true", help="servo the two lateral walls, as the shear does")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     if not wp.get_device(args.device).is_cuda:
         parser.error("kernel timing needs a CUDA device")
-    rows, rate = profile(args.particles, args.device, args.bonded, args.steps, args.precision)
+    rows, rate = profile(args.particles, args.device, args.bonded, args.steps, args.precision, args.servo)
     for r in rows:
         launches = "" if r["launches_per_step"] is None else f"{r['launches_per_step']:6.2f} launches/step"
         print(f"{r['kernel']:40s} {launches:20s} {r['us_per_step']:8.2f} us/step")
     print(f"{rate:.0f} steps/s from the graph")
     columns = [("kernel", "kernel", "{}"), ("launches per step", "launches_per_step", "{:.2f}"),
                ("us per step", "us_per_step", "{:.2f}")]
-    name = f"step-profile-{args.particles}{'-bonded' if args.bonded else ''}-{args.precision}"
-    print(write_results(name, rows, columns, {"title": f"Time of one step, {args.particles:,} disks"
-                        f"{' (bonded)' if args.bonded else ''}, {args.precision}: kernels against graph replay",
+    bonded, servo = ("-bonded" if args.bonded else ""), ("-servo" if args.servo else "")
+    name = f"step-profile-{args.particles}{bonded}{servo}-{args.precision}"
+    what = (" (bonded)" if args.bonded else "") + (", lateral servo" if args.servo else "")
+    print(write_results(name, rows, columns, {"title": f"Time of one step, {args.particles:,} disks{what}, "
+                        f"{args.precision}: kernels against graph replay",
                         "device": device_name(args.device), "steps_per_s": rate,
                         "note": "Kernel times: steps launched one by one (separate integrator and wall kernels, "
                                 "events around each launch). Graph replay: the captured run, where the force "
