@@ -309,8 +309,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         # infinity anywhere makes the sum non-finite. Earlier steps win.
         # A disk whose own state is non-finite ranks before one with only a non-finite force
         # (which its neighbours hand it): the key is i, or N + i for a force.
-        state_finite = wp.isfinite(dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi)
-        if not (state_finite and wp.isfinite(f[0] + f[1] + tq)):
+        state_sum = dtype(xi[0] + xi[1]) + vi[0] + vi[1] + wi
+        if not wp.isfinite(state_sum + f[0] + f[1] + tq):
+            state_finite = wp.isfinite(state_sum)
             # inside a step the state is that of the step under way; dt = 0 evaluates the
             # present state (after it was set from the host) and names the completed step
             step = status[wp.static(STATUS_STEP)]
