@@ -105,7 +105,7 @@ def write_summary(out, tasks, summaries, failures, seconds, pore_filling):
     import h5py
 
     from .biaxial.analysis import mohr_coulomb
-    from .io.files import atomic_path, replace_atomically
+    from .io.files import atomic_file
 
     rows = []
     for name, overrides in tasks.items():
@@ -148,23 +148,22 @@ def write_summary(out, tasks, summaries, failures, seconds, pore_filling):
     lines += ["", f"Wall time of the campaign: {seconds:.0f} s."]
     table = "\n".join(lines) + "\n"
     (out / "campaign.md").write_text(table)
-    tmp = atomic_path(out / "campaign.h5")
-    with h5py.File(tmp, "w") as f:
-        dtype = [("name", "S32"), ("S_Hb", "f8"), ("sigma3", "f8"), ("ok", "i1"), ("peak_q", "f8"),
-                 ("axial_strain_at_peak", "f8"), ("residual_q", "f8"), ("max_dilatancy", "f8"),
-                 ("void_ratio", "f8"), ("bonds", "i8"), ("seconds", "f8")]
-        data = np.array([(r["name"], r["S_Hb"], r["sigma3"], r["status"] == "ok", r["peak_q"],
-                          r["axial_strain_at_peak"], r["residual_q"], r["max_dilatancy"], r["void_ratio"],
-                          r["bonds"], r["seconds"]) for r in rows], dtype=dtype)
-        d = f.create_dataset("runs", data=data)
-        d.attrs["units"] = "sigma3, peak_q, residual_q in Pa; seconds s"
-        g = f.create_dataset("strength", data=np.array(
-            [(e["S_Hb"], e["S_H"], e["cohesion"], e["friction_angle"]) for e in strength],
-            dtype=[("S_Hb", "f8"), ("S_H", "f8"), ("cohesion", "f8"), ("friction_angle", "f8")]))
-        g.attrs["units"] = "cohesion Pa, friction_angle degrees"
-        f.attrs["failures"] = json.dumps(failures)
-        f.attrs["seconds"] = seconds
-    replace_atomically(tmp, out / "campaign.h5")
+    with atomic_file(out / "campaign.h5") as tmp:
+        with h5py.File(tmp, "w") as f:
+            dtype = [("name", "S32"), ("S_Hb", "f8"), ("sigma3", "f8"), ("ok", "i1"), ("peak_q", "f8"),
+                     ("axial_strain_at_peak", "f8"), ("residual_q", "f8"), ("max_dilatancy", "f8"),
+                     ("void_ratio", "f8"), ("bonds", "i8"), ("seconds", "f8")]
+            data = np.array([(r["name"], r["S_Hb"], r["sigma3"], r["status"] == "ok", r["peak_q"],
+                              r["axial_strain_at_peak"], r["residual_q"], r["max_dilatancy"], r["void_ratio"],
+                              r["bonds"], r["seconds"]) for r in rows], dtype=dtype)
+            d = f.create_dataset("runs", data=data)
+            d.attrs["units"] = "sigma3, peak_q, residual_q in Pa; seconds s"
+            g = f.create_dataset("strength", data=np.array(
+                [(e["S_Hb"], e["S_H"], e["cohesion"], e["friction_angle"]) for e in strength],
+                dtype=[("S_Hb", "f8"), ("S_H", "f8"), ("cohesion", "f8"), ("friction_angle", "f8")]))
+            g.attrs["units"] = "cohesion Pa, friction_angle degrees"
+            f.attrs["failures"] = json.dumps(failures)
+            f.attrs["seconds"] = seconds
     plot_campaign(out, tasks, summaries, strength)
     return table
 

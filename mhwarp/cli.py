@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
 import time
 
@@ -121,6 +123,28 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"mhwarp: warning: {message}", file=sys.stderr)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the run is, so that a file being written is removed (and the
+    run's checkpoints stay as they were) before the command exits with 143."""
+
+
+@contextlib.contextmanager
+def sigterm_raises():
+    """While the block runs, SIGTERM raises Terminated (in the main thread; elsewhere the
+    default action is kept)."""
+    def handler(signum, frame):
+        raise Terminated()
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None):
     import warnings
     with warnings.catch_warnings():  # restored on return (tests call main in-process)
@@ -194,7 +218,11 @@ def _main(argv=None):
     from .io.checkpoint import CheckpointError
     from .errors import NonFiniteStateError, StageError
     try:
-        return args.func(args)
+        with sigterm_raises():
+            return args.func(args)
+    except Terminated:
+        print(f"mhwarp: terminated (SIGTERM). {_resume_hint(args)}", file=sys.stderr)
+        return 143
     except (SceneError, CheckpointError) as error:
         print(f"mhwarp: {error}", file=sys.stderr)
         return 2

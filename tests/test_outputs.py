@@ -280,3 +280,32 @@ def test_a_checkpoint_of_the_earlier_layout_loads(device, tmp_path):
     scale = np.max(np.abs(sim.state().position))
     np.testing.assert_allclose(both.state().position, sim.state().position, rtol=0, atol=1e-9 * scale)
     assert np.array_equal(both.bond_state().intact, sim.bond_state().intact)
+
+
+def test_a_stopped_write_leaves_no_temporary_file(tmp_path):
+    """An output whose write raises, or is stopped by SIGTERM under the CLI's handler,
+    leaves neither its final name nor its hidden temporary file."""
+    from mhwarp.io.files import atomic_file
+    target = tmp_path / "out.h5"
+    with pytest.raises(RuntimeError):
+        with atomic_file(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("disk full")
+    assert list(tmp_path.iterdir()) == []
+    script = f"""
+import os, signal, time
+from pathlib import Path
+from mhwarp.cli import Terminated, sigterm_raises
+from mhwarp.io.files import atomic_file
+try:
+    with sigterm_raises():
+        with atomic_file(Path({str(target)!r})) as tmp:
+            tmp.write_text("half")
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(30)
+except Terminated:
+    raise SystemExit(143)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 143, result.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -45,59 +45,58 @@ DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
 def save(sim, path, extra=None):
     import h5py
 
-    from .files import atomic_path, replace_atomically
+    from .files import atomic_file
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = atomic_path(path)
-    scene = sim.scene
-    if sim.model.wall_count:
-        sim.solver.sum_wall_forces()  # the stored wall sums are current in every layout
-    with h5py.File(tmp, "w") as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["format_version"] = FORMAT_VERSION
-        from .. import __version__
-        f.attrs["mhwarp_version"] = __version__
-        settings = dict(sim.settings, step_count=sim.step_count)
-        f.attrs["settings"] = json.dumps(settings)
-        f.attrs["complete"] = False
-        g = f.create_group("scene")
-        for name in ("position", "radius", "density", "velocity", "angular_velocity", "angle",
-                     "gravity", "external_force", "external_torque"):
-            g.create_dataset(name, data=getattr(scene, name))
-        g.attrs["precision"] = scene.precision
-        g.attrs["local_damping"] = scene.local_damping  # the scene's; the one in force: settings.control
-        g.attrs["has_external_load"] = scene.has_external_load
-        g.attrs["contact"] = json.dumps(scene.contact.to_dict())
-        if scene.walls is not None:
-            w = g.create_group("walls")
-            for name in ("normal", "position", "stiffness", "friction", "velocity", "mode", "target_stress",
-                         "length_walls", "fixed_length", "target_velocity", "ramp", "ramp_rate"):
-                w.create_dataset(name, data=getattr(scene.walls, name))
-            w.attrs["servo"] = json.dumps([scene.walls.servo_relaxation, scene.walls.servo_max_speed])
-        if scene.bonds is not None:
-            b = scene.bonds
-            bg = g.create_group("bonds")
-            bg.create_dataset("pairs", data=b.pairs)
-            bg.create_dataset("initial_normal_force", data=b.initial_normal_force)
-            bg.create_dataset("initial_shear_force", data=b.initial_shear_force)
-            h, cal = b.hydrate, b.calibration
-            bg.attrs["config"] = json.dumps({
-                "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
-                "formation": b.formation,
-                "hydrate": [h.pore_pressure, h.temperature, h.density],
-                "calibration": [cal.name, cal.shear_factor, cal.shear_slope, cal.shear_exponent,
-                                cal.rolling_factor, cal.rolling_slope, cal.rolling_exponent]})
-        for group, obj in (("model", sim.model), ("state", sim.state_data), ("control", sim.control)):
-            gg = f.create_group(group)
-            for name, array in device_arrays(obj).items():
-                if name not in SCRATCH:
-                    gg.create_dataset(name, data=array.numpy())
-        f.create_group("extra").attrs["json"] = json.dumps(extra or {})
-        f.visititems(_stamp_checksum)
-        f.attrs["complete"] = True
-        f.attrs["attrs_crc32"] = _attrs_checksum(f)
-    replace_atomically(tmp, path)
+    with atomic_file(path) as tmp:
+        scene = sim.scene
+        if sim.model.wall_count:
+            sim.solver.sum_wall_forces()  # the stored wall sums are current in every layout
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            from .. import __version__
+            f.attrs["mhwarp_version"] = __version__
+            settings = dict(sim.settings, step_count=sim.step_count)
+            f.attrs["settings"] = json.dumps(settings)
+            f.attrs["complete"] = False
+            g = f.create_group("scene")
+            for name in ("position", "radius", "density", "velocity", "angular_velocity", "angle",
+                         "gravity", "external_force", "external_torque"):
+                g.create_dataset(name, data=getattr(scene, name))
+            g.attrs["precision"] = scene.precision
+            g.attrs["local_damping"] = scene.local_damping  # the scene's; the one in force: settings.control
+            g.attrs["has_external_load"] = scene.has_external_load
+            g.attrs["contact"] = json.dumps(scene.contact.to_dict())
+            if scene.walls is not None:
+                w = g.create_group("walls")
+                for name in ("normal", "position", "stiffness", "friction", "velocity", "mode", "target_stress",
+                             "length_walls", "fixed_length", "target_velocity", "ramp", "ramp_rate"):
+                    w.create_dataset(name, data=getattr(scene.walls, name))
+                w.attrs["servo"] = json.dumps([scene.walls.servo_relaxation, scene.walls.servo_max_speed])
+            if scene.bonds is not None:
+                b = scene.bonds
+                bg = g.create_group("bonds")
+                bg.create_dataset("pairs", data=b.pairs)
+                bg.create_dataset("initial_normal_force", data=b.initial_normal_force)
+                bg.create_dataset("initial_shear_force", data=b.initial_shear_force)
+                h, cal = b.hydrate, b.calibration
+                bg.attrs["config"] = json.dumps({
+                    "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
+                    "formation": b.formation,
+                    "hydrate": [h.pore_pressure, h.temperature, h.density],
+                    "calibration": [cal.name, cal.shear_factor, cal.shear_slope, cal.shear_exponent,
+                                    cal.rolling_factor, cal.rolling_slope, cal.rolling_exponent]})
+            for group, obj in (("model", sim.model), ("state", sim.state_data), ("control", sim.control)):
+                gg = f.create_group(group)
+                for name, array in device_arrays(obj).items():
+                    if name not in SCRATCH:
+                        gg.create_dataset(name, data=array.numpy())
+            f.create_group("extra").attrs["json"] = json.dumps(extra or {})
+            f.visititems(_stamp_checksum)
+            f.attrs["complete"] = True
+            f.attrs["attrs_crc32"] = _attrs_checksum(f)
     return path
 
 

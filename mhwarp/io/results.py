@@ -46,7 +46,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..physics.bonds import BREAK_MODE_NAMES
-from .files import atomic_path, replace_atomically
+from .files import atomic_file
 
 FORMAT_VERSION = 2
 H5MD_VERSION = (1, 1)
@@ -218,34 +218,33 @@ class Results:
 
         if status is not None:
             self.status = status
-        tmp = atomic_path(self.path)
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = "mhwarp-results"
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["status"] = self.status
-            h5md = f.create_group("h5md")
-            h5md.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
-            h5md.create_group("author").attrs["name"] = _fixed_string(self.author)
-            creator = h5md.create_group("creator")
-            creator.attrs["name"] = _fixed_string("mhwarp")
-            creator.attrs["version"] = _fixed_string(__version__)
-            self._write_parameters(f)
-            prov = f.create_group("provenance")
-            for key, value in self.provenance.items():
-                prov.attrs[key] = str(value)
-            if self.particles and self.particles["frames"]:
-                self._write_particles(f)
-            obs = f.create_group("observables")
-            for name, entry in self.series.items():
-                g = obs.create_group(name)
-                g.create_dataset("step", data=np.asarray(entry["step"], dtype=np.int64))
-                g.create_dataset("time", data=np.asarray(entry["time"]))
-                g.create_dataset("value", data=np.asarray(entry["value"]))
-                g["value"].attrs["unit"] = entry["unit"]
-                g["time"].attrs["unit"] = "s"
-            if self.breaks is not None:
-                self._write_breaks(f)
-        replace_atomically(tmp, self.path)
+        with atomic_file(self.path) as tmp:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["format"] = "mhwarp-results"
+                f.attrs["format_version"] = FORMAT_VERSION
+                f.attrs["status"] = self.status
+                h5md = f.create_group("h5md")
+                h5md.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
+                h5md.create_group("author").attrs["name"] = _fixed_string(self.author)
+                creator = h5md.create_group("creator")
+                creator.attrs["name"] = _fixed_string("mhwarp")
+                creator.attrs["version"] = _fixed_string(__version__)
+                self._write_parameters(f)
+                prov = f.create_group("provenance")
+                for key, value in self.provenance.items():
+                    prov.attrs[key] = str(value)
+                if self.particles and self.particles["frames"]:
+                    self._write_particles(f)
+                obs = f.create_group("observables")
+                for name, entry in self.series.items():
+                    g = obs.create_group(name)
+                    g.create_dataset("step", data=np.asarray(entry["step"], dtype=np.int64))
+                    g.create_dataset("time", data=np.asarray(entry["time"]))
+                    g.create_dataset("value", data=np.asarray(entry["value"]))
+                    g["value"].attrs["unit"] = entry["unit"]
+                    g["time"].attrs["unit"] = "s"
+                if self.breaks is not None:
+                    self._write_breaks(f)
 
     def _write_parameters(self, f):
         params = f.create_group("parameters")

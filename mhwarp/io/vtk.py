@@ -40,7 +40,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..physics.bonds import BREAK_MODE_NAMES
-from .files import atomic_path, replace_atomically
+from .files import atomic_file
 
 SERIES = ("particles", "bonds", "contacts", "breaks", "walls")
 MODE_NAMES = [BREAK_MODE_NAMES[k] for k in sorted(BREAK_MODE_NAMES)]  # index = break_mode
@@ -162,13 +162,12 @@ class PolyData:
         head = ('<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" '
                 f'header_type="UInt64"{compressor}><PolyData>' + "".join(parts)
                 + '</PolyData><AppendedData encoding="raw">_')
-        tmp = atomic_path(path)
-        with open(tmp, "wb") as f:
-            f.write(head.encode())
-            for block in blocks:
-                f.write(block)
-            f.write(b"</AppendedData></VTKFile>\n")
-        replace_atomically(tmp, path)
+        with atomic_file(path) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(head.encode())
+                for block in blocks:
+                    f.write(block)
+                f.write(b"</AppendedData></VTKFile>\n")
 
 
 def dtypes(precision):
@@ -319,9 +318,8 @@ def write_pvd(path: Path, entries):
              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
     lines += [f'    <DataSet timestep="{t:.12g}" group="" part="0" file="{name}"/>' for t, name in entries]
     lines += ["  </Collection>", "</VTKFile>", ""]
-    tmp = atomic_path(path)
-    tmp.write_text("\n".join(lines))
-    replace_atomically(tmp, path)
+    with atomic_file(path) as tmp:
+        tmp.write_text("\n".join(lines))
 
 
 def read_pvd(path: Path):
