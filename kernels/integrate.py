@@ -50,14 +50,19 @@ def _integrator_funcs(dtype, has_gravity: bool, pdtype):
             rebuild_flag[0] = 1
 
     @wp.func
-    def check_finite(status: wp.array(dtype=wp.int32), i: int, step: int, x: pvec, v: vec, w: dtype):
-        """Record the first non-finite state: earlier steps win, within a step the lowest index."""
-        # one test for all: a NaN or an infinity anywhere makes the sum non-finite (a
-        # non-finite force has just made v non-finite)
+    def check_finite(status: wp.array(dtype=wp.int32), i: int, n: int, step: int, x: pvec, v: vec, w: dtype,
+                     f: vec, tq: dtype):
+        """Record the first non-finite state after a kick, with the force kernel's key: i when
+        the kick made it from a finite force (an overflow), n + i when the force was not
+        (which the force kernel has recorded for this step already). Earlier steps win."""
+        # one test for all: a NaN or an infinity anywhere makes the sum non-finite
         if not wp.isfinite(dtype(x[0] + x[1]) + v[0] + v[1] + w):
+            key = i
+            if not wp.isfinite(f[0] + f[1] + tq):
+                key = n + i
             if status[wp.static(STATUS_BAD_STEP)] >= step:
                 wp.atomic_min(status, wp.static(STATUS_BAD_STEP), step)
-                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), i)
+                wp.atomic_min(status, wp.static(STATUS_BAD_INDEX), key)
 
     return half_kick, drift, check_finite
 
@@ -97,11 +102,13 @@ def make_integrator(dtype, has_gravity: bool, pdtype=None):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        v, w = half_kick(velocity[i], angular_velocity[i], force[i], torque[i], inverse_mass[i],
-                         inverse_inertia[i], gravity, dtype(0.5) * dt)
+        f = force[i]
+        tq = torque[i]
+        v, w = half_kick(velocity[i], angular_velocity[i], f, tq, inverse_mass[i], inverse_inertia[i], gravity,
+                         dtype(0.5) * dt)
         velocity[i] = v
         angular_velocity[i] = w
-        check_finite(status, i, status[wp.static(STATUS_STEP)] + 1, position[i], v, w)
+        check_finite(status, i, position.shape[0], status[wp.static(STATUS_STEP)] + 1, position[i], v, w, f, tq)
 
     return kick_drift, kick
 

@@ -77,24 +77,26 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                                dashboard_address=":0")
         client = Client(cluster)
     started = time.perf_counter()
-    futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, key=f"mhwarp-{name}",
-                             pure=False): name
-               for name, fields in tasks.items()}
     summaries, failures = {}, {}
-    for future in as_completed(futures):
-        name = futures[future]
-        try:
-            _, summary = future.result()
-            summaries[name] = summary
-            r = summary.get("results", {})
-            print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
-        except Exception as error:  # a failed task is reported and does not stop the others
-            failures[name] = "".join(traceback.format_exception_only(type(error), error)).strip()
-            print(f"  {name}: FAILED: {failures[name]}", file=log, flush=True)
+    try:  # the workers go down with the client, also on Ctrl-C or SIGTERM
+        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, key=f"mhwarp-{name}",
+                                 pure=False): name
+                   for name, fields in tasks.items()}
+        for future in as_completed(futures):
+            name = futures[future]
+            try:
+                _, summary = future.result()
+                summaries[name] = summary
+                r = summary.get("results", {})
+                print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
+            except Exception as error:  # a failed task is reported and does not stop the others
+                failures[name] = "".join(traceback.format_exception_only(type(error), error)).strip()
+                print(f"  {name}: FAILED: {failures[name]}", file=log, flush=True)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
     seconds = time.perf_counter() - started
-    client.close()
-    if cluster is not None:
-        cluster.close()
     table = write_summary(out, tasks, summaries, failures, seconds, pore_filling)
     print(table, file=log)
     return summaries, failures
@@ -147,7 +149,8 @@ def write_summary(out, tasks, summaries, failures, seconds, pore_filling):
         lines += ["", "Failed runs:"] + [f"- {name}: {why}" for name, why in failures.items()]
     lines += ["", f"Wall time of the campaign: {seconds:.0f} s."]
     table = "\n".join(lines) + "\n"
-    (out / "campaign.md").write_text(table)
+    with atomic_file(out / "campaign.md") as tmp:
+        tmp.write_text(table)
     with atomic_file(out / "campaign.h5") as tmp:
         with h5py.File(tmp, "w") as f:
             dtype = [("name", "S32"), ("S_Hb", "f8"), ("sigma3", "f8"), ("ok", "i1"), ("peak_q", "f8"),

@@ -133,6 +133,7 @@ def sigterm_raises():
     """While the block runs, SIGTERM raises Terminated (in the main thread; elsewhere the
     default action is kept)."""
     def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one does not cut the clean-up short
         raise Terminated()
     try:
         previous = signal.signal(signal.SIGTERM, handler)

@@ -221,6 +221,7 @@ class Simulation:
             if value is not None:
                 getattr(s, name).assign(wp.array(np.asarray(value), dtype=getattr(s, name).dtype,
                                                  device=self.device))
+        self.solver.clear_non_finite()  # the new state is judged afresh by the evaluation below
         self.solver.prime()
 
     def rebuild_neighbors(self):

@@ -141,16 +141,29 @@ def test_injected_nan_is_reported(device, rng):
     with pytest.raises(mhwarp.NonFiniteStateError) as error:
         grid.run(100)
     assert (error.value.step, error.value.disk, error.value.what, grid.step_count) == (5, 13, "state", 5)
-    # an infinite load on disk 13 from step 6 on: its force is the first non-finite value,
-    # found inside step 6, and the run stops at the end of that chunk of steps
-    grid = mhwarp.Simulation(scene, device=device, graph_steps=10)
-    grid.run(5)
+    # a state set right again is judged afresh (two free disks: no history took the NaN in)
+    pair = mhwarp.Simulation(mhwarp.Scene(position=[[0.0, 0.0], [0.1, 0.0]], radius=[0.004, 0.004]),
+                             device=device)
+    pair.set_state(velocity=[[np.nan, 0.0], [0.0, 0.0]])
+    with pytest.raises(mhwarp.NonFiniteStateError):
+        pair.run(10)
+    pair.set_state(velocity=[[0.1, 0.0], [0.0, 0.0]])
+    pair.run(10)
+    assert pair.step_count == 10
+    # an infinite load on disk 13 from step 6 on (set_external_load refuses one, so it is
+    # written to the device as a blow-up would): its force is the first non-finite value,
+    # found inside step 6, whether step 6 ends a chunk or not
     load = np.zeros((16, 2))
     load[13, 0] = np.inf
-    grid.set_external_load(force=load)
-    with pytest.raises(mhwarp.NonFiniteStateError, match="its force") as error:
-        grid.run(100)
-    assert (error.value.step, error.value.disk, error.value.what, grid.step_count) == (6, 13, "force", 15)
+    with pytest.raises(mhwarp.SceneError, match="external_force"):
+        grid.set_external_load(force=load)
+    for graph_steps, stopped in ((10, 15), (1, 6)):
+        grid = mhwarp.Simulation(scene, device=device, graph_steps=graph_steps)
+        grid.run(5)
+        grid.control.external_force.assign(wp.array(load, dtype=grid.control.external_force.dtype, device=device))
+        with pytest.raises(mhwarp.NonFiniteStateError, match="its force") as error:
+            grid.run(100)
+        assert (error.value.step, error.value.disk, error.value.what, grid.step_count) == (6, 13, "force", stopped)
 
 
 @pytest.mark.parametrize("precision", ["float32", "mixed", "float64"])

@@ -8,6 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import warp as wp
 
 import mhwarp
 from mhwarp.io.writers import standard_writers
@@ -162,8 +163,8 @@ def test_nothing_non_finite_is_written(device, tmp_path):
     sim = mhwarp.Simulation(scene, dt=1.0e-7, device=device, output_dir=out, writers=standard_writers(50))
     sim.run(100)
     load = np.zeros((scene.count, 2))
-    load[3, 1] = np.inf
-    sim.set_external_load(force=load)
+    load[3, 1] = np.inf  # written to the device as a blow-up would (set_external_load refuses it)
+    sim.control.external_force.assign(wp.array(load, dtype=sim.control.external_force.dtype, device=device))
     with pytest.raises(mhwarp.NonFiniteStateError, match="step 101"):
         sim.run(100)
     assert sim.step_count == 150

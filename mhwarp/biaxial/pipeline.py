@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ..errors import SceneError
 from ..io.checkpoint import CheckpointError
+from ..io.files import atomic_file
 from ..io.triggers import OnEvent
 from ..io.writers import Writer, fire
 from ..simulation import Simulation
@@ -216,7 +217,8 @@ class Pipeline:
         results.flush(status=status)
         if status != "complete":
             return
-        (self.output_dir / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str))
+        with atomic_file(self.output_dir / "summary.json") as tmp:
+            tmp.write_text(json.dumps(self.summary, indent=2, default=str))
         plot_run(self.records, self.output_dir, title=f"S_Hb = {c.bonding_saturation:.0%}, "
                  f"sigma3 = {c.confining_stress / 1e6:g} MPa")
 

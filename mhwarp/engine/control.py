@@ -16,7 +16,7 @@ import numbers
 import numpy as np
 import warp as wp
 
-from ..errors import StabilityError
+from ..errors import SceneError, StabilityError
 
 WALL_SPEED, WALL_SERVO = 0, 1
 
@@ -205,10 +205,16 @@ class Control:
         if not self.has_external_load:
             raise ValueError("this scene has no external load compiled in: give "
                              "Scene(external_force=..., external_torque=...) (zeros are fine)")
-        if force is not None:
-            self.external_force.assign(wp.array(np.asarray(force), dtype=self.vec, device=self.device))
-        if torque is not None:
-            self.external_torque.assign(wp.array(np.asarray(torque), dtype=self.dtype, device=self.device))
+        n = self.external_force.shape[0]
+        for name, value, target, shape in (("external_force", force, self.external_force, (n, 2)),
+                                           ("external_torque", torque, self.external_torque, (n,))):
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=np.float64)
+            if value.shape != shape or not np.all(np.isfinite(value)):
+                raise SceneError(name, f"shape {value.shape}{'' if np.all(np.isfinite(value)) else ', not finite'}",
+                                 f"give finite loads of shape {shape} [N/m, N m/m]")
+            target.assign(wp.array(value, dtype=target.dtype, device=self.device))
 
     def settings(self):
         """Host values a checkpoint stores."""

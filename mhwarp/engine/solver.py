@@ -316,6 +316,13 @@ class Solver:
     def step_of(status):
         return int(status[STATUS_STEP])
 
+    def clear_non_finite(self):
+        """Forget a recorded non-finite state (the host has just replaced the state)."""
+        status = self.status()
+        status[STATUS_BAD_STEP] = INT_MAX
+        status[STATUS_BAD_INDEX] = INT_MAX
+        self.state.status.assign(status)
+
     def bad_step(self, status):
         """(step, disk, what) of the first non-finite state, or None; what: 'state' (the
         disk's own position or velocity) or 'force' (its force, from a contact or bond)."""

@@ -27,7 +27,7 @@ def atomic_file(path: Path):
     tmp = atomic_path(path)
     try:
         yield tmp
+        replace_atomically(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    replace_atomically(tmp, path)
