@@ -252,6 +252,16 @@ def _resume_hint(args):
     if command == "resume":
         folder = Path(args.checkpoint).resolve().parent
         folder = folder.parent if folder.name == "checkpoints" else folder
+    if command == "campaign":
+        # each run of the matrix keeps its own stage checkpoints in its folder
+        started = sorted(run.parent for run in folder.glob("*/checkpoints"))
+        unfinished = [run for run in started if not (run / "summary.json").exists()]
+        if not started:
+            return "No run had finished a stage: nothing to resume."
+        if not unfinished:
+            return "Every run that started has finished; run the campaign again for the others."
+        return ("Runs stopped with checkpoints: " + ", ".join(run.name for run in unfinished)
+                + f"; resume each with `mhwarp resume {unfinished[0]}/checkpoints/<newest>.h5`.")
     checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime) \
         if command in ("run", "resume") else []
     if not checkpoints:

@@ -28,3 +28,18 @@ def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
     bonded = strength[strength["S_Hb"] == 0.24][0]
     assert np.isfinite(bonded["cohesion"]) and np.isfinite(bonded["friction_angle"])
     assert bonded["S_H"] == np.float64(0.24) + np.float64(0.3)  # S_Hp from the scene, not a default
+
+
+def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
+    import argparse
+
+    from mhwarp.cli import _resume_hint
+    args = argparse.Namespace(command="campaign", output=str(tmp_path))
+    assert "nothing to resume" in _resume_hint(args)
+    for name in ("S00_p1MPa", "S24_p1MPa"):
+        (tmp_path / name / "checkpoints").mkdir(parents=True)
+    (tmp_path / "S00_p1MPa" / "summary.json").write_text("{}")
+    hint = _resume_hint(args)
+    assert "S24_p1MPa" in hint and "S00_p1MPa" not in hint and "mhwarp resume" in hint
+    (tmp_path / "S24_p1MPa" / "summary.json").write_text("{}")
+    assert "has finished" in _resume_hint(args)
