@@ -54,9 +54,9 @@ def make_bond_law(dtype, pdtype=None):
         rt = scaled(laws, 3, rbar)
         rc = scaled(laws, 4, rbar)
         shear_coefficient = scaled(laws, 5, rbar)
-        shear_exponent = laws[12]
+        shear_exponent = scaled(laws, 6, rbar)  # p = 0
         rolling_coefficient = scaled(laws, 7, rbar)
-        rolling_exponent = laws[16]
+        rolling_exponent = scaled(laws, 8, rbar)  # p = 0
         rsb = envelope_strength(fn, rt, rc, shear_coefficient, shear_exponent)
         if rolling_exponent == shear_exponent:
             # Eq. 5b is Eq. 5a scaled by f_r L_r ell / (f_s L_s) when n = m (MH: 0.38 both)

@@ -97,6 +97,7 @@ class Simulation:
         self.parameters = dict(parameters or {})
         self.checkpoint_extra = {}  # caller data stored with each checkpoint
         self.step_count = 0
+        self._state_set = False  # set_state since the last run: checked before its first step
         self.solver.prime()
         self.solver.check_initial_overlaps(scene.position, scene.radius)
         self.output_dir = None if output_dir is None else Path(output_dir)
@@ -134,7 +135,8 @@ class Simulation:
                 "output_dir": None if self.output_dir is None else str(self.output_dir),
                 "writers": [w.spec() for w in self.writers if w.spec() is not None],
                 "seed": self.seed, "parameters": self.parameters,
-                "half_pairs": False if self.model.half_pairs_setting is False else None}
+                # the both-sided evaluation on the CPU is the one choice to keep
+                "half_pairs": False if self.device.is_cpu and not self.model.half_pairs else None}
 
     def scene_parameters(self):
         return scene_parameters(self.scene, self.contact)
@@ -223,6 +225,7 @@ class Simulation:
                                                  device=self.device))
         self.solver.clear_non_finite()  # the new state is judged afresh by the evaluation below
         self.solver.prime()
+        self._state_set = True
 
     def rebuild_neighbors(self):
         """Rebuild the neighbour list now (contact histories carried over)."""
@@ -282,7 +285,9 @@ class Simulation:
         target = self.step_count + steps
         self.checkpoint_extra["target_step"] = target  # `mhwarp resume` finishes this run
         started = _time.perf_counter()
-        self._raise_if_non_finite(self.solver.status())  # a state set from the host, before any step
+        if self._state_set:  # a state set from the host is judged before any step
+            self._raise_if_non_finite(self.solver.status())
+            self._state_set = False
         while self.step_count < target:
             chunk = min(target - self.step_count, self.graph_steps)
             for writer in self.writers:

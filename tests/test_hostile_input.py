@@ -133,10 +133,15 @@ def test_corrupt_or_crafted_checkpoints_are_refused_in_one_line(finished_run, tm
     assert code == 2 and message in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("restamp, message", [(False, "fail their checksum"), (True, "critical step")])
-def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, capsys, restamp, message):
+@pytest.mark.parametrize("key, value, restamp, message", [
+    ("dt", 1.0, False, "fail their checksum"), ("dt", 1.0, True, "critical step"),
+    ("step_count", -100, True, "step_count = -100 is not a count of steps"),
+    ("half_pairs", True, True, "half_pairs = True (None or false)")])
+def test_a_checkpoint_with_crafted_settings_is_refused(finished_run, tmp_path, capsys, key, value, restamp,
+                                                       message):
     """An edited settings attribute fails the attribute checksum; a crafted one with its
-    checksum remade is still re-validated (dt against the critical step)."""
+    checksum remade is still re-validated (dt against the critical step, the step count,
+    the pair evaluation: only the CPU's both-sided choice is kept in a checkpoint)."""
     import json
     import shutil
 
@@ -148,7 +153,7 @@ def test_a_checkpoint_whose_dt_is_unstable_is_refused(finished_run, tmp_path, ca
     shutil.copy(out / "checkpoints" / "bond.h5", path)
     with h5py.File(path, "r+") as f:
         settings = json.loads(f.attrs["settings"])
-        settings["dt"] = 1.0
+        settings[key] = value
         f.attrs["settings"] = json.dumps(settings)
         if restamp:
             f.attrs["attrs_crc32"] = _attrs_checksum(f)

@@ -53,7 +53,6 @@ class Model:
         # each pair evaluated once, by its lower disk: needs threads run in index order (CPU)
         if half_pairs not in (None, True, False):
             raise ValueError(f"half_pairs = {half_pairs!r}: use None (the device's way), True or False")
-        self.half_pairs_setting = None if half_pairs is None else bool(half_pairs)  # as asked (checkpoints)
         self.half_pairs = device.is_cpu if half_pairs is None else bool(half_pairs)
         if self.half_pairs and not device.is_cpu:
             raise ValueError(f"half_pairs needs the CPU (threads in index order), not {device}")
@@ -101,8 +100,6 @@ class Model:
         bonds = scene.bonds
         pairs = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds.pairs
         self.bond_count = len(pairs)
-        if self.bond_count and pairs.max() >= scene.count:
-            raise ValueError(f"Bonds.pairs names disk {pairs.max()}, but the scene has {scene.count} disks")
         self.bond_pairs = pairs
         if self.bond_count:
             props = bonds.properties(scene.radius)

@@ -257,7 +257,7 @@ class Bonds:
 
     def power_laws(self):
         """Every property the bond law reads (KERNEL_PROPERTIES) as c Rbar^p: a (9, 2) array
-        of (c, p), read off bond_properties at Rbar = 1 m and 2 m. With one beta, hydrate
+        of (c, p), read off bond_properties at Rbar = 1, 2 and 3 m. With one beta, hydrate
         state and thickness per scene each is a power of the common radius alone, so the
         device derives them from the two radii instead of reading them per bond."""
         one, two, three = (bond_properties(r, r, self.beta, self.hydrate, self.thickness, self.calibration,
