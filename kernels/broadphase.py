@@ -10,6 +10,11 @@ the arrays and redoes the build: nothing is dropped. Neighbour rows are kept in 
 index order, so the list (and the force gather that walks it) does not depend on the
 order in which atomics filled the cells. The tangential history of a pair is held in both
 rows and carried across rebuilds by looking the pair up in the previous (sorted) list.
+
+A batch of independent specimens (mhwarp.batch) overlaps in space: each member's cell
+coordinates are shifted by a whole number of cells of its own (``member_cell_offset``),
+which keeps the members' cells apart without touching a position, and a pair of two
+members (a hash collision) is never listed.
 """
 
 import functools
@@ -38,16 +43,24 @@ def cell_hash(cx: int, cy: int, grid_dim: int):
 
 
 @functools.cache
-def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1):
+def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1, batched: bool = False):
     """Kernels over ``dtype`` histories and ``pdtype`` positions (default: ``dtype``).
 
     Each listed pair carries ``history_slots`` values of contact history (the slots the
     contact law's sub-models declare, mhwarp.physics.laws), stored pair-major: slot ``s``
     of row entry ``i * capacity + k`` at ``(i * capacity + k) * history_slots + s``.
+    ``batched``: disks carry a member index (``disk_member``) and their member's cell offset.
     """
     pdtype = dtype if pdtype is None else pdtype
     H = int(history_slots)
     vec = wp.types.vector(2, pdtype)
+
+    @wp.func
+    def member_offset(i: int, disk_member: wp.array(dtype=wp.int32), member_cell_offset: wp.array(dtype=wp.vec2i)):
+        """The cell shift of disk i's member (none without a batch)."""
+        if wp.static(batched):
+            return member_cell_offset[disk_member[i]]
+        return wp.vec2i(0, 0)
 
     @wp.kernel(module="unique")
     def begin_rebuild(status: wp.array(dtype=wp.int32), rebuild_flag: wp.array(dtype=wp.int32)):
@@ -85,12 +98,15 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1)
     @wp.kernel(module="unique")
     def bin_particles(status: wp.array(dtype=wp.int32), position: wp.array(dtype=vec),
                       cell_size: pdtype, grid_dim: int, cell_capacity: int,
-                      cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32)):
+                      cell_count: wp.array(dtype=wp.int32), cell_particles: wp.array(dtype=wp.int32),
+                      disk_member: wp.array(dtype=wp.int32), member_cell_offset: wp.array(dtype=wp.vec2i)):
         i = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         x = position[i]
-        c = cell_hash(cell_coordinate(x[0], cell_size), cell_coordinate(x[1], cell_size), grid_dim)
+        shift = member_offset(i, disk_member, member_cell_offset)
+        c = cell_hash(cell_coordinate(x[0], cell_size) + shift[0], cell_coordinate(x[1], cell_size) + shift[1],
+                      grid_dim)
         slot = wp.atomic_add(cell_count, c, 1)
         if slot < cell_capacity:
             cell_particles[c * cell_capacity + slot] = i
@@ -107,6 +123,7 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1)
                    old_history: wp.array(dtype=dtype),
                    bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
                    bond_id: wp.array(dtype=wp.int32),
+                   disk_member: wp.array(dtype=wp.int32), member_cell_offset: wp.array(dtype=wp.vec2i),
                    index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
                    history: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
                    position_at_build: wp.array(dtype=vec)):
@@ -114,8 +131,9 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1)
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         xi = position[i]
-        cx = cell_coordinate(xi[0], cell_size)
-        cy = cell_coordinate(xi[1], cell_size)
+        shift = member_offset(i, disk_member, member_cell_offset)
+        cx = cell_coordinate(xi[0], cell_size) + shift[0]
+        cy = cell_coordinate(xi[1], cell_size) + shift[1]
         n = int(0)
         for dy in range(-1, 2):
             for dx in range(-1, 2):
@@ -123,7 +141,11 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1)
                 occupancy = wp.min(cell_count[c], cell_capacity)
                 for s in range(occupancy):
                     j = cell_particles[c * cell_capacity + s]
-                    if j != i:
+                    other = int(0)
+                    if wp.static(batched):
+                        if disk_member[j] != disk_member[i]:
+                            other = 1  # another specimen's disk in a shared (hashed) cell
+                    if j != i and other == 0:
                         # the same operand order from both sides keeps the list symmetric
                         a = wp.min(i, j)
                         b = wp.max(i, j)

@@ -11,6 +11,10 @@ order. Then only the lower disk's row keeps the pair's tangential history, and t
 forces are summed in disk order as they are found (no per-disk column, no reduction
 launch). Terms a scene lacks (walls, wall
 friction, bonds, damping, external loads) are compiled out.
+
+A batch of independent specimens (mhwarp.batch) reads a per-disk member index: a disk
+meets the four box walls of its member and its bonds read its member's bond laws; the
+broad phase never pairs disks of two members, so the gather needs no other test.
 """
 
 import functools
@@ -26,7 +30,7 @@ from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangent
 @functools.cache
 def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_bonds: bool,
                          local: bool, external: bool, half_pairs: bool = False,
-                         pdtype=None, bond_parallel: bool = True, box_walls: bool = False):
+                         pdtype=None, bond_parallel: bool = True, box_walls: bool = False, batched: bool = False):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
     ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
@@ -36,7 +40,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     bonded pair acts beside its intact bond (stress-free bonds); otherwise the bond takes
     the contact over while intact (the contact is skipped and its history cleared).
     ``box_walls``: the walls are the four of ``Walls.box`` (normals +-x, +-y), whose gaps
-    are taken without a dot product.
+    are taken without a dot product. ``batched``: the scene is a batch of specimens, each
+    with the four walls of ``Walls.box`` (member m owns walls 4m ... 4m + 3) and its own bond
+    laws (18 values a member), found through ``disk_member``.
     Walls take the normal law's stiffness of their own, the tangential law with their own
     friction coefficient, and the rolling law (a wall does not rotate; Rbar = the radius).
     """
@@ -57,6 +63,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     WH = 1 + int(rolling)
 
     bond_law = make_bond_law(dtype, pdtype)
+    if batched and not box_walls:
+        raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
+    LAWS = 18  # bond-law values per member (9 properties as (c, p))
 
     @wp.func
     def bond_end(i: int, j: int, bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32)):
@@ -67,17 +76,18 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         return -1
 
     @wp.func
-    def wall_contact(i: int, w: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec, tq: dtype,
-                     wall_count: int, particle_count: int, contact_parameters: wp.array(dtype=dtype), dt: dtype,
+    def wall_contact(i: int, w: int, local: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec,
+                     tq: dtype, disk_walls: int, particle_count: int, contact_parameters: wp.array(dtype=dtype), dt: dtype,
                      inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
                      wall_friction_coef: wp.array(dtype=dtype), wall_shear: wp.array(dtype=dtype),
                      wall_particle_force: wp.array(dtype=dtype), wall_force: wp.array(dtype=dtype),
                      wall_contacts: wp.array(dtype=wp.int32)):
-        """Disk i against wall w (inward normal nw, gap n . x - wall position): the force and
-        torque ``f``, ``tq`` plus the wall's, its history and its force record."""
+        """Disk i against wall w, the disk's wall ``local`` of its ``disk_walls`` (inward normal
+        nw, gap n . x - wall position): the force and torque ``f``, ``tq`` plus the wall's,
+        its history and its force record (one column per local wall)."""
         zero = dtype(0.0)
         overlap = dtype(pdtype(ri) - gap)
-        wslot = i * wall_count + w      # friction history, per disk
+        wslot = i * disk_walls + local      # friction history, per disk
         if overlap > zero:
             fn = linear_normal_force(wall_stiffness[w], overlap)
             f = f + fn * nw
@@ -103,10 +113,10 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                     wall_contacts[w] = wall_contacts[w] + 1
             else:
                 # one contiguous column per wall, summed by reduce.py
-                wall_particle_force[w * particle_count + i] = fn
+                wall_particle_force[local * particle_count + i] = fn
         else:
             if wp.static(not half_pairs):
-                wall_particle_force[w * particle_count + i] = zero
+                wall_particle_force[local * particle_count + i] = zero
             if wp.static(wall_friction):
                 for h in range(wp.static(WH)):
                     wall_shear[wslot * wp.static(WH) + h] = zero
@@ -127,7 +137,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
         bond_partner: wp.array(dtype=wp.int32), rest_length: wp.array(dtype=pdtype),
-        bond_power_laws: wp.array(dtype=dtype),
+        bond_power_laws: wp.array(dtype=dtype), disk_member: wp.array(dtype=wp.int32),
         end_intact: wp.array(dtype=wp.int32), end_shear: wp.array(dtype=dtype), end_moment: wp.array(dtype=dtype),
         bond_intact: wp.array(dtype=wp.int32), bond_normal_force: wp.array(dtype=dtype),
         bond_shear_force: wp.array(dtype=dtype), bond_moment: wp.array(dtype=dtype),
@@ -154,6 +164,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         vi = velocity[i]
         wi = angular_velocity[i]
         ri = radius[i]
+        member = int(0)
+        if wp.static(batched):
+            member = disk_member[i]
         if wp.static(has_bonds):
             # the intact bonds first: this step's failures decide whether a contact acts
             # beside them (takeover formation)
@@ -177,7 +190,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 wb = angular_velocity[b]
                 slip = tangential_slip_rate(velocity[a], velocity[b], wa, wb, ra, rb, t)
                 fn, fs, m, mode = bond_law(bond, d, slip, wb - wa, end_shear[e], end_moment[e], dt, rest_length,
-                                           bond_power_laws, dtype(2.0) * ra * rb / (ra + rb))
+                                           bond_power_laws, member * wp.static(LAWS), dtype(2.0) * ra * rb / (ra + rb))
                 end_shear[e] = fs
                 end_moment[e] = m
                 if i == a:
@@ -272,22 +285,23 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
             if wp.static(box_walls):
                 # Walls.box: normals (1, 0), (-1, 0), (0, 1), (0, -1), so n . x is +-x or +-y
                 # exactly (the bits of the dot product) and the four walls unroll
-                f, tq = wall_contact(i, 0, vec(one, zero), xi[0] - wall_position[0], ri, vi, wi, f, tq, wall_count,
+                base = member * 4
+                f, tq = wall_contact(i, base, 0, vec(one, zero), xi[0] - wall_position[base], ri, vi, wi, f, tq, 4,
                                      particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
-                f, tq = wall_contact(i, 1, vec(-one, zero), -xi[0] - wall_position[1], ri, vi, wi, f, tq, wall_count,
-                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 1, 1, vec(-one, zero), -xi[0] - wall_position[base + 1], ri, vi, wi, f,
+                                     tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
-                f, tq = wall_contact(i, 2, vec(zero, one), xi[1] - wall_position[2], ri, vi, wi, f, tq, wall_count,
-                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 2, 2, vec(zero, one), xi[1] - wall_position[base + 2], ri, vi, wi, f,
+                                     tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
-                f, tq = wall_contact(i, 3, vec(zero, -one), -xi[1] - wall_position[3], ri, vi, wi, f, tq, wall_count,
-                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 3, 3, vec(zero, -one), -xi[1] - wall_position[base + 3], ri, vi, wi,
+                                     f, tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
             else:
                 for w in range(wall_count):
                     nw = wall_normal[w]
-                    f, tq = wall_contact(i, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, vi, wi, f, tq,
+                    f, tq = wall_contact(i, w, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, vi, wi, f, tq,
                                          wall_count, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                          wall_friction_coef, wall_shear, wall_particle_force, wall_force,
                                          wall_contacts)

@@ -45,3 +45,36 @@ def make_column_sum(dtype):
         out_counts[column * out_length + g] = number
 
     return column_sum
+
+
+@functools.cache
+def make_member_column_sum(dtype):
+    @wp.kernel(module="unique")
+    def member_column_sum(status: wp.array(dtype=wp.int32), group: int, particle_count: int,
+                          member_start: wp.array(dtype=wp.int32), values: wp.array(dtype=dtype), out_length: int,
+                          out_values: wp.array(dtype=dtype), out_counts: wp.array(dtype=wp.int32)):
+        """The first level of a batch's wall sums (mhwarp.batch): wall w = 4 m + l of member m
+        sums column l of ``values`` (one per local wall, particle_count long) over the disks
+        of member m only, in groups of ``group`` from the member's first disk, so each
+        member's partial sums are those of the specimen alone; groups past a member's end
+        are zero (exact in the later levels). Counts are of the values > 0."""
+        wall, g = wp.tid()
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        m = wall // 4
+        local = wall - 4 * m
+        first = member_start[m]
+        length = member_start[m + 1] - first
+        total = dtype(0.0)
+        number = int(0)
+        start = g * group
+        stop = wp.min(start + group, length)
+        for k in range(start, stop):
+            value = values[local * particle_count + first + k]
+            total += value
+            if value > dtype(0.0):
+                number += 1
+        out_values[wall * out_length + g] = total
+        out_counts[wall * out_length + g] = number
+
+    return member_column_sum

@@ -158,6 +158,9 @@ class Simulation:
 
     def save_checkpoint(self, path=None, extra=None):
         """Write the full state atomically to ``path`` (default output_dir/checkpoint.h5)."""
+        if self.model.batched:
+            raise ValueError("a batch (mhwarp.batch) has no checkpoint of its own: checkpoint its members' "
+                             "specimens before batching them, and batch them again from there")
         if path is None:
             if self.output_dir is None:
                 raise ValueError("save_checkpoint needs a path or an output_dir")

@@ -43,7 +43,12 @@ class Model:
     for the host); ``bond_offset`` (particle_count + 1,) and ``bond_id``/``bond_partner`` (2 bond_count,):
     the bonds of each disk (CSR).
     ``history_slots``: contact history values per listed pair (the contact law's sub-models);
-    ``wall_history_slots`` per disk and wall. What changes between steps (wall targets,
+    ``wall_history_slots`` per disk and wall.
+    A batch of specimens (mhwarp.batch; ``scene.members``: the first disk of each member and
+    the disk count, (M + 1,)): ``member_start`` (host and ``member_start_device``),
+    ``disk_member`` (N,), the member of each disk; member m owns walls 4m ... 4m + 3 and
+    values 18m ... 18m + 17 of ``bond_power_laws``. ``disk_walls``: the walls a disk meets
+    (its member's four in a batch, else all). What changes between steps (wall targets,
     the contact law's parameters, loads, dt) is in mhwarp.engine.control.Control.
     """
 
@@ -60,6 +65,10 @@ class Model:
         self.pdtype, self.pvec = position_types(scene.precision)
         dtype, vec = self.dtype, self.vec
         self.particle_count = scene.count
+        members = getattr(scene, "members", None)
+        self.batched = members is not None
+        self.member_start = None if members is None else np.asarray(members, dtype=np.int64)
+        self.member_count = 0 if members is None else len(members) - 1
 
         def array(values, dt=dtype):
             return wp.array(np.asarray(values), dtype=dt, device=device)
@@ -93,6 +102,18 @@ class Model:
         # the four walls of Walls.box, whose gaps the force kernel takes without a dot product
         self.box_walls = bool(walls is not None and not generic and walls.count == 4
                               and np.array_equal(walls.normal, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]))
+        self.disk_walls = 4 if self.batched else self.wall_count
+        member_of = (np.repeat(np.arange(self.member_count), np.diff(self.member_start)) if self.batched
+                     else np.zeros(0))
+        self.disk_member = array(member_of.astype(np.int32), wp.int32)
+        self.member_start_device = array(np.zeros(0) if members is None else self.member_start.astype(np.int32),
+                                         wp.int32)
+        if self.batched:
+            box = np.tile([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], (self.member_count, 1))
+            if generic or walls is None or walls.count != 4 * self.member_count or not np.array_equal(walls.normal,
+                                                                                                     box):
+                raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
+            self.box_walls = True
         self.has_wall_friction = bool(walls is not None and (generic or np.any(walls.friction > 0.0)))
         # the tangential value, then the rolling one (walls turn no disk without friction)
         self.wall_history_slots = 1 + int(self.has_rolling)
@@ -190,14 +211,21 @@ class State:
         self.wall_ramp = array(np.ones(0) if walls is None else walls.ramp, wp.float64)
         self.wall_force = wp.zeros(w, dtype=dtype, device=device)
         self.wall_contacts = wp.zeros(w, dtype=wp.int32, device=device)
-        self.wall_shear = wp.zeros(n * w * model.wall_history_slots if model.has_wall_friction else 0, dtype=dtype,
+        dw = model.disk_walls
+        self.wall_shear = wp.zeros(n * dw * model.wall_history_slots if model.has_wall_friction else 0, dtype=dtype,
                                    device=device)
         # per-disk wall forces and the partial sums of their reduction, one array per level
         # (mhwarp.kernels.reduce); the CPU's force kernel sums the wall forces itself
-        self.wall_particle_force = wp.zeros(0 if half else n * w, dtype=dtype, device=device)
+        self.wall_particle_force = wp.zeros(0 if half else n * dw, dtype=dtype, device=device)
         self.wall_levels = []
         self.reduction_group = reduction_group(device)
         length = n
+        if model.batched and not half:
+            # a batch's first level sums each member's disks alone (reduce.member_column_sum)
+            length = int(max(-(-np.diff(model.member_start) // self.reduction_group)))
+            if length > 1:
+                self.wall_levels.append((wp.zeros(w * length, dtype=dtype, device=device),
+                                         wp.zeros(w * length, dtype=wp.int32, device=device)))
         while w and length > 1 and not half:
             length = -(-length // self.reduction_group)
             if length == 1:

@@ -101,19 +101,28 @@ class Observer:
             walls = self.walls()
             x = self.disks().position
             normal = self.model.wall_normal.numpy().astype(np.float64)
-            gap = x @ normal.T - walls.position[None, :]
+            met = self.disk_walls()  # (N, walls a disk meets)
+            gap = np.einsum("nk,nwk->nw", x, normal[met]) - walls.position[met]
             overlap = np.maximum(self.radius[:, None] - gap, 0.0)
             stiffness = self.model.wall_stiffness.numpy().astype(np.float64)
-            energy += 0.5 * np.sum(stiffness[None, :] * overlap**2)
+            energy += 0.5 * np.sum(stiffness[met] * overlap**2)
             history = self.state_data.wall_shear.numpy().astype(np.float64)
             if len(history):  # wall friction (and rolling): histories per disk and wall
-                history = history.reshape(len(self.radius), self.model.wall_count, self.model.wall_history_slots)
+                history = history.reshape(len(self.radius), self.model.disk_walls, self.model.wall_history_slots)
                 if law.shear_stiffness > 0:
                     energy += 0.5 * np.sum(history[:, :, 0] ** 2) / law.shear_stiffness
                 if self.model.has_rolling:
                     k_r = law.rolling_stiffness_factor * self.radius[:, None] ** 2
                     energy += 0.5 * np.sum(history[:, :, 1] ** 2 / k_r)
         return float(energy)
+
+    def disk_walls(self):
+        """(N, walls a disk meets) wall indices: every wall, or in a batch its member's four."""
+        m = self.model
+        local = np.arange(m.disk_walls)
+        if m.batched:
+            return 4 * m.disk_member.numpy()[:, None] + local[None, :]
+        return np.broadcast_to(local, (m.particle_count, m.disk_walls))
 
     def bonds(self):
         """pairs, intact (bool), break_step (-1 if intact), break_time [s] (from the
@@ -154,18 +163,23 @@ class Observer:
     def unbalanced_force_ratio(self, contacts=None):
         """Mean resultant force on the disks over the mean contact normal force (the usual
         quasi-static criterion), the local damping taken out of the stored force."""
-        st = self.disks()
-        force = st.force
-        alpha = self.control.local_damping
-        if alpha > 0.0:
-            factor = 1.0 - alpha * np.sign(force) * np.sign(st.velocity)
-            force = force / factor
         contacts = self.contacts() if contacts is None else contacts
-        forces = [contacts.normal_force]
-        if self.model.bond_count:
-            b = self.bonds()
-            forces.append(np.abs(b.normal_force[b.intact]))
-        mean_contact = np.mean(np.concatenate(forces)) if sum(len(f) for f in forces) else 0.0
-        if mean_contact == 0.0:
-            return float("inf")
-        return float(np.mean(np.linalg.norm(force, axis=1)) / mean_contact)
+        return force_ratio(self.disks(), self.control.local_damping, contacts,
+                           self.bonds() if self.model.bond_count else None)
+
+
+def force_ratio(disks, alpha, contacts, bonds=None):
+    """The unbalanced force ratio of ``disks`` (force, velocity) under local damping
+    ``alpha``: mean |F| with the damping taken out, over the mean normal force of the
+    contacts and the intact bonds (``bonds``: intact, normal_force; or None)."""
+    force = disks.force
+    if alpha > 0.0:
+        factor = 1.0 - alpha * np.sign(force) * np.sign(disks.velocity)
+        force = force / factor
+    forces = [contacts.normal_force]
+    if bonds is not None:
+        forces.append(np.abs(bonds.normal_force[bonds.intact]))
+    mean_contact = np.mean(np.concatenate(forces)) if sum(len(f) for f in forces) else 0.0
+    if mean_contact == 0.0:
+        return float("inf")
+    return float(np.mean(np.linalg.norm(force, axis=1)) / mean_contact)

@@ -20,7 +20,7 @@ from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATU
 from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
-from ..kernels.reduce import make_column_sum
+from ..kernels.reduce import make_column_sum, make_member_column_sum
 from ..kernels.walls import make_wall_kernels
 from .model import INT_MAX
 
@@ -60,22 +60,47 @@ class Solver:
         self._gravity = m.vec(*scene.gravity)
         self.has_gravity = bool(np.any(scene.gravity != 0.0))
         (self._k_begin, self._k_save, self._k_clear_cells, self._k_bin, self._k_build,
-         self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic, pdtype, m.history_slots)
+         self._k_grow) = make_broadphase(dtype, m.bond_count > 0 or m.generic, pdtype, m.history_slots, m.batched)
         self._k_kick_drift, self._k_kick = make_integrator(dtype, self.has_gravity, pdtype)
         self._k_fused = make_fused_step(dtype, self.has_gravity, pdtype)
         self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
+        self._k_member_sum = make_member_column_sum(dtype)
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
         # (a hair over the largest cutoff, so rounded cell coordinates never miss a pair)
         self._cell = pdtype(float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-4))
+        offsets, needed = self.member_cell_offsets(scene.position, float(self._cell))
+        if needed:
+            grid_dim = int(min(8192, max(grid_dim, 2 ** math.ceil(math.log2(needed)))))
+        self.member_cell_offset = wp.array(offsets, dtype=wp.vec2i, device=self.device)
         state.allocate_cells(m, grid_dim, int(cell_capacity))
         self.use_graph = bool(use_graph)
         self._graphs = {}
         self.wall_force_current = False  # wall_force holds the sums of the last evaluation
         self.max_initial_overlap = max_initial_overlap
         self.select_kernels()
+
+    def member_cell_offsets(self, position, cell):
+        """Cell shifts that keep the members of a batch in cells of their own: member m's
+        box (its disks' extent, with room for them to move by half of it) starts at column
+        (m % k) stride, row (m // k) stride of a k-wide layout. Returns ((M, 2) int32, the
+        grid side the layout needs); ((0, 2), 0) without a batch."""
+        m = self.model
+        if not m.batched:
+            return np.zeros((0, 2), dtype=np.int32), 0
+        starts = m.member_start
+        low = np.array([np.floor(position[a:b].min(axis=0) / cell) for a, b in zip(starts[:-1], starts[1:])])
+        high = np.array([np.ceil(position[a:b].max(axis=0) / cell) for a, b in zip(starts[:-1], starts[1:])])
+        extent = float(np.max(high - low))
+        stride = int(math.ceil(1.5 * extent)) + 4
+        columns = int(math.ceil(math.sqrt(m.member_count)))
+        index = np.arange(m.member_count)
+        corner = np.stack([index % columns, index // columns], axis=1) * stride
+        # the box sits in the middle of its stride, a quarter of its extent of room each side
+        offsets = corner + int(math.ceil(0.25 * extent)) + 2 - low
+        return offsets.astype(np.int32), columns * stride
 
     # -- kernel choice -----------------------------------------------------------------------
     def select_kernels(self):
@@ -85,7 +110,7 @@ class Solver:
         self._k_forces = make_particle_forces(
             m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
             c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
-            bond_parallel=self.bond_parallel, box_walls=m.box_walls)
+            bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched)
         self._servo_walls = bool(m.wall_count and c.has_servo_walls)
         self.features = {"precision": "float64" if m.dtype == wp.float64 else
                          ("mixed" if m.pdtype == wp.float64 else "float32"),
@@ -118,13 +143,15 @@ class Solver:
         m, s = self.model, self.state
         self._launch(self._k_clear_cells, s.grid_dim * s.grid_dim, [s.status, s.cell_count])
         self._launch(self._k_bin, m.particle_count, [
-            s.status, s.position, self._cell, s.grid_dim, s.cell_capacity, s.cell_count, s.cell_particles])
+            s.status, s.position, self._cell, s.grid_dim, s.cell_capacity, s.cell_count, s.cell_particles,
+            m.disk_member, self.member_cell_offset])
         self._launch(self._k_build, m.particle_count, [
             s.status, s.capacity, s.position, m.radius, self._dtype(self.skin),
             self._dtype(1e30 if self.max_initial_overlap is None else self.max_initial_overlap),
             self._cell, s.grid_dim,
             s.cell_capacity, s.cell_count, s.cell_particles, s.previous_index, s.previous_count,
-            s.previous_history, m.bond_offset, m.bond_partner, m.bond_id, s.neighbor_index,
+            s.previous_history, m.bond_offset, m.bond_partner, m.bond_id, m.disk_member, self.member_cell_offset,
+            s.neighbor_index,
             s.neighbor_count, s.neighbor_history, s.neighbor_bond, s.position_at_build])
 
     def forces(self, dt):
@@ -135,7 +162,7 @@ class Solver:
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
             s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
             m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force, s.wall_contacts, m.bond_offset,
-            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws, s.end_intact, s.end_shear,
+            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws, m.disk_member, s.end_intact, s.end_shear,
             s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
@@ -155,6 +182,15 @@ class Solver:
         values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count
         row_stride, column_stride, first = 1, m.particle_count, 1
         outputs = s.wall_levels + [(s.wall_force, s.wall_contacts)]
+        if m.batched:
+            # the first level sums each member's disks alone, the later ones are plain
+            out_values, out_counts = outputs.pop(0)
+            out_length = out_values.shape[0] // w
+            self._launch(self._k_member_sum, (w, out_length), [
+                s.status, s.reduction_group, m.particle_count, m.member_start_device, values, out_length,
+                out_values, out_counts])
+            values, counts, length = out_values, out_counts, out_length
+            row_stride, column_stride, first = 1, out_length, 0
         for out_values, out_counts in outputs:
             out_length = out_values.shape[0] // w
             self._launch(self._k_column_sum, (w, out_length), [
@@ -273,14 +309,18 @@ class Solver:
                      [o.capacity, s.capacity, o.neighbor_index, o.neighbor_history, s.previous_index,
                       s.previous_history])
         wp.copy(s.previous_count, o.neighbor_count)
-        self._launch(self._k_begin, 1, [s.status, s.rebuild_flag])
-        self.build_list()
-        self.build_until_fits()
+        self.rebuild_from_previous()
         wp.copy(s.force, o.force)
         wp.copy(s.torque, o.torque)
         if s.wall_shear.shape == o.wall_shear.shape and s.wall_shear.shape[0]:
             wp.copy(s.wall_shear, o.wall_shear)  # the disk-wall histories (friction, rolling)
         self.invalidate()
+
+    def rebuild_from_previous(self):
+        """Build the list now from the rows and histories put in the saved (previous) list."""
+        self._launch(self._k_begin, 1, [self.state.status, self.state.rebuild_flag])
+        self.build_list()
+        self.build_until_fits()
 
     def _replay(self, chunk):
         """Run ``chunk`` steps as one captured graph (captured once per chunk length)."""

@@ -1,0 +1,287 @@
+"""Batched ensembles: several independent specimens stepped as one simulation.
+
+A small specimen leaves most of a GPU idle (a 6,000-disk step is bound by its launches);
+a batch runs the members side by side in one set of launches. The members keep their
+own coordinates: the broad phase shifts each member's cell coordinates by a whole number
+of cells (kernels/broadphase.py), so disks of two members are never paired and no position
+is touched. Disks and bonds are stored member by member; member m owns walls 4m ... 4m + 3
+(each member has the four walls of ``Walls.box``) and its own bond laws (its beta). One
+contact law, one local damping and one time step serve all members.
+
+Each member's forces are summed in the order the specimen alone sums them (its neighbour
+rows, its bond adjacency, its wall sums from its own first disk), so a member of a batch
+steps bitwise like the specimen run alone at the batch's time step
+(tests/test_batch.py). On a CPU a batch gains nothing (one thread does every member's work
+in turn): campaigns there run one process per core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+
+from .engine.observe import force_ratio
+from .simulation import Simulation
+
+WALLS = 4  # walls of a member (Walls.box: left, right, bottom, top)
+
+
+class MemberBonds:
+    """The bonds of a batch: each member's Bonds (or None) with its pairs shifted by the
+    member's first disk; read by the Model like one Bonds (pairs, initial forces,
+    formation, properties, power laws: 9 (c, p) rows a member)."""
+
+    def __init__(self, bonds, starts):
+        present = [b for b in bonds if b is not None]
+        formations = {b.formation for b in present}
+        if len(formations) > 1:
+            raise ValueError(f"the members' bonds form differently ({sorted(formations)}): batch specimens "
+                             "of one bond formation")
+        self.formation = formations.pop() if formations else "parallel"
+        self.members = list(bonds)
+        self.starts = np.asarray(starts, dtype=np.int64)
+
+        def joined(get, empty):
+            parts = [get(b) for b in bonds if b is not None]
+            return np.concatenate(parts) if parts else empty
+
+        self.pairs = joined(lambda b: b.pairs, np.zeros((0, 2), np.int64)).copy()
+        offsets = np.concatenate([np.full(len(b.pairs), start) for b, start in zip(bonds, starts[:-1])
+                                  if b is not None] or [np.zeros(0, np.int64)])
+        self.pairs += offsets[:, None].astype(np.int64)
+        self.initial_normal_force = joined(lambda b: b.initial_normal_force, np.zeros(0))
+        self.initial_shear_force = joined(lambda b: b.initial_shear_force, np.zeros(0))
+
+    def member_bond_ranges(self):
+        """(M + 1,) first bond of each member, then the bond count."""
+        counts = [0 if b is None else len(b.pairs) for b in self.members]
+        return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+    def properties(self, radius):
+        """The members' BondProperties, concatenated in bond order."""
+        parts = [b.properties(radius[a:z]) for b, a, z in zip(self.members, self.starts[:-1], self.starts[1:])
+                 if b is not None]
+        kind = type(parts[0])
+        return kind(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                       for f in dataclasses.fields(kind)})
+
+    def power_laws(self):
+        """(9 M, 2): each member's (c, p) rows (zeros for a member without bonds)."""
+        return np.concatenate([np.zeros((9, 2)) if b is None else b.power_laws() for b in self.members])
+
+
+def _agree(values, what, fix):
+    first = values[0]
+    for k, value in enumerate(values[1:], start=1):
+        if value != first:
+            raise ValueError(f"member {k} has another {what} ({value!r} against {first!r}): {fix}")
+    return first
+
+
+def batch_scene(sims):
+    """One Scene of the present state of the Simulations ``sims`` (box walls each), member
+    by member; ``scene.members``: the first disk of each member, then the disk count."""
+    from .scene import Scene, Walls
+
+    scenes = [sim.scene_now(bonds=sim.scene.bonds) for sim in sims]
+    _agree([s.precision for s in scenes], "precision", "batch specimens of one precision")
+    _agree([tuple(s.gravity) for s in scenes], "gravity", "batch specimens under one gravity")
+    _agree([s.local_damping for s in scenes], "local damping", "set one local damping for all")
+    _agree([s.contact.to_dict() for s in scenes], "contact law", "batch specimens sheared with one contact law")
+    if any(s.has_external_load for s in scenes):
+        raise ValueError("a member has external loads: batches take specimens loaded by their walls only")
+    if any(s.walls is None or s.walls.count != WALLS for s in scenes):
+        raise ValueError("every member needs the four walls of Walls.box")
+    _agree([(s.walls.servo_relaxation, s.walls.servo_max_speed) for s in scenes], "servo setting",
+           "batch specimens of one servo relaxation and maximum speed")
+    starts = np.concatenate([[0], np.cumsum([s.count for s in scenes])]).astype(np.int64)
+
+    def joined(name):
+        return np.concatenate([getattr(s, name) for s in scenes])
+
+    first = scenes[0]
+    scene = Scene(position=joined("position"), radius=joined("radius"), density=joined("density"),
+                  velocity=joined("velocity"), angular_velocity=joined("angular_velocity"), angle=joined("angle"),
+                  precision=first.precision, gravity=tuple(first.gravity), local_damping=first.local_damping)
+    scene.contact = first.contact
+    walls = [s.walls for s in scenes]
+    box = Walls(normal=np.concatenate([w.normal for w in walls]), position=np.concatenate([w.position for w in walls]),
+                stiffness=np.concatenate([w.stiffness for w in walls]),
+                friction=np.concatenate([w.friction for w in walls]))
+    for name in ("velocity", "target_velocity", "ramp", "ramp_rate", "mode", "target_stress", "fixed_length"):
+        setattr(box, name, np.concatenate([getattr(w, name) for w in walls]))
+    box.length_walls = np.concatenate([np.where(w.length_walls >= 0, w.length_walls + WALLS * m, -1)
+                                       for m, w in enumerate(walls)]).astype(np.int32)
+    box.servo_relaxation, box.servo_max_speed = first.walls.servo_relaxation, first.walls.servo_max_speed
+    scene.walls = box
+    if any(s.bonds is not None and len(s.bonds.pairs) for s in scenes):
+        scene.bonds = MemberBonds([s.bonds if s.bonds is not None and len(s.bonds.pairs) else None
+                                   for s in scenes], starts)
+    scene.members = starts
+    return scene
+
+
+class Batch:
+    """The Simulations ``sims`` (one step count each; box walls; one precision, contact
+    law and local damping) continued as one: ``sim``, the batch's Simulation, and
+    ``members``, a MemberView of each. dt: the batch's time step [s] (default the smallest
+    of the members'). The members' disk, wall and bond state, contact histories and last
+    forces are carried over, so the batch continues each member exactly."""
+
+    def __init__(self, sims, dt=None, graph_steps=None):
+        sims = list(sims)
+        if not sims:
+            raise ValueError("a batch needs at least one member")
+        step = _agree([s.step_count for s in sims], "step count", "batch specimens at the same step")
+        _agree([s.model.half_pairs for s in sims], "pair evaluation", "give every member the same half_pairs")
+        _agree([str(s.device) for s in sims], "device", "batch specimens of one device")
+        first = sims[0]
+        self.starts = np.concatenate([[0], np.cumsum([s.model.particle_count for s in sims])]).astype(np.int64)
+        scene = batch_scene(sims)
+        dt = min(s.dt for s in sims) if dt is None else float(dt)
+        self.sim = Simulation(scene, dt=dt, device=str(first.device), skin=min(s.skin for s in sims),
+                              graph_steps=graph_steps or first.graph_steps, max_initial_overlap=None,
+                              half_pairs=first.model.half_pairs)
+        self.bond_starts = (scene.bonds.member_bond_ranges() if scene.bonds is not None
+                            else np.zeros(len(sims) + 1, np.int64))
+        self._carry(sims, step)
+        self.members = [MemberView(self, k, s) for k, s in enumerate(sims)]
+        self._cache = (None, {})
+
+    def _carry(self, sims, step):
+        """The members' bond records and rest lengths, contact histories, disk-wall
+        histories and last forces, and their step and time."""
+        import warp as wp
+
+        from .kernels import STATUS_STEP
+
+        sim, s, m = self.sim, self.sim.state_data, self.sim.model
+
+        def join(get):
+            return np.concatenate([get(x) for x in sims])
+
+        if m.bond_count:
+            bonded = [x for x in sims if x.model.bond_count]
+            for name in ("bond_intact", "bond_normal_force", "bond_shear_force", "bond_moment", "bond_break_step",
+                         "bond_break_position", "bond_break_mode"):
+                getattr(s, name).assign(np.concatenate([getattr(x.state_data, name).numpy() for x in bonded]))
+            m.bond_rest_length.assign(np.concatenate([x.model.bond_rest_length.numpy() for x in bonded]))
+            s.spread_bond_state(m)
+        # the neighbour rows, shifted to the batch's disk numbers, as the list saved before a build
+        capacity = max(max(x.state_data.capacity for x in sims), s.capacity)
+        if capacity > s.capacity:
+            s.allocate_neighbors(m, capacity)
+        slots = m.history_slots
+        index = np.zeros((m.particle_count, capacity), np.int32)
+        history = np.zeros((m.particle_count, capacity, slots))
+        count = np.zeros(m.particle_count, np.int32)
+        for x, start in zip(sims, self.starts[:-1]):
+            rows, counts, hist = x.observe.neighbor_rows()
+            n, c = rows.shape
+            index[start:start + n, :c] = rows + start
+            history[start:start + n, :c] = hist
+            count[start:start + n] = counts
+        s.previous_index.assign(index.ravel())
+        s.previous_history.assign(history.ravel())
+        s.previous_count.assign(count)
+        sim.solver.rebuild_from_previous()
+        for name in ("force", "torque"):
+            getattr(s, name).assign(join(lambda x: getattr(x.state_data, name).numpy()))
+        if s.wall_shear.shape[0]:
+            s.wall_shear.assign(join(lambda x: x.state_data.wall_shear.numpy() if x.state_data.wall_shear.shape[0]
+                                     else np.zeros(x.model.particle_count * WALLS * m.wall_history_slots)))
+        status = sim.solver.status()
+        status[STATUS_STEP] = step
+        s.status.assign(status)
+        sim.step_count = step
+        time_now = sims[0].time
+        sim.control.time_segments = [seg for seg in sims[0].control.time_segments if seg[0] < step] + [
+            (step, time_now, sim.dt)]
+        sim.solver.invalidate()
+        wp.synchronize_device(sim.device)
+
+    # -- observations of the whole batch, once per step --------------------------------------
+    def observed(self, what):
+        """'disks', 'contacts', 'bonds' or 'walls' of the whole batch at the present step."""
+        step, cache = self._cache
+        if step != self.sim.step_count:
+            cache = {}
+            self._cache = (self.sim.step_count, cache)
+        if what not in cache:
+            sim = self.sim
+            cache[what] = {"disks": sim.state, "contacts": sim.contact_state, "bonds": sim.bond_state,
+                           "walls": sim.wall_state}[what]()
+        return cache[what]
+
+    def run(self, steps, progress=None):
+        self.sim.run(steps, progress=progress)
+        return self
+
+
+class MemberView:
+    """Member ``index`` of a Batch, read like the Simulation it came from (the calls the
+    biaxial shear and its outputs make): its disks, walls (0 ... 3), contacts and bonds in
+    its own numbering; wall controls go to its walls of the batch."""
+
+    def __init__(self, batch, index, source):
+        self.batch, self.index = batch, index
+        self.scene = source.scene  # its disks at the start of its own Simulation (the frames' reference)
+        self.start, self.stop = int(batch.starts[index]), int(batch.starts[index + 1])
+        self.bond_start, self.bond_stop = int(batch.bond_starts[index]), int(batch.bond_starts[index + 1])
+        self.critical_dt = source.critical_dt
+        self.device = batch.sim.device
+        bm = batch.sim.model
+        self.model = SimpleNamespace(bond_count=self.bond_stop - self.bond_start, wall_count=WALLS,
+                                     has_rolling=bm.has_rolling, particle_count=self.stop - self.start,
+                                     precision=batch.sim.features["precision"])
+
+    dt = property(lambda self: self.batch.sim.dt)
+    step_count = property(lambda self: self.batch.sim.step_count)
+    time = property(lambda self: self.batch.sim.time)
+    local_damping = property(lambda self: self.batch.sim.local_damping)
+
+    def _wall(self, wall):
+        if not 0 <= int(wall) < WALLS:
+            raise ValueError(f"wall = {wall}: a member has walls 0 ... {WALLS - 1}")
+        return WALLS * self.index + int(wall)
+
+    def set_wall_velocity(self, wall, speed, ramp_time=0.0):
+        self.batch.sim.set_wall_velocity(self._wall(wall), speed, ramp_time)
+
+    def set_wall_servo(self, wall, stress):
+        self.batch.sim.set_wall_servo(self._wall(wall), stress)
+
+    def state(self):
+        d = self.batch.observed("disks")
+        part = slice(self.start, self.stop)
+        return SimpleNamespace(**{name: value[part] for name, value in vars(d).items()})
+
+    def wall_state(self):
+        w = self.batch.observed("walls")
+        part = slice(WALLS * self.index, WALLS * (self.index + 1))
+        return SimpleNamespace(**{name: value[part] for name, value in vars(w).items()})
+
+    def contact_state(self):
+        c = self.batch.observed("contacts")
+        mine = (c.pairs[:, 0] >= self.start) & (c.pairs[:, 0] < self.stop)
+        return SimpleNamespace(pairs=c.pairs[mine] - self.start, normal_force=c.normal_force[mine],
+                               shear_force=c.shear_force[mine], rolling_moment=c.rolling_moment[mine])
+
+    def bond_state(self):
+        b = self.batch.observed("bonds")
+        part = slice(self.bond_start, self.bond_stop)
+        view = SimpleNamespace(**{name: value[part] for name, value in vars(b).items()})
+        view.pairs = view.pairs - self.start
+        return view
+
+    def kinetic_energy(self):
+        d = self.state()
+        mass, inertia = self.scene.mass, self.scene.inertia
+        return float(0.5 * np.sum(mass * np.sum(d.velocity**2, axis=1)) + 0.5 * np.sum(inertia * d.angular_velocity**2))
+
+    def unbalanced_force_ratio(self, contacts=None):
+        contacts = self.contact_state() if contacts is None else contacts
+        bonds = self.bond_state() if self.model.bond_count else None
+        return force_ratio(self.state(), self.local_damping, contacts, bonds)

@@ -1,0 +1,127 @@
+"""Batched ensembles (mhwarp.batch): members of a batch step bitwise like the specimens
+run alone at the batch's time step, and a batch never couples its members."""
+
+import numpy as np
+import pytest
+
+import mhwarp
+from conftest import random_disks
+from mhwarp.batch import Batch
+
+LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
+
+
+def box_specimen(seed, count, box, beta, precision="float32", rolling=False):
+    """Disks in a wall box with bonds at their near contacts, walls with friction, moving."""
+    rng = np.random.default_rng(seed)
+    position, radius = random_disks(rng, count, box, 0.002, 0.004)
+    scene = mhwarp.Scene(position=position, radius=radius, precision=precision,
+                         velocity=rng.normal(0.0, 0.3, size=(count, 2)),
+                         angular_velocity=rng.normal(0.0, 20.0, size=count))
+    if rolling:
+        scene.contact = mhwarp.ContactLaw(rolling=mhwarp.RollingResistance(coefficient=0.1))
+    scene.walls = mhwarp.Walls.box(-0.002, box + 0.002, -0.002, box + 0.002, friction=0.3)
+    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=beta, gap_tolerance=0.002)
+    return scene
+
+
+def loaded(sim):
+    """A shear's wall control: lateral walls servo-held, top and bottom driven in (ramped)."""
+    sim.set_wall_servo(LEFT, 2.0e5)
+    sim.set_wall_servo(RIGHT, 2.0e5)
+    sim.set_wall_velocity(BOTTOM, 0.4, ramp_time=2e-4)
+    sim.set_wall_velocity(TOP, 0.4, ramp_time=2e-4)
+    return sim
+
+
+def members(device, half_pairs, precision="float32", rolling=False):
+    scenes = [box_specimen(1, 90, 0.08, 0.6, precision, rolling), box_specimen(2, 140, 0.1, 0.45, precision, rolling)]
+    return [loaded(mhwarp.Simulation(s, device=device, half_pairs=half_pairs)) for s in scenes]
+
+
+def assert_same(member, solo):
+    """Every disk, wall and bond quantity of ``member`` bitwise equal to ``solo``'s."""
+    a, b = member.state(), solo.state()
+    for name in ("position", "velocity", "angle", "angular_velocity", "force", "torque"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    wa, wb = member.wall_state(), solo.wall_state()
+    for name in ("position", "velocity", "force", "contacts"):
+        np.testing.assert_array_equal(getattr(wa, name), getattr(wb, name), err_msg=f"wall {name}")
+    ba, bb = member.bond_state(), solo.bond_state()
+    for name in ("pairs", "intact", "break_step", "break_mode", "normal_force", "shear_force", "moment"):
+        np.testing.assert_array_equal(getattr(ba, name), getattr(bb, name), err_msg=f"bond {name}")
+    ca, cb = member.contact_state(), solo.contact_state()
+    np.testing.assert_array_equal(ca.pairs, cb.pairs)
+    np.testing.assert_array_equal(ca.shear_force, cb.shear_force)
+    assert member.unbalanced_force_ratio() == solo.unbalanced_force_ratio()
+    assert member.kinetic_energy() == pytest.approx(solo.kinetic_energy(), rel=1e-12)
+
+
+@pytest.mark.parametrize("half_pairs", [None, False])
+def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs):
+    """Two specimens (different sizes, boxes and beta) under servo and driven walls with
+    wall friction: batched after 120 steps of their own, then 400 more in the batch, each
+    member equals its specimen run alone at the batch's dt, bit for bit; bonds broke."""
+    where_half = half_pairs if device == "cpu" else None
+    solos = members(device, where_half)
+    dt = min(s.dt for s in solos)
+    for sim in solos:
+        sim.set_dt(dt)
+        sim.run(120)
+    batch = Batch(solos)
+    assert batch.sim.model.member_count == 2 and batch.sim.model.wall_count == 8
+    batch.run(400)
+    for sim in solos:
+        sim.run(400)
+    for member, solo in zip(batch.members, solos):
+        assert member.step_count == solo.step_count == 520
+        assert member.time == pytest.approx(solo.time, rel=1e-12)
+        assert_same(member, solo)
+    broken = [np.count_nonzero(~s.bond_state().intact) for s in solos]
+    assert all(b > 0 for b in broken), broken
+
+
+def test_a_member_with_rolling_resistance_in_mixed_precision(device):
+    """The same in the default precision with rolling resistance (wall histories of two
+    slots a disk and wall)."""
+    solos = members(device, None, precision="mixed", rolling=True)
+    dt = min(s.dt for s in solos)
+    for sim in solos:
+        sim.set_dt(dt)
+    batch = Batch(solos)
+    batch.run(300)
+    for sim in solos:
+        sim.run(300)
+    for member, solo in zip(batch.members, solos):
+        assert_same(member, solo)
+
+
+def test_members_do_not_touch(device):
+    """Two copies of one specimen on the same coordinates: the batch never pairs their
+    disks (each member's contacts are its own, the copies stay equal)."""
+    scene = box_specimen(3, 100, 0.08, 0.8)
+    copies = [loaded(mhwarp.Simulation(scene, device=device)) for _ in range(2)]
+    batch = Batch(copies)
+    batch.run(200)
+    a, b = batch.members
+    np.testing.assert_array_equal(a.state().position, b.state().position)
+    index, count, _ = batch.sim.neighbor_rows()
+    rows = np.repeat(np.arange(len(count)), count)
+    partners = index[rows, np.concatenate([np.arange(c) for c in count])]
+    assert np.all((rows < 100) == (partners < 100))
+
+
+def test_a_batch_refuses_members_it_cannot_step_together(device):
+    a = mhwarp.Simulation(box_specimen(1, 90, 0.08, 0.6), device=device)
+    b = mhwarp.Simulation(box_specimen(2, 90, 0.08, 0.6, precision="float64"), device=device)
+    with pytest.raises(ValueError, match="precision"):
+        Batch([a, b])
+    c = mhwarp.Simulation(box_specimen(2, 90, 0.08, 0.6), device=device)
+    c.run(3)
+    with pytest.raises(ValueError, match="step count"):
+        Batch([a, c])
+    batch = Batch([a, mhwarp.Simulation(box_specimen(2, 90, 0.08, 0.6), device=device)])
+    with pytest.raises(ValueError, match="walls 0 ... 3"):
+        batch.members[0].set_wall_servo(4, 1e5)
+    with pytest.raises(ValueError, match="checkpoint"):
+        batch.sim.save_checkpoint("unused.h5")
