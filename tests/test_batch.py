@@ -20,17 +20,17 @@ def box_specimen(seed, count, box, beta, precision="float32", rolling=False):
                          angular_velocity=rng.normal(0.0, 20.0, size=count))
     if rolling:
         scene.contact = mhwarp.ContactLaw(rolling=mhwarp.RollingResistance(coefficient=0.1))
-    scene.walls = mhwarp.Walls.box(-0.002, box + 0.002, -0.002, box + 0.002, friction=0.3)
+    scene.walls = mhwarp.Walls.box(0.001, box - 0.001, 0.001, box - 0.001, friction=0.3)  # pressing
     scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=beta, gap_tolerance=0.002)
     return scene
 
 
 def loaded(sim):
     """A shear's wall control: lateral walls servo-held, top and bottom driven in (ramped)."""
-    sim.set_wall_servo(LEFT, 2.0e5)
-    sim.set_wall_servo(RIGHT, 2.0e5)
-    sim.set_wall_velocity(BOTTOM, 0.4, ramp_time=2e-4)
-    sim.set_wall_velocity(TOP, 0.4, ramp_time=2e-4)
+    sim.set_wall_servo(LEFT, 2.0e6)
+    sim.set_wall_servo(RIGHT, 2.0e6)
+    sim.set_wall_velocity(BOTTOM, 4.0, ramp_time=2e-5)
+    sim.set_wall_velocity(TOP, 4.0, ramp_time=2e-5)
     return sim
 
 
@@ -58,11 +58,16 @@ def assert_same(member, solo):
 
 
 @pytest.mark.parametrize("half_pairs", [None, False])
-def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs):
+def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs, monkeypatch):
     """Two specimens (different sizes, boxes and beta) under servo and driven walls with
     wall friction: batched after 120 steps of their own, then 400 more in the batch, each
-    member equals its specimen run alone at the batch's dt, bit for bit; bonds broke."""
+    member equals its specimen run alone at the batch's dt, bit for bit; bonds broke.
+    half_pairs=False: the GPU's way, its wall sums in groups of 16 disks on the CPU (so
+    they take two levels, as on a GPU)."""
     where_half = half_pairs if device == "cpu" else None
+    if half_pairs is False:
+        import mhwarp.engine.model as model
+        monkeypatch.setattr(model, "reduction_group", lambda device: 16)
     solos = members(device, where_half)
     dt = min(s.dt for s in solos)
     for sim in solos:
@@ -70,9 +75,13 @@ def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs):
         sim.run(120)
     batch = Batch(solos)
     assert batch.sim.model.member_count == 2 and batch.sim.model.wall_count == 8
-    batch.run(400)
-    for sim in solos:
-        sim.run(400)
+    pressed = np.zeros((2, 4), dtype=bool)
+    for _ in range(10):
+        batch.run(40)
+        for k, sim in enumerate(solos):
+            sim.run(40)
+            pressed[k] |= sim.wall_state().contacts > 0
+    assert pressed.all()  # every wall of both specimens met disks
     for member, solo in zip(batch.members, solos):
         assert member.step_count == solo.step_count == 520
         assert member.time == pytest.approx(solo.time, rel=1e-12)
