@@ -77,8 +77,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
 
     @wp.func
     def wall_contact(i: int, w: int, local: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec,
-                     tq: dtype, disk_walls: int, particle_count: int, contact_parameters: wp.array(dtype=dtype), dt: dtype,
-                     inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
+                     tq: dtype, disk_walls: int, particle_count: int, contact_parameters: wp.array(dtype=dtype),
+                     dt: dtype, inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
                      wall_friction_coef: wp.array(dtype=dtype), wall_shear: wp.array(dtype=dtype),
                      wall_particle_force: wp.array(dtype=dtype), wall_force: wp.array(dtype=dtype),
                      wall_contacts: wp.array(dtype=wp.int32)):

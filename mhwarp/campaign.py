@@ -1,7 +1,9 @@
 """The paper's matrix of biaxial runs (S_Hb x confining pressure) as independent tasks on
 dask.distributed: a LocalCluster by default, or an existing scheduler. Results are gathered
 into one summary (campaign.h5, campaign.md) with the figures; a failed task is reported by
-name and the others go on."""
+name and the others go on. ``batched``: the tasks stop before their shear, and the shears
+run as one batch of specimens (mhwarp.batch) on the campaign's device, for GPUs, where a
+6,000-disk specimen leaves most of the card idle."""
 
 from __future__ import annotations
 
@@ -18,23 +20,54 @@ def run_name(saturation, pressure):
     return f"S{round(100 * saturation):02d}_p{pressure / 1e6:g}MPa"
 
 
-def run_one(name, scene, overrides, output_dir, device, overwrite=False):
-    """One biaxial run (a dask task): returns (name, summary) or raises."""
+def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=None):
+    """One biaxial run (a dask task): returns (name, summary) or raises; ``until``: stop
+    before that stage (Pipeline.run)."""
     import warp as wp
 
     from .biaxial import Pipeline, load_scene
 
     wp.config.log_level = wp.LOG_WARNING
     config = load_scene(scene, **overrides)
-    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run(overwrite=overwrite)
+    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run(overwrite=overwrite, until=until)
     return name, summary
+
+
+def shear_batch(out, before, device, log):
+    """The shears of the runs of ``before`` {name: the stage before its shear} (stopped
+    there, in ``out``/<name>) as one batch on ``device``: (summaries, failures) by name."""
+    from .biaxial.pipeline import from_checkpoint
+    from .biaxial.stages import BatchedShear
+
+    names = list(before)
+    pipelines, sims = [], []
+    for name in names:
+        pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / f"{before[name]}.h5", device=device,
+                                           log=None)
+        pipelines.append(pipeline)
+        sims.append(sim)
+    print(f"  shear of {len(names)} runs as one batch of {sum(s.model.particle_count for s in sims):,} disks on "
+          f"{device}", file=log, flush=True)
+    try:
+        batch = BatchedShear().run(pipelines, sims)
+    except Exception as error:  # the batch fails as one: every member is reported
+        message = "".join(traceback.format_exception_only(type(error), error)).strip()
+        return {}, {name: f"batched shear: {message}" for name in names}
+    summaries = {}
+    for name, pipeline, member in zip(names, pipelines, batch.members):
+        pipeline.stage = "shear"
+        pipeline.stage_frame(member)
+        seconds = pipeline.summary.get("total_seconds", 0.0) + pipeline.summary["shear"]["seconds"]
+        summaries[name] = pipeline.finish(member, seconds)
+    return summaries, {}
 
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
                  particle_count=None, final_axial_strain=None, log="stderr",
-                 overrides=None, run_overrides=None, overwrite=False):
+                 overrides=None, run_overrides=None, overwrite=False, batched=False):
     """Run every (S_Hb, sigma3) pair; ``overrides`` apply to all runs, ``run_overrides``
-    {run name: {field: value}} to single runs. Returns (summaries, failures) by run name."""
+    {run name: {field: value}} to single runs; ``batched``: the shears as one batch (module
+    docstring). Returns (summaries, failures) by run name."""
     log = sys.stderr if log == "stderr" else log
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -53,6 +86,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     tasks = {}
     named = {}
     pore_filling = {}
+    before_shear = {}
     for saturation in saturations:
         for pressure in pressures:
             name = run_name(saturation, pressure)
@@ -66,8 +100,14 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                           particle_count=particle_count, final_axial_strain=final_axial_strain)
             fields.update((run_overrides or {}).get(name, {}))
             # refuse a bad matrix before anything starts; S_Hp is the scene's
-            pore_filling[name] = load_scene(scene, **fields).pore_filling_saturation
+            config = load_scene(scene, **fields)
+            pore_filling[name] = config.pore_filling_saturation
+            if batched and (config.stages[-1] != "shear" or len(config.stages) < 2):
+                from .errors import SceneError
+                raise SceneError("run.stages", f"{list(config.stages)} ends with no shear after another stage",
+                                 "batch only runs that end with their shear")
             tasks[name] = fields
+            before_shear[name] = config.stages[-2]
     cluster = None
     if scheduler:
         client = Client(scheduler)
@@ -79,14 +119,18 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     started = time.perf_counter()
     summaries, failures = {}, {}
     try:  # the workers go down with the client, also on Ctrl-C or SIGTERM
-        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, key=f"mhwarp-{name}",
-                                 pure=False): name
+        until = "shear" if batched else None
+        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, until,
+                                 key=f"mhwarp-{name}", pure=False): name
                    for name, fields in tasks.items()}
         for future in as_completed(futures):
             name = futures[future]
             try:
                 _, summary = future.result()
                 summaries[name] = summary
+                if batched:
+                    print(f"  {name}: ready to shear", file=log, flush=True)
+                    continue
                 r = summary.get("results", {})
                 print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
             except Exception as error:  # a failed task is reported and does not stop the others
@@ -96,6 +140,13 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
         client.close()
         if cluster is not None:
             cluster.close()
+    if batched and summaries:  # the workers are gone: the device is the batch's alone
+        ready = {name: before_shear[name] for name in tasks if name in summaries}
+        summaries, batch_failures = shear_batch(out, ready, device, log)
+        failures.update(batch_failures)
+        for name, summary in summaries.items():
+            r = summary.get("results", {})
+            print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
     seconds = time.perf_counter() - started
     table = write_summary(out, tasks, summaries, failures, seconds, pore_filling)
     print(table, file=log)

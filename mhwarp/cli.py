@@ -105,7 +105,8 @@ def cmd_campaign(args):
     summaries, failures = run_campaign(args.scene, args.output, saturations=args.saturations,
                                        pressures=args.pressures, scheduler=args.scheduler, workers=args.workers,
                                        device=args.device, particle_count=args.particles,
-                                       final_axial_strain=args.final_strain, overwrite=args.overwrite)
+                                       final_axial_strain=args.final_strain, overwrite=args.overwrite,
+                                       batched=args.batched)
     if failures:
         print(f"mhwarp campaign: {len(failures)} of {len(failures) + len(summaries)} runs failed "
               f"({', '.join(sorted(failures))}); see {args.output}/campaign.md", file=sys.stderr)
@@ -192,6 +193,8 @@ def _main(argv=None):
     camp.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: CPU count)")
     camp.add_argument("--particles", type=int)
     camp.add_argument("--final-strain", type=float)
+    camp.add_argument("--batched", action="store_true",
+                      help="shear every run as one batch of specimens on --device (for a GPU; docs/performance.md)")
     common(camp)
     camp.set_defaults(func=cmd_campaign)
 

@@ -43,3 +43,32 @@ def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
     assert "S24_p1MPa" in hint and "S00_p1MPa" not in hint and "mhwarp resume" in hint
     (tmp_path / "S24_p1MPa" / "summary.json").write_text("{}")
     assert "has finished" in _resume_hint(args)
+
+
+def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device):
+    """--batched: the runs stop before their shear and shear as one batch. The run whose
+    own critical step is the batch's (the stiffest) gets the results of its run alone, to
+    the bit; the other shears at the batch's smaller dt (0.99 of its own here), its peak
+    within 1 % of its run alone (0.02 % when this test was written)."""
+    matrix = dict(saturations=[0.24], pressures=[0.5e6, 1.0e6], workers=2, device=device, particle_count=150,
+                  final_axial_strain=0.004, log=None, overrides=SMALL)
+    alone, failures = run_campaign(None, tmp_path / "alone", **matrix)
+    assert not failures
+    batched, failures = run_campaign(None, tmp_path / "batched", batched=True, **matrix)
+    assert not failures and set(batched) == set(alone)
+    dts = {name: s["shear"]["dt"] for name, s in batched.items()}
+    assert len(set(dts.values())) == 1  # one dt for the batch
+    same = [name for name in alone if alone[name]["shear"]["dt"] == dts[name]]
+    assert len(same) == 1
+    for name in alone:
+        a, b = alone[name], batched[name]
+        assert b["shear"]["batch"]["members"] == 2 and b["shear"]["batch"]["particles"] == 300
+        if name in same:
+            assert a["results"] == b["results"]
+            assert a["shear"]["unbalanced_force_ratio_mean"] == b["shear"]["unbalanced_force_ratio_mean"]
+        else:
+            assert b["shear"]["dt"] < a["shear"]["dt"]
+            assert abs(b["results"]["peak_q"] / a["results"]["peak_q"] - 1) < 0.01
+        assert (tmp_path / "batched" / name / "summary.json").exists()
+        assert (tmp_path / "batched" / name / "results.h5").exists()
+    assert "S24_p1MPa" in (tmp_path / "batched" / "campaign.md").read_text()

@@ -157,10 +157,12 @@ class Pipeline:
                  "output_dir": str(self.output_dir)}
         sim.save_checkpoint(path, extra=extra)
 
-    def run(self, start=0, sim=None, resume=None, overwrite=False):
+    def run(self, start=0, sim=None, resume=None, overwrite=False, until=None):
         """Run the scene's stages from index ``start`` (``resume``: the state a checkpoint
         inside that stage saved). A new run (start 0) refuses a folder that holds another
-        run's outputs unless ``overwrite``, which removes them first."""
+        run's outputs unless ``overwrite``, which removes them first. ``until``: stop before
+        the stage of that name (its checkpoint before it written; ``self.sim`` the state
+        there) and return the summary so far."""
         if start == 0 and resume is None:
             check_fits(self.config, self.device)
             claim_output_folder(self.output_dir, overwrite)
@@ -168,6 +170,10 @@ class Pipeline:
         started = time.perf_counter()
         names = self.config.stages
         for index in range(start, len(names)):
+            if names[index] == until:
+                self.sim = sim
+                self.summary["total_seconds"] = time.perf_counter() - started
+                return self.summary
             stage = STAGE_TYPES[names[index]]
             if self.log:
                 print(f"stage {index + 1}/{len(names)}: {stage.name}", file=self.log, flush=True)
@@ -175,9 +181,13 @@ class Pipeline:
             sim = stage.run(self, sim, resume if index == start else None)
             self.stage = stage.name
             fire(self.writers, sim, "stage_end")
-        self.summary["total_seconds"] = time.perf_counter() - started
-        self.summary["device"] = str(sim.device)
+        return self.finish(sim, time.perf_counter() - started)
+
+    def finish(self, sim, seconds):
+        """The run's results after its last stage (``seconds``: the time it took)."""
         from .analysis import summarize_run
+        self.summary["total_seconds"] = seconds
+        self.summary["device"] = str(sim.device)
         self.summary["results"] = summarize_run(self.records)
         self.write_results()
         return self.summary
@@ -261,8 +271,9 @@ def normalized(stored):
         return known
 
 
-def resume(checkpoint_path, device=None, log="stderr"):
-    """Continue a pipeline from a stage checkpoint (after that stage, or inside it)."""
+def from_checkpoint(checkpoint_path, device=None, log="stderr"):
+    """(pipeline, sim, extra): the run a stage checkpoint holds, in the run folder that holds
+    the checkpoint, with its records and summary."""
     sim = Simulation.from_checkpoint(checkpoint_path, device=device)
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
@@ -284,6 +295,13 @@ def resume(checkpoint_path, device=None, log="stderr"):
     pipeline = Pipeline(config, folder, device=str(sim.device), log=log)
     pipeline.summary = extra["summary"]
     pipeline.records = extra["records"]
+    return pipeline, sim, extra
+
+
+def resume(checkpoint_path, device=None, log="stderr"):
+    """Continue a pipeline from a stage checkpoint (after that stage, or inside it)."""
+    pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log)
+    config = pipeline.config
     if extra["stage"] not in config.stages:
         raise CheckpointError(f"{checkpoint_path}: stage {extra['stage']!r} is not one of the run's stages")
     index = config.stages.index(extra["stage"])

@@ -436,71 +436,19 @@ class Shear(Stage):
     needs = ("generate", "consolidate")
 
     def run(self, pipeline, sim, resume=None):
-        c = pipeline.config
-        started = time.perf_counter()
-        progress = resume
-        if progress is None:
-            width0, height0 = box_dimensions(sim)
-            progress = {"width0": width0, "height0": height0, "start_step": sim.step_count}
-            sim.set_dt(c.shear_dt_fraction * sim.critical_dt)
-            if c.shear_local_damping is not None:
-                sim.set_local_damping(c.shear_local_damping)
-        pipeline.progress = progress
-        width0, height0 = progress["width0"], progress["height0"]
-        speed = 0.5 * c.strain_rate * height0
-        mean_diameter = float(np.mean(2 * sim.scene.radius))
-        # of the specimen's own disks (the config refused a rate above max_inertial_number)
-        inertial = c.inertial_number(mean_diameter)
-        if "ramp_step" not in progress:
-            # the driven walls start from rest and reach their speed over shear_ramp_strain
-            # (half that strain is applied meanwhile); a resumed run keeps its walls' state
-            ramp_time = c.shear_ramp_strain / c.strain_rate
-            sim.set_wall_velocity(BOTTOM, speed, ramp_time=ramp_time)
-            sim.set_wall_velocity(TOP, speed, ramp_time=ramp_time)
-            sim.set_wall_servo(LEFT, c.confining_stress)
-            sim.set_wall_servo(RIGHT, c.confining_stress)
-            progress["ramp_step"] = sim.step_count
-            pipeline.summary["shear_start_step"] = sim.step_count
-        wave_speed = compression_wave_speed(sim.scene)
-        record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
-        # the ramp applies half its strain: half a ramp more reaches final_axial_strain
-        total_steps = round((c.final_axial_strain + 0.5 * c.shear_ramp_strain) / (c.strain_rate * sim.dt))
-        done = sim.step_count - progress["start_step"]
-        records = pipeline.records
-        writers = self.writers(pipeline, progress)
-        if resume is None:
-            fire(writers, sim, "stage_start")  # the frame at 0 % axial strain of a shear that starts
-        k = 0
-        while done < total_steps:
-            sim.run(min(record_steps, total_steps - done))
-            done = sim.step_count - progress["start_step"]
-            row = self.measure(sim, width0, height0, inertial)
-            for name, value in row.items():
-                records.setdefault(name, []).append(value)
-            fire(writers, sim, "record")
-            k += 1
-            if k % 10 == 0 or done >= total_steps:
-                self.log(pipeline, f"axial strain {row['axial_strain']:.2%}  q = {row['q'] / 1e6:.3f} MPa  "
-                         f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}")
-        fire(writers, sim, "stage_end")  # the frame at the final strain
-        rate = (total_steps * len(sim.scene.radius)) / max(time.perf_counter() - started, 1e-9)
-        quasi_static = self.quasi_static(records, c, speed, wave_speed)
-        pipeline.summary["shear"] = {"steps": total_steps, "dt": sim.dt, "dt_fraction": sim.dt / sim.critical_dt,
-                                     "inertial_number": inertial, "seconds": time.perf_counter() - started,
-                                     "particle_steps_per_s": rate, "width0": width0, "height0": height0,
-                                     "ramp_strain": c.shear_ramp_strain, **quasi_static}
-        if quasi_static["unbalanced_force_ratio_mean"] > c.unbalanced_force_tolerance:
-            pipeline.summary["warnings"].append(
-                f"shear was not quasi-static: the mean unbalanced force ratio after the ramp was "
-                f"{quasi_static['unbalanced_force_ratio_mean']:.2e} (> {c.unbalanced_force_tolerance}); lower "
-                f"shear.strain_rate")
+        shear = ShearRun(pipeline, sim, resume)
+        while not shear.done:
+            sim.run(shear.next_chunk())
+            shear.record()
+        shear.finish()
         return sim
 
     @staticmethod
-    def writers(pipeline, progress):
+    def writers(pipeline, progress, checkpoints=True):
         """VTK frames every ``frame_every_strain`` of axial strain and at the start and the
         end of the shear ('stage_start', 'stage_end'), checkpoints (with the results file)
-        every ``checkpoint_every_strain``: writers on strain triggers and events. A resumed
+        every ``checkpoint_every_strain`` (``checkpoints=False``: the results file alone, for
+        a member of a batch): writers on strain triggers and events. A resumed
         shear continues its series; a shear that starts replaces an older one. The disks at
         the start of the shear (the reference of the frames' displacement and rotation) are
         kept in results.h5 and read back on resume."""
@@ -552,24 +500,24 @@ class Shear(Stage):
             series.write_sim(sim, reference=reference, fields=fields(sim), units=UNITS, break_strain=break_strain)
 
         def checkpoint(sim):
-            progress["last_checkpoint"] = checkpoints.trigger.last
+            progress["last_checkpoint"] = every.trigger.last
             progress["last_frame"] = frames.trigger.triggers[0].last
-            pipeline.checkpoint(sim, "shear", progress)
+            if checkpoints:
+                pipeline.checkpoint(sim, "shear", progress)
             pipeline.shear_end = snapshot(sim)  # the disks of results.h5: at the start and now
             pipeline.write_results(status="running")
 
-        checkpoints = Writer(Increment(strain, c.checkpoint_every_strain, progress.get("last_checkpoint", 0)),
-                             checkpoint)
+        every = Writer(Increment(strain, c.checkpoint_every_strain, progress.get("last_checkpoint", 0)), checkpoint)
         frames = Writer(AnyOf(Increment(strain, c.frame_every_strain, progress.get("last_frame", 0 if fresh else None)),
                               OnEvent("stage_start", "stage_end")), frame)
         snapshots = [Writer(OnEvent("stage_start"), start_snapshot), Writer(OnEvent("stage_end"), end_snapshot)]
         if not c.output_vtk:
-            return [*snapshots, checkpoints]
+            return [*snapshots, every]
         folder = pipeline.output_dir / "vtk"
         if fresh and folder.exists():
             shutil.rmtree(folder)
         series = VTKSeries(folder, resume=(folder / "particles.pvd").exists(), precision=c.precision)
-        return [snapshots[0], frames, checkpoints, snapshots[1]]
+        return [snapshots[0], frames, every, snapshots[1]]
 
     @staticmethod
     def quasi_static(records, config, speed, wave_speed):
@@ -611,6 +559,136 @@ class Shear(Stage):
                 row[f"broken_{label}"] = 0.0
             row["coordination_bonds"] = 0.0
         return row
+
+
+class ShearRun:
+    """One specimen's shear (Shear's loop, in parts a batch can drive): started from
+    ``sim`` (a Simulation, or a member of a mhwarp.batch.Batch) or from its ``resume``
+    state; ``next_chunk()`` steps to the next record, ``record()`` after them, ``finish()``
+    at the final strain. ``batched``: the batch has set dt and damping for all members, and
+    a member has no checkpoint of its own."""
+
+    def __init__(self, pipeline, sim, resume=None, batched=False):
+        c = pipeline.config
+        self.pipeline, self.sim, self.config = pipeline, sim, c
+        self.started = time.perf_counter()
+        progress = resume
+        if progress is None:
+            width0, height0 = box_dimensions(sim)
+            progress = {"width0": width0, "height0": height0, "start_step": sim.step_count}
+            if not batched:
+                sim.set_dt(c.shear_dt_fraction * sim.critical_dt)
+                if c.shear_local_damping is not None:
+                    sim.set_local_damping(c.shear_local_damping)
+        pipeline.progress = self.progress = progress
+        self.speed = 0.5 * c.strain_rate * progress["height0"]
+        mean_diameter = float(np.mean(2 * sim.scene.radius))
+        # of the specimen's own disks (the config refused a rate above max_inertial_number)
+        self.inertial = c.inertial_number(mean_diameter)
+        if "ramp_step" not in progress:
+            # the driven walls start from rest and reach their speed over shear_ramp_strain
+            # (half that strain is applied meanwhile); a resumed run keeps its walls' state
+            ramp_time = c.shear_ramp_strain / c.strain_rate
+            sim.set_wall_velocity(BOTTOM, self.speed, ramp_time=ramp_time)
+            sim.set_wall_velocity(TOP, self.speed, ramp_time=ramp_time)
+            sim.set_wall_servo(LEFT, c.confining_stress)
+            sim.set_wall_servo(RIGHT, c.confining_stress)
+            progress["ramp_step"] = sim.step_count
+            pipeline.summary["shear_start_step"] = sim.step_count
+        self.wave_speed = compression_wave_speed(sim.scene)
+        self.record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
+        # the ramp applies half its strain: half a ramp more reaches final_axial_strain
+        self.total_steps = round((c.final_axial_strain + 0.5 * c.shear_ramp_strain) / (c.strain_rate * sim.dt))
+        self.writers = Shear.writers(pipeline, progress, checkpoints=not batched)
+        self.records = 0
+        if resume is None:
+            fire(self.writers, sim, "stage_start")  # the frame at 0 % axial strain of a shear that starts
+
+    @property
+    def steps_done(self):
+        return self.sim.step_count - self.progress["start_step"]
+
+    @property
+    def done(self):
+        return self.steps_done >= self.total_steps
+
+    def next_chunk(self):
+        return min(self.record_steps, self.total_steps - self.steps_done)
+
+    def record(self):
+        sim, records = self.sim, self.pipeline.records
+        row = Shear.measure(sim, self.progress["width0"], self.progress["height0"], self.inertial)
+        for name, value in row.items():
+            records.setdefault(name, []).append(value)
+        fire(self.writers, sim, "record")
+        self.records += 1
+        if self.records % 10 == 0 or self.done:
+            Shear().log(self.pipeline, f"axial strain {row['axial_strain']:.2%}  q = {row['q'] / 1e6:.3f} MPa  "
+                        f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}")
+
+    def finish(self, seconds=None):
+        """The final frame and the shear's summary; ``seconds``: the time the shear took
+        (default since this run started)."""
+        sim, c, pipeline = self.sim, self.config, self.pipeline
+        fire(self.writers, sim, "stage_end")  # the frame at the final strain
+        seconds = time.perf_counter() - self.started if seconds is None else seconds
+        quasi_static = Shear.quasi_static(pipeline.records, c, self.speed, self.wave_speed)
+        pipeline.summary["shear"] = {
+            "steps": self.total_steps, "dt": sim.dt, "dt_fraction": sim.dt / sim.critical_dt,
+            "inertial_number": self.inertial, "seconds": seconds,
+            "particle_steps_per_s": self.total_steps * len(sim.scene.radius) / max(seconds, 1e-9),
+            "width0": self.progress["width0"], "height0": self.progress["height0"], "ramp_strain": c.shear_ramp_strain,
+            **quasi_static}
+        if quasi_static["unbalanced_force_ratio_mean"] > c.unbalanced_force_tolerance:
+            pipeline.summary["warnings"].append(
+                f"shear was not quasi-static: the mean unbalanced force ratio after the ramp was "
+                f"{quasi_static['unbalanced_force_ratio_mean']:.2e} (> {c.unbalanced_force_tolerance}); lower "
+                f"shear.strain_rate")
+
+
+# the settings every member of a batched shear shares (the rest may differ: sigma3, S_Hb, ...)
+BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_strain", "record_every_strain",
+                "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain")
+
+
+class BatchedShear:
+    """The shear of several runs as one batch (mhwarp.batch): each pipeline's ``sim`` at the
+    end of its bonding, stepped side by side at one dt (shear_dt_fraction of the batch's
+    critical step, the smallest member's) with one local damping; each run keeps its own
+    walls, records, frames and results. The members' shear settings (BATCH_SHARED) must
+    agree. A batch writes no checkpoint of its own: a stopped batch starts again from the
+    runs' bonding checkpoints."""
+
+    name = "shear"
+
+    def run(self, pipelines, sims):
+        from ..batch import Batch
+
+        first = pipelines[0].config
+        for k, p in enumerate(pipelines[1:], start=1):
+            for name in BATCH_SHARED:
+                if getattr(p.config, name) != getattr(first, name):
+                    raise SceneError(f"shear.{name}", f"run {k} has {getattr(p.config, name)!r} where run 0 has "
+                                     f"{getattr(first, name)!r}", "batch runs whose shear settings agree")
+        started = time.perf_counter()
+        batch = Batch(sims)
+        batch.sim.set_dt(first.shear_dt_fraction * batch.sim.critical_dt)
+        if first.shear_local_damping is not None:
+            batch.sim.set_local_damping(first.shear_local_damping)
+        runs = [ShearRun(p, member, batched=True) for p, member in zip(pipelines, batch.members)]
+        assert len({(r.total_steps, r.record_steps) for r in runs}) == 1  # one dt, one strain path
+        lead = runs[0]
+        while not lead.done:
+            batch.run(lead.next_chunk())
+            for r in runs:
+                r.record()
+        seconds = time.perf_counter() - started
+        for p, r in zip(pipelines, runs):
+            r.finish(seconds)
+            p.summary["shear"]["batch"] = {"members": len(runs), "particles": batch.sim.model.particle_count,
+                                           "particle_steps_per_s": r.total_steps * batch.sim.model.particle_count
+                                           / max(seconds, 1e-9)}
+        return batch
 
 
 UNITS = {"step": "1", "time": "s", "axial_strain": "1", "lateral_strain": "1", "volumetric_strain": "1",
