@@ -12,6 +12,9 @@
 #                                           # throughput (about 8 minutes)
 #   bash benchmarks/device_session.sh visit2 # call 2, right after: unbonded throughput, copy
 #                                           # bandwidth and bytes per particle-step, the default job
+#   bash benchmarks/device_session.sh batch # call 3: one run and the 12-run matrix batched
+#                                           # (--batched), both to FINAL strain, timed (needs
+#                                           # .device-wheels in carry)
 #   bash benchmarks/device_session.sh diag  # a short look: suite, step profile, 6k and 4M throughput
 #   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
 #                                           # 24,000 disks at the defaults; cached, resumable)
@@ -66,6 +69,22 @@ v2)
   python benchmarks/rolling_campaign.py --without /tmp/camp-none --with /tmp/camp-roll --mu-r "$mu" \
     --name campaign-rolling-cuda --results $res 2>&1 | tail -n 25; pack
   ;;
+batch)
+  # issue 17: the matrix as one batch against one run, same final strain, same call
+  dask
+  final=${FINAL:-0.01}
+  start=$(date +%s.%N)
+  timeout "${LIMIT:-200}" mhwarp run --device cuda:0 --final-strain $final --output /tmp/one --overwrite \
+    > $res/one-run.log 2>&1; echo "one run rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"
+  cp /tmp/one/summary.json $res/one-run-summary.json 2>/dev/null
+  start=$(date +%s.%N)
+  timeout "${LIMIT2:-330}" mhwarp campaign --batched --device cuda:0 --final-strain $final --workers "${JOBS:-6}" \
+    --output /tmp/matrix --overwrite > $res/batched-campaign.log 2>&1
+  echo "batched matrix rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"; tail -n 22 $res/batched-campaign.log
+  mkdir -p $res/batched-campaign; cp /tmp/matrix/campaign.* $res/batched-campaign/ 2>/dev/null
+  for d in /tmp/matrix/S*; do cp $d/summary.json $res/batched-campaign/$(basename $d)-summary.json 2>/dev/null; done
+  pack
+  ;;
 large)
   # issue 16: generation and consolidation against N (continue with --resume in a later call)
   timeout "${LIMIT:-540}" python benchmarks/specimen_scale.py --device cuda:0 --particles 24000 100000 1000000 \
@@ -113,6 +132,8 @@ visit)
   suite=$res/pytest-cuda-$MHWARP_COMMIT.txt
   timeout 300 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
   echo "pytest rc=$?"; tail -n 14 $suite; pack
+  timeout 120 python benchmarks/batch_throughput.py --device cuda:0 --particles 6000 --members 1 4 12 \
+    --out $res --name batch-cuda 2>&1 | tail -n 6; pack
   for p in mixed float32; do
     timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --precision $p \
       --out $res 2>&1 | tail -n 9
