@@ -23,6 +23,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .engine.observe import force_ratio
+from .errors import NonFiniteStateError
 from .simulation import Simulation
 
 WALLS = 4  # walls of a member (Walls.box: left, right, bottom, top)
@@ -215,8 +216,20 @@ class Batch:
                            "walls": sim.wall_state}[what]()
         return cache[what]
 
+    def member_of(self, disk):
+        """(member, its own disk number) of the batch's disk ``disk``."""
+        member = int(np.searchsorted(self.starts, disk, side="right")) - 1
+        return member, int(disk - self.starts[member])
+
     def run(self, steps, progress=None):
-        self.sim.run(steps, progress=progress)
+        """Advance every member ``steps`` steps; a non-finite state names its member."""
+        try:
+            self.sim.run(steps, progress=progress)
+        except NonFiniteStateError as error:
+            member, disk = self.member_of(error.disk)
+            error.member = member
+            error.args = (f"member {member} (its disk {disk}): {error.args[0]}",)
+            raise
         return self
 
 

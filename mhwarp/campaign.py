@@ -47,11 +47,18 @@ def shear_batch(out, before, device, log):
         pipelines.append(pipeline)
         sims.append(sim)
     print(f"  shear of {len(names)} runs as one batch of {sum(s.model.particle_count for s in sims):,} disks on "
-          f"{device}", file=log, flush=True)
+          f"{device} (progress: {names[0]})", file=log, flush=True)
+    pipelines[0].log = log  # the batch's progress, shown as its first run's
+    if sims[0].device.is_cpu:
+        print("  (on a CPU a batch gains nothing: one thread steps every member in turn; without --batched the "
+              "runs shear in parallel, one process per core)", file=log, flush=True)
     try:
         batch = BatchedShear().run(pipelines, sims)
     except Exception as error:  # the batch fails as one: every member is reported
         message = "".join(traceback.format_exception_only(type(error), error)).strip()
+        member = getattr(error, "member", None)
+        if member is not None:
+            message = f"{message} (member {member} is run {names[member]})"
         return {}, {name: f"batched shear: {message}" for name in names}
     summaries = {}
     for name, pipeline, member in zip(names, pipelines, batch.members):

@@ -134,3 +134,15 @@ def test_a_batch_refuses_members_it_cannot_step_together(device):
         batch.members[0].set_wall_servo(4, 1e5)
     with pytest.raises(ValueError, match="checkpoint"):
         batch.sim.save_checkpoint("unused.h5")
+
+
+def test_a_non_finite_member_is_named(device):
+    """A NaN put into one member's disk stops the batch with that member and its own disk."""
+    sims = [loaded(mhwarp.Simulation(box_specimen(k, 90, 0.08, 0.6), device=device)) for k in (1, 2)]
+    batch = Batch(sims)
+    velocity = batch.sim.state().velocity
+    velocity[90 + 17] = np.nan
+    batch.sim.set_state(velocity=velocity)
+    with pytest.raises(mhwarp.NonFiniteStateError, match=r"member 1 \(its disk 17\)") as caught:
+        batch.run(10)
+    assert caught.value.member == 1 and caught.value.disk == 107
