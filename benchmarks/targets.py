@@ -125,8 +125,15 @@ def table():
         if bonded and "bonds_broken_timed" not in r:
             verdict += f"; counts by its bonds intact at the end ({r['intact_fraction']:.4f})"
         add(target, found, f"{r['particle_steps_per_s']:.2e} at {r['particles']:,}", "", verdict)
-    # 3. campaign
-    add("paper's 12-run matrix on one H100 in < 2x one run (batched ensembles)", None, "")
+    # 3. campaign: a batch of 12 against one specimen alone (benchmarks/batch_throughput.py)
+    batches = [c for c in gpu("batch-cuda*.json") if c[2].get("members") == 12 and c[2].get("counts")]
+    found = best(batches, "runs_per_single_time")
+    target = "paper's 12-run matrix on one H100 in < 2x one run (batched ensembles)"
+    if found is None:
+        add(target, None, "")
+    else:
+        x = found[2]["times_single"]
+        add(target, found, f"a step of 12 batched = {x:.2f} steps alone", "", "met (the shear)" if x < 2.0 else "missed")
     # 4. CPU against LAMMPS
     for precision, label in [("float64", "double"), ("mixed", "default (mixed)")]:
         cands = [c for c in rows("lammps-cpu*.json") if c[2].get("precision") == precision]
