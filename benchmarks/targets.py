@@ -133,7 +133,8 @@ def table():
         add(target, None, "")
     else:
         x = found[2]["times_single"]
-        add(target, found, f"a step of 12 batched = {x:.2f} steps alone", "", "met (the shear)" if x < 2.0 else "missed")
+        add(target, found, f"a step of 12 batched = {x:.2f} steps alone", "",
+            "met (the shear)" if x < 2.0 else "missed")
     # 4. CPU against LAMMPS
     for precision, label in [("float64", "double"), ("mixed", "default (mixed)")]:
         cands = [c for c in rows("lammps-cpu*.json") if c[2].get("precision") == precision]

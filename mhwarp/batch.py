@@ -17,6 +17,7 @@ in turn): campaigns there run one process per core.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from types import SimpleNamespace
 
@@ -97,6 +98,9 @@ def batch_scene(sims):
         raise ValueError("every member needs the four walls of Walls.box")
     _agree([(s.walls.servo_relaxation, s.walls.servo_max_speed) for s in scenes], "servo setting",
            "batch specimens of one servo relaxation and maximum speed")
+    # wall friction (and with it the walls' rolling moment) is compiled in for all or none
+    _agree([bool(np.any(s.walls.friction > 0.0)) for s in scenes], "wall friction (some > 0)",
+           "batch specimens whose walls all have friction, or none")
     starts = np.concatenate([[0], np.cumsum([s.count for s in scenes])]).astype(np.int64)
 
     def joined(name):
@@ -121,21 +125,30 @@ def batch_scene(sims):
         scene.bonds = MemberBonds([s.bonds if s.bonds is not None and len(s.bonds.pairs) else None
                                    for s in scenes], starts)
     scene.members = starts
+    scene.member_scenes = scenes  # the stable step is the stiffest member's (engine/timestep.py)
     return scene
 
 
 class Batch:
-    """The Simulations ``sims`` (one step count each; box walls; one precision, contact
-    law and local damping) continued as one: ``sim``, the batch's Simulation, and
-    ``members``, a MemberView of each. dt: the batch's time step [s] (default the smallest
-    of the members'). The members' disk, wall and bond state, contact histories and last
-    forces are carried over, so the batch continues each member exactly."""
+    """The Simulations ``sims`` (at one step and simulated time; box walls; one precision,
+    contact law, local damping and wall friction on or off) continued as one: ``sim``, the
+    batch's Simulation, and ``members``, a MemberView of each. dt: the batch's time step [s]
+    (default the smallest of the members'); its critical step is the smallest member's
+    (members never touch). The members' disk, wall and bond state, contact histories, last
+    forces and wall sums are carried over, so the batch continues each member exactly; their
+    writers and output folders are not (a batch writes through its members, e.g.
+    BatchedShear). ``with batch.caching():`` observes the whole batch once a step for all
+    members' reads (outside it every read is fresh)."""
 
     def __init__(self, sims, dt=None, graph_steps=None):
         sims = list(sims)
         if not sims:
             raise ValueError("a batch needs at least one member")
         step = _agree([s.step_count for s in sims], "step count", "batch specimens at the same step")
+        times = [s.time for s in sims]
+        if max(times) - min(times) > 1e-12 * max(abs(t) for t in times):
+            raise ValueError(f"the members are at step {step} at different simulated times ({min(times):.9g} to "
+                             f"{max(times):.9g} s): batch specimens that went through the same time steps")
         _agree([s.model.half_pairs for s in sims], "pair evaluation", "give every member the same half_pairs")
         _agree([str(s.device) for s in sims], "device", "batch specimens of one device")
         first = sims[0]
@@ -143,13 +156,14 @@ class Batch:
         scene = batch_scene(sims)
         dt = min(s.dt for s in sims) if dt is None else float(dt)
         self.sim = Simulation(scene, dt=dt, device=str(first.device), skin=min(s.skin for s in sims),
-                              graph_steps=graph_steps or first.graph_steps, max_initial_overlap=None,
+                              graph_steps=first.graph_steps if graph_steps is None else graph_steps,
+                              max_initial_overlap=None,
                               half_pairs=first.model.half_pairs)
         self.bond_starts = (scene.bonds.member_bond_ranges() if scene.bonds is not None
                             else np.zeros(len(sims) + 1, np.int64))
         self._carry(sims, step)
         self.members = [MemberView(self, k, s) for k, s in enumerate(sims)]
-        self._cache = (None, {})
+        self._cache = None  # {step: ..., what: ...} while caching
 
     def _carry(self, sims, step):
         """The members' bond records and rest lengths, contact histories, disk-wall
@@ -193,6 +207,14 @@ class Batch:
         if s.wall_shear.shape[0]:
             s.wall_shear.assign(join(lambda x: x.state_data.wall_shear.numpy() if x.state_data.wall_shear.shape[0]
                                      else np.zeros(x.model.particle_count * WALLS * m.wall_history_slots)))
+        # the wall sums of each member's last evaluation (and a GPU's per-disk wall columns)
+        walls = [x.wall_state() for x in sims]
+        s.wall_force.assign(np.concatenate([w.force for w in walls]))
+        s.wall_contacts.assign(np.concatenate([w.contacts for w in walls]).astype(np.int32))
+        if s.wall_particle_force.shape[0]:
+            columns = [x.state_data.wall_particle_force.numpy().reshape(WALLS, -1) for x in sims]
+            s.wall_particle_force.assign(np.concatenate(columns, axis=1).ravel())
+        sim.solver.wall_force_current = True
         status = sim.solver.status()
         status[STATUS_STEP] = step
         s.status.assign(status)
@@ -203,18 +225,29 @@ class Batch:
         sim.solver.invalidate()
         wp.synchronize_device(sim.device)
 
-    # -- observations of the whole batch, once per step --------------------------------------
+    # -- observations of the whole batch ------------------------------------------------------
+    @contextlib.contextmanager
+    def caching(self):
+        """Within it, each observation of the whole batch is made once a step and shared by
+        the members' reads (nothing may change the batch but its steps meanwhile)."""
+        self._cache = {}
+        try:
+            yield self
+        finally:
+            self._cache = None
+
     def observed(self, what):
-        """'disks', 'contacts', 'bonds' or 'walls' of the whole batch at the present step."""
-        step, cache = self._cache
-        if step != self.sim.step_count:
-            cache = {}
-            self._cache = (self.sim.step_count, cache)
-        if what not in cache:
-            sim = self.sim
-            cache[what] = {"disks": sim.state, "contacts": sim.contact_state, "bonds": sim.bond_state,
-                           "walls": sim.wall_state}[what]()
-        return cache[what]
+        """'disks', 'contacts', 'bonds' or 'walls' of the whole batch now."""
+        sim = self.sim
+        read = {"disks": sim.state, "contacts": sim.contact_state, "bonds": sim.bond_state,
+                "walls": sim.wall_state}[what]
+        if self._cache is None:
+            return read()
+        if self._cache.get("step") != sim.step_count:
+            self._cache = {"step": sim.step_count}
+        if what not in self._cache:
+            self._cache[what] = read()
+        return self._cache[what]
 
     def member_of(self, disk):
         """(member, its own disk number) of the batch's disk ``disk``."""
@@ -256,8 +289,8 @@ class MemberView:
     local_damping = property(lambda self: self.batch.sim.local_damping)
 
     def _wall(self, wall):
-        if not 0 <= int(wall) < WALLS:
-            raise ValueError(f"wall = {wall}: a member has walls 0 ... {WALLS - 1}")
+        if isinstance(wall, bool) or not isinstance(wall, (int, np.integer)) or not 0 <= wall < WALLS:
+            raise ValueError(f"wall = {wall!r}: a member has walls 0 ... {WALLS - 1} (left, right, bottom, top)")
         return WALLS * self.index + int(wall)
 
     def set_wall_velocity(self, wall, speed, ramp_time=0.0):

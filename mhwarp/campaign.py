@@ -33,19 +33,30 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
     return name, summary
 
 
-def shear_batch(out, before, device, log):
-    """The shears of the runs of ``before`` {name: the stage before its shear} (stopped
-    there, in ``out``/<name>) as one batch on ``device``: (summaries, failures) by name."""
+def _failure(error):
+    return "".join(traceback.format_exception_only(type(error), error)).strip()
+
+
+def shear_batch(out, ready, device, log):
+    """The shears of the runs of ``ready`` {name: its summary, stopped before the shear at
+    its bonding checkpoint in ``out``/<name>} as one batch on ``device``: (summaries,
+    failures) by name. A run that fails to load or to write is reported alone; a batch
+    that fails fails for all."""
     from .biaxial.pipeline import from_checkpoint
     from .biaxial.stages import BatchedShear
 
-    names = list(before)
-    pipelines, sims = [], []
-    for name in names:
-        pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / f"{before[name]}.h5", device=device,
-                                           log=None)
+    names, pipelines, sims, failures = [], [], [], {}
+    for name in ready:
+        try:
+            pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / "bond.h5", device=device, log=None)
+        except Exception as error:
+            failures[name] = f"before the batched shear: {_failure(error)}"
+            continue
+        names.append(name)
         pipelines.append(pipeline)
         sims.append(sim)
+    if not names:
+        return {}, failures
     print(f"  shear of {len(names)} runs as one batch of {sum(s.model.particle_count for s in sims):,} disks on "
           f"{device} (progress: {names[0]})", file=log, flush=True)
     pipelines[0].log = log  # the batch's progress, shown as its first run's
@@ -55,18 +66,23 @@ def shear_batch(out, before, device, log):
     try:
         batch = BatchedShear().run(pipelines, sims)
     except Exception as error:  # the batch fails as one: every member is reported
-        message = "".join(traceback.format_exception_only(type(error), error)).strip()
+        message = _failure(error)
         member = getattr(error, "member", None)
         if member is not None:
             message = f"{message} (member {member} is run {names[member]})"
-        return {}, {name: f"batched shear: {message}" for name in names}
+        failures.update({name: f"batched shear: {message}" for name in names})
+        return {}, failures
     summaries = {}
     for name, pipeline, member in zip(names, pipelines, batch.members):
-        pipeline.stage = "shear"
-        pipeline.stage_frame(member)
-        seconds = pipeline.summary.get("total_seconds", 0.0) + pipeline.summary["shear"]["seconds"]
-        summaries[name] = pipeline.finish(member, seconds)
-    return summaries, {}
+        try:
+            pipeline.stage = "shear"
+            pipeline.stage_frame(member)
+            # the run's own stages before the shear, then the batch's shear
+            seconds = ready[name].get("total_seconds", 0.0) + pipeline.summary["shear"]["seconds"]
+            summaries[name] = pipeline.finish(member, seconds)
+        except Exception as error:
+            failures[name] = f"writing the results of the batched shear: {_failure(error)}"
+    return summaries, failures
 
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
@@ -93,7 +109,6 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     tasks = {}
     named = {}
     pore_filling = {}
-    before_shear = {}
     for saturation in saturations:
         for pressure in pressures:
             name = run_name(saturation, pressure)
@@ -109,12 +124,11 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
             # refuse a bad matrix before anything starts; S_Hp is the scene's
             config = load_scene(scene, **fields)
             pore_filling[name] = config.pore_filling_saturation
-            if batched and (config.stages[-1] != "shear" or len(config.stages) < 2):
+            if batched and list(config.stages[-2:]) != ["bond", "shear"]:
                 from .errors import SceneError
-                raise SceneError("run.stages", f"{list(config.stages)} ends with no shear after another stage",
-                                 "batch only runs that end with their shear")
+                raise SceneError("run.stages", f"{list(config.stages)} does not end with bond, shear",
+                                 "batch runs that bond, then shear (the shears start together at the bonding)")
             tasks[name] = fields
-            before_shear[name] = config.stages[-2]
     cluster = None
     if scheduler:
         client = Client(scheduler)
@@ -141,14 +155,14 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                 r = summary.get("results", {})
                 print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
             except Exception as error:  # a failed task is reported and does not stop the others
-                failures[name] = "".join(traceback.format_exception_only(type(error), error)).strip()
+                failures[name] = _failure(error)
                 print(f"  {name}: FAILED: {failures[name]}", file=log, flush=True)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
     if batched and summaries:  # the workers are gone: the device is the batch's alone
-        ready = {name: before_shear[name] for name in tasks if name in summaries}
+        ready = {name: summaries[name] for name in tasks if name in summaries}
         summaries, batch_failures = shear_batch(out, ready, device, log)
         failures.update(batch_failures)
         for name, summary in summaries.items():

@@ -45,7 +45,11 @@ def scene_parameters(scene, contact=None):
     if scene.walls is not None:
         params["wall_count"] = scene.walls.count
         params["wall_stiffness"] = scene.walls.stiffness.tolist()
-    if scene.bonds is not None:
+    if getattr(scene, "members", None) is not None:
+        params["members"] = len(scene.members) - 1
+    if scene.bonds is not None and not hasattr(scene.bonds, "beta"):  # a batch's bonds (mhwarp.batch)
+        params["bond_count"] = len(scene.bonds.pairs)
+    elif scene.bonds is not None:
         b = scene.bonds
         params.update(bond_count=len(b.pairs), bond_beta=b.beta, bond_thickness=str(b.thickness),
                       bond_rolling_length=b.rolling_length, bond_calibration=b.calibration.name,
@@ -158,9 +162,6 @@ class Simulation:
 
     def save_checkpoint(self, path=None, extra=None):
         """Write the full state atomically to ``path`` (default output_dir/checkpoint.h5)."""
-        if self.model.batched:
-            raise ValueError("a batch (mhwarp.batch) has no checkpoint of its own: checkpoint its members' "
-                             "specimens before batching them, and batch them again from there")
         if path is None:
             if self.output_dir is None:
                 raise ValueError("save_checkpoint needs a path or an output_dir")
@@ -245,6 +246,9 @@ class Simulation:
         stage), with ``bonds``."""
         from .scene import Scene, Walls
 
+        if self.model.batched:
+            raise ValueError("scene_now of a batch would join its members into one specimen: take each "
+                             "member's state through batch.members instead")
         st, old = self.state(), self.scene
         c = self.control
         scene = Scene(position=st.position, radius=old.radius, density=old.density, velocity=st.velocity,

@@ -146,3 +146,47 @@ def test_a_non_finite_member_is_named(device):
     with pytest.raises(mhwarp.NonFiniteStateError, match=r"member 1 \(its disk 17\)") as caught:
         batch.run(10)
     assert caught.value.member == 1 and caught.value.disk == 107
+
+
+def test_a_batch_starts_where_its_members_are(device, tmp_path):
+    """Before any batched step each member reads as its specimen (walls' sums included);
+    the batch's stable step is its stiffest member's; reads outside ``caching`` are fresh;
+    a plain checkpoint holds no batch arrays and loads, a batch's is refused."""
+    sims = members(device, None)
+    dt = min(s.dt for s in sims)
+    for sim in sims:
+        sim.set_dt(dt)
+        sim.run(60)
+    batch = Batch(sims)
+    for member, solo in zip(batch.members, sims):
+        assert_same(member, solo)
+    assert batch.sim.critical_dt == min(s.critical_dt for s in sims)
+    a = batch.members[0]
+    a.set_wall_velocity(TOP, 0.25)
+    assert a.wall_state().velocity[TOP] == pytest.approx(0.25)
+    import h5py
+
+    import mhwarp.io.checkpoint as checkpoint
+    sims[0].save_checkpoint(tmp_path / "plain.h5")
+    with h5py.File(tmp_path / "plain.h5", "r") as f:
+        assert "disk_member" not in f["model"] and "member_start_device" not in f["model"]
+    mhwarp.Simulation.from_checkpoint(tmp_path / "plain.h5", device=device)
+    with pytest.raises(ValueError, match="no checkpoint of its own"):
+        checkpoint.save(batch.sim, tmp_path / "batch.h5")
+    assert not (tmp_path / "batch.h5").exists()
+    with pytest.raises(ValueError, match="join its members"):
+        batch.sim.scene_now()
+
+
+def test_members_must_agree_on_time_and_wall_friction(device):
+    a, b = members(device, None)
+    a.set_dt(0.5 * a.dt)
+    a.run(10)
+    b.run(10)
+    with pytest.raises(ValueError, match="different simulated times"):
+        Batch([a, b])
+    scene = box_specimen(2, 140, 0.1, 0.45)
+    scene.walls.friction[:] = 0.0
+    with pytest.raises(ValueError, match="wall friction"):
+        Batch([mhwarp.Simulation(box_specimen(1, 90, 0.08, 0.6), device=device),
+               mhwarp.Simulation(scene, device=device)])

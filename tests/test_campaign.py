@@ -72,3 +72,13 @@ def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device):
         assert (tmp_path / "batched" / name / "summary.json").exists()
         assert (tmp_path / "batched" / name / "results.h5").exists()
     assert "S24_p1MPa" in (tmp_path / "batched" / "campaign.md").read_text()
+
+
+def test_a_batched_campaign_needs_runs_that_bond_then_shear(tmp_path):
+    import pytest
+
+    from mhwarp.errors import SceneError
+    with pytest.raises(SceneError, match="bond, shear"):
+        run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6], workers=1, particle_count=150,
+                     log=None, overrides=dict(SMALL, stages=["generate", "consolidate", "shear"]), batched=True)
+    assert not (tmp_path / "campaign.md").exists()

@@ -654,10 +654,11 @@ BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_st
 class BatchedShear:
     """The shear of several runs as one batch (mhwarp.batch): each pipeline's ``sim`` at the
     end of its bonding, stepped side by side at one dt (shear_dt_fraction of the batch's
-    critical step, the smallest member's) with one local damping; each run keeps its own
+    critical step, the smallest member's: the stiffest member shears at its own dt, the
+    others at a smaller one) with one local damping; each run keeps its own
     walls, records, frames and results. The members' shear settings (BATCH_SHARED) must
-    agree. A batch writes no checkpoint of its own: a stopped batch starts again from the
-    runs' bonding checkpoints."""
+    agree. A batch writes no checkpoint of its own: after a stop each run can be resumed
+    alone from its bonding checkpoint (``mhwarp resume``, at its own dt)."""
 
     name = "shear"
 
@@ -676,12 +677,15 @@ class BatchedShear:
         if first.shear_local_damping is not None:
             batch.sim.set_local_damping(first.shear_local_damping)
         runs = [ShearRun(p, member, batched=True) for p, member in zip(pipelines, batch.members)]
-        assert len({(r.total_steps, r.record_steps) for r in runs}) == 1  # one dt, one strain path
+        if len({(r.total_steps, r.record_steps, r.progress["start_step"]) for r in runs}) != 1:
+            raise StageError("the members of a batched shear would record at different steps (one dt, one "
+                             "strain path, one start): batch runs that start their shear together")
         lead = runs[0]
         while not lead.done:
             batch.run(lead.next_chunk())
-            for r in runs:
-                r.record()
+            with batch.caching():  # the batch observed once for all members' records
+                for r in runs:
+                    r.record()
         seconds = time.perf_counter() - started
         for p, r in zip(pipelines, runs):
             r.finish(seconds)

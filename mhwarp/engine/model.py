@@ -138,6 +138,9 @@ class Model:
         self.bond_rest_length = array(rest, self.pdtype)
         # the bond law's properties as c Rbar^p, derived on the device from the two radii
         self.bond_power_laws = array(np.zeros(0) if props is None else bonds.power_laws().ravel())
+        if props is not None and self.bond_power_laws.shape[0] != 18 * max(self.member_count, 1):
+            raise ValueError("the bond laws must be 9 (c, p) pairs a specimen (kernels/forces.py reads 18 values "
+                             "a member)")
         # CSR adjacency: for each disk, its bonds in ascending partner order
         ends = np.concatenate([pairs[:, 0], pairs[:, 1]])
         partners = np.concatenate([pairs[:, 1], pairs[:, 0]])
@@ -169,9 +172,10 @@ class State:
     -1), and the ``previous_*`` copies the next build carries history from.
     Walls: ``wall_position`` (n . x on the wall [m]), ``wall_velocity`` (along the normal
     [m/s]), ``wall_ramp`` (progress of the speed ramp, 1 at speed), ``wall_force`` (total
-    normal force from the disks [N/m]), ``wall_contacts``, ``wall_shear`` (N*W*wall_history_slots
-    histories, disk-major), ``wall_particle_force`` (W*N, wall-major: one contiguous column
-    per wall; empty with half pairs, whose force kernel sums the walls itself).
+    normal force from the disks [N/m]), ``wall_contacts``, ``wall_shear`` (N * disk_walls *
+    wall_history_slots histories, disk-major), ``wall_particle_force`` (disk_walls * N,
+    wall-major: one contiguous column per wall a disk meets; empty with half pairs, whose
+    force kernel sums the walls itself).
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_break_step`` (the time of a break is
     Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``: the bond's

@@ -101,11 +101,16 @@ class Observer:
             walls = self.walls()
             x = self.disks().position
             normal = self.model.wall_normal.numpy().astype(np.float64)
-            met = self.disk_walls()  # (N, walls a disk meets)
-            gap = np.einsum("nk,nwk->nw", x, normal[met]) - walls.position[met]
-            overlap = np.maximum(self.radius[:, None] - gap, 0.0)
             stiffness = self.model.wall_stiffness.numpy().astype(np.float64)
-            energy += 0.5 * np.sum(stiffness[met] * overlap**2)
+            if self.model.batched:  # a disk meets its member's four walls
+                met = 4 * self.model.disk_member.numpy()[:, None] + np.arange(4)[None, :]
+                gap = np.einsum("nk,nwk->nw", x, normal[met]) - walls.position[met]
+                stiffness = stiffness[met]
+            else:
+                gap = x @ normal.T - walls.position[None, :]
+                stiffness = stiffness[None, :]
+            overlap = np.maximum(self.radius[:, None] - gap, 0.0)
+            energy += 0.5 * np.sum(stiffness * overlap**2)
             history = self.state_data.wall_shear.numpy().astype(np.float64)
             if len(history):  # wall friction (and rolling): histories per disk and wall
                 history = history.reshape(len(self.radius), self.model.disk_walls, self.model.wall_history_slots)
@@ -115,14 +120,6 @@ class Observer:
                     k_r = law.rolling_stiffness_factor * self.radius[:, None] ** 2
                     energy += 0.5 * np.sum(history[:, :, 1] ** 2 / k_r)
         return float(energy)
-
-    def disk_walls(self):
-        """(N, walls a disk meets) wall indices: every wall, or in a batch its member's four."""
-        m = self.model
-        local = np.arange(m.disk_walls)
-        if m.batched:
-            return 4 * m.disk_member.numpy()[:, None] + local[None, :]
-        return np.broadcast_to(local, (m.particle_count, m.disk_walls))
 
     def bonds(self):
         """pairs, intact (bool), break_step (-1 if intact), break_time [s] (from the

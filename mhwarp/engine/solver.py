@@ -73,7 +73,10 @@ class Solver:
         self._cell = pdtype(float(2.0 * np.max(scene.radius) + self.skin) * (1.0 + 1e-4))
         offsets, needed = self.member_cell_offsets(scene.position, float(self._cell))
         if needed:
-            grid_dim = int(min(8192, max(grid_dim, 2 ** math.ceil(math.log2(needed)))))
+            # room for the members' boxes side by side, up to twice the side the disk count
+            # asks for (members that still share hashed cells are never paired: only the
+            # cells hold more)
+            grid_dim = int(min(8192, 2 * grid_dim, max(grid_dim, 2 ** math.ceil(math.log2(needed)))))
         self.member_cell_offset = wp.array(offsets, dtype=wp.vec2i, device=self.device)
         state.allocate_cells(m, grid_dim, int(cell_capacity))
         self.use_graph = bool(use_graph)

@@ -97,7 +97,14 @@ def critical_time_step(scene):
     viscous contact damping of ratio zeta to ``2 (sqrt(1 + zeta^2) - zeta) / omega_max``
     (velocity Verlet's limit for a damped oscillator). The lattice of the lightest disk is
     the stiffest one when the disks share one density (the biaxial pipeline's case): a
-    larger disk touches more neighbours but is heavier by more."""
+    larger disk touches more neighbours but is heavier by more. A batch of specimens
+    (mhwarp.batch: ``scene.member_scenes``) has the smallest of its members' steps: they
+    never touch."""
+    members = getattr(scene, "member_scenes", None)
+    if members:
+        steps = [critical_time_step(member) for member in members]
+        k = min(range(len(steps)), key=lambda m: steps[m][0])
+        return steps[k][0], f"member {k} of the batch, the stiffest: {steps[k][1]}"
     lightest = int(np.argmin(scene.mass))
     mass, radius = float(scene.mass[lightest]), float(scene.radius[lightest])
     normal, shear, rolling, what = pair_springs(scene)

@@ -35,8 +35,10 @@ def device_arrays(obj):
 
 
 # Scratch arrays: rebuilt before use, not part of the state; and the bonds' end copies,
-# derived from the bond record on loading (State.spread_bond_state).
-SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment"}
+# derived from the bond record on loading (State.spread_bond_state); and a batch's member
+# arrays, empty in every checkpoint (a batch has none: mhwarp.batch).
+SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "disk_member",
+           "member_start_device"}
 # Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
 # wall forces that only a GPU keeps): another device's copy is not loaded.
 DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
@@ -47,6 +49,9 @@ def save(sim, path, extra=None):
 
     from .files import atomic_file
 
+    if sim.model.batched:
+        raise ValueError("a batch (mhwarp.batch) has no checkpoint of its own: checkpoint its members' "
+                         "specimens before batching them, and batch them again from there")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as tmp:
