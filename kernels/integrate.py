@@ -131,7 +131,7 @@ def make_fused_step(dtype, has_gravity: bool, pdtype=None):
             position_at_build: wp.array(dtype=pvec),
             wall_count: int, wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
             wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
-            wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+            wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: wp.array(dtype=dtype),
             wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
             wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
             wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),

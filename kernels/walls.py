@@ -34,12 +34,14 @@ def make_wall_kernels(dtype, pdtype=None):
     def advance_walls(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
                       wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
                       wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
-                      wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+                      wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype,
+                      servo_max_speed: wp.array(dtype=dtype),
                       wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
                       wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
                       wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),
                       wall_ramp_rate: wp.array(dtype=wp.float64)):
-        """Servo speeds, ramped speeds, wall motion over dt, and one more completed step.
+        """Servo speeds (each wall's own speed limit), ramped speeds, wall motion over dt, and
+        one more completed step.
 
         A driven wall whose ramp progress is below 1 advances it by ``ramp_rate dt`` and
         moves at ``target_velocity * ramp_profile(progress)``. The progress is float64 in
@@ -54,7 +56,7 @@ def make_wall_kernels(dtype, pdtype=None):
                     length = dtype(-(wall_position[pair[0]] + wall_position[pair[1]]))
                 stiffness = wall_stiffness[w] * dtype(wp.max(wall_contacts[w], 1))
                 wall_velocity[w] = servo_velocity(wall_force[w] / length, wall_target_stress[w], length,
-                                                  stiffness, servo_relaxation, dt, servo_max_speed)
+                                                  stiffness, servo_relaxation, dt, servo_max_speed[w])
             elif wall_ramp[w] < wp.float64(1.0):
                 progress = wp.min(wall_ramp[w] + wall_ramp_rate[w] * wp.float64(dt), wp.float64(1.0))
                 wall_ramp[w] = progress
@@ -66,7 +68,8 @@ def make_wall_kernels(dtype, pdtype=None):
     def end_step(status: wp.array(dtype=wp.int32), dt: dtype, wall_count: int,
                  wall_mode: wp.array(dtype=wp.int32), wall_target_stress: wp.array(dtype=dtype),
                  wall_length_walls: wp.array(dtype=wp.vec2i), wall_fixed_length: wp.array(dtype=dtype),
-                 wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype, servo_max_speed: dtype,
+                 wall_stiffness: wp.array(dtype=dtype), servo_relaxation: dtype,
+                 servo_max_speed: wp.array(dtype=dtype),
                  wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
                  wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
                  wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),

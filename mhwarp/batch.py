@@ -89,15 +89,14 @@ def batch_scene(sims):
 
     scenes = [sim.scene_now(bonds=sim.scene.bonds) for sim in sims]
     _agree([s.precision for s in scenes], "precision", "batch specimens of one precision")
-    _agree([tuple(s.gravity) for s in scenes], "gravity", "batch specimens under one gravity")
+    _agree([tuple(float(g) for g in s.gravity) for s in scenes], "gravity", "batch specimens under one gravity")
     _agree([s.local_damping for s in scenes], "local damping", "set one local damping for all")
     _agree([s.contact.to_dict() for s in scenes], "contact law", "batch specimens sheared with one contact law")
     if any(s.has_external_load for s in scenes):
         raise ValueError("a member has external loads: batches take specimens loaded by their walls only")
     if any(s.walls is None or s.walls.count != WALLS for s in scenes):
         raise ValueError("every member needs the four walls of Walls.box")
-    _agree([(s.walls.servo_relaxation, s.walls.servo_max_speed) for s in scenes], "servo setting",
-           "batch specimens of one servo relaxation and maximum speed")
+    _agree([s.walls.servo_relaxation for s in scenes], "servo relaxation", "batch specimens of one servo relaxation")
     # wall friction (and with it the walls' rolling moment) is compiled in for all or none
     _agree([bool(np.any(s.walls.friction > 0.0)) for s in scenes], "wall friction (some > 0)",
            "batch specimens whose walls all have friction, or none")
@@ -119,7 +118,9 @@ def batch_scene(sims):
         setattr(box, name, np.concatenate([getattr(w, name) for w in walls]))
     box.length_walls = np.concatenate([np.where(w.length_walls >= 0, w.length_walls + WALLS * m, -1)
                                        for m, w in enumerate(walls)]).astype(np.int32)
-    box.servo_relaxation, box.servo_max_speed = first.walls.servo_relaxation, first.walls.servo_max_speed
+    box.servo_relaxation = first.walls.servo_relaxation
+    # each member's servo speed limit (the generation sets it from its own layers)
+    box.servo_max_speed = np.concatenate([np.broadcast_to(w.servo_max_speed, (WALLS,)) for w in walls])
     scene.walls = box
     if any(s.bonds is not None and len(s.bonds.pairs) for s in scenes):
         scene.bonds = MemberBonds([s.bonds if s.bonds is not None and len(s.bonds.pairs) else None
@@ -261,7 +262,7 @@ class Batch:
         except NonFiniteStateError as error:
             member, disk = self.member_of(error.disk)
             error.member = member
-            error.args = (f"member {member} (its disk {disk}): {error.args[0]}",)
+            error.args = (f"member {member}, its disk {disk} (below, the batch's disk numbers): {error.args[0]}",)
             raise
         return self
 
@@ -282,6 +283,12 @@ class MemberView:
         self.model = SimpleNamespace(bond_count=self.bond_stop - self.bond_start, wall_count=WALLS,
                                      has_rolling=bm.has_rolling, particle_count=self.stop - self.start,
                                      precision=batch.sim.features["precision"])
+
+    def __getattr__(self, name):
+        # only called for what a member lacks: say what to use instead
+        raise AttributeError(f"a member of a batch has no {name!r}: step, set dt, damping or checkpoint the batch "
+                             "(batch.run, batch.sim), or read the member (state, wall_state, contact_state, "
+                             "bond_state, kinetic_energy, unbalanced_force_ratio)")
 
     dt = property(lambda self: self.batch.sim.dt)
     step_count = property(lambda self: self.batch.sim.step_count)

@@ -33,6 +33,12 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
     return name, summary
 
 
+def say(message, log):
+    """A line to ``log`` (a stream; None: silence)."""
+    if log is not None:
+        print(message, file=log, flush=True)
+
+
 def _failure(error):
     return "".join(traceback.format_exception_only(type(error), error)).strip()
 
@@ -57,12 +63,9 @@ def shear_batch(out, ready, device, log):
         sims.append(sim)
     if not names:
         return {}, failures
-    print(f"  shear of {len(names)} runs as one batch of {sum(s.model.particle_count for s in sims):,} disks on "
-          f"{device} (progress: {names[0]})", file=log, flush=True)
+    say(f"  shear of {len(names)} runs as one batch of {sum(s.model.particle_count for s in sims):,} disks on "
+        f"{device} (progress: {names[0]})", log)
     pipelines[0].log = log  # the batch's progress, shown as its first run's
-    if sims[0].device.is_cpu:
-        print("  (on a CPU a batch gains nothing: one thread steps every member in turn; without --batched the "
-              "runs shear in parallel, one process per core)", file=log, flush=True)
     try:
         batch = BatchedShear().run(pipelines, sims)
     except Exception as error:  # the batch fails as one: every member is reported
@@ -109,6 +112,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     tasks = {}
     named = {}
     pore_filling = {}
+    configs = {}
     for saturation in saturations:
         for pressure in pressures:
             name = run_name(saturation, pressure)
@@ -129,6 +133,13 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                 raise SceneError("run.stages", f"{list(config.stages)} does not end with bond, shear",
                                  "batch runs that bond, then shear (the shears start together at the bonding)")
             tasks[name] = fields
+            configs[name] = config
+    if batched and configs:
+        from .biaxial.stages import check_batchable
+        check_batchable(configs)  # before any run starts
+        if device == "cpu":
+            say("  --batched on a CPU: the batch's shear will be slower than one process per core (one "
+                "thread steps every member in turn)", log)
     cluster = None
     if scheduler:
         client = Client(scheduler)
@@ -150,13 +161,13 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                 _, summary = future.result()
                 summaries[name] = summary
                 if batched:
-                    print(f"  {name}: ready to shear", file=log, flush=True)
+                    say(f"  {name}: ready to shear", log)
                     continue
                 r = summary.get("results", {})
-                print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
+                say(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", log)
             except Exception as error:  # a failed task is reported and does not stop the others
                 failures[name] = _failure(error)
-                print(f"  {name}: FAILED: {failures[name]}", file=log, flush=True)
+                say(f"  {name}: FAILED: {failures[name]}", log)
     finally:
         client.close()
         if cluster is not None:
@@ -167,10 +178,10 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
         failures.update(batch_failures)
         for name, summary in summaries.items():
             r = summary.get("results", {})
-            print(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", file=log, flush=True)
+            say(f"  {name}: peak q {r.get('peak_q', float('nan')) / 1e6:.3f} MPa", log)
     seconds = time.perf_counter() - started
     table = write_summary(out, tasks, summaries, failures, seconds, pore_filling)
-    print(table, file=log)
+    say(table, log)
     return summaries, failures
 
 

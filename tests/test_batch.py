@@ -36,6 +36,7 @@ def loaded(sim):
 
 def members(device, half_pairs, precision="float32", rolling=False):
     scenes = [box_specimen(1, 90, 0.08, 0.6, precision, rolling), box_specimen(2, 140, 0.1, 0.45, precision, rolling)]
+    scenes[0].walls.servo_max_speed = 0.9  # a servo speed limit of its own (it binds)
     return [loaded(mhwarp.Simulation(s, device=device, half_pairs=half_pairs)) for s in scenes]
 
 
@@ -143,7 +144,7 @@ def test_a_non_finite_member_is_named(device):
     velocity = batch.sim.state().velocity
     velocity[90 + 17] = np.nan
     batch.sim.set_state(velocity=velocity)
-    with pytest.raises(mhwarp.NonFiniteStateError, match=r"member 1 \(its disk 17\)") as caught:
+    with pytest.raises(mhwarp.NonFiniteStateError, match=r"member 1, its disk 17 ") as caught:
         batch.run(10)
     assert caught.value.member == 1 and caught.value.disk == 107
 

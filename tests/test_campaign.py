@@ -82,3 +82,16 @@ def test_a_batched_campaign_needs_runs_that_bond_then_shear(tmp_path):
         run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6], workers=1, particle_count=150,
                      log=None, overrides=dict(SMALL, stages=["generate", "consolidate", "shear"]), batched=True)
     assert not (tmp_path / "campaign.md").exists()
+
+
+def test_a_batched_campaign_refuses_runs_it_cannot_batch_before_starting(tmp_path):
+    import pytest
+
+    from mhwarp.errors import SceneError
+    with pytest.raises(SceneError, match=r"contact.tangential.friction.*run S24_p0.5MPa has 0.3 where run S24_p1MPa"):
+        run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6, 0.5e6], workers=1, particle_count=150,
+                     log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"friction": 0.3}}, batched=True)
+    with pytest.raises(SceneError, match="strain_rate"):
+        run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6, 0.5e6], workers=1, particle_count=150,
+                     log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"strain_rate": 0.02}}, batched=True)
+    assert not (tmp_path / "campaign.md").exists() and not list(tmp_path.glob("S24*"))

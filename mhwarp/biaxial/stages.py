@@ -646,9 +646,33 @@ class ShearRun:
                 f"shear.strain_rate")
 
 
-# the settings every member of a batched shear shares (the rest may differ: sigma3, S_Hb, ...)
+# the settings every member of a batched shear shares (the rest may differ: sigma3, S_Hb,
+# seed, size, hydrate, ...), and the shear's contact law; without shear_local_damping the
+# damping the consolidation leaves too
 BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_strain", "record_every_strain",
-                "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain")
+                "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain",
+                "bond_formation")
+
+
+def check_batchable(configs):
+    """Refuse runs ({name: BiaxialConfig}) whose shears cannot be one batch, naming the
+    first run and setting that differs from the first run's."""
+    def shared(c):
+        values = {f"shear.{name}" if name.startswith("shear") else name: getattr(c, name) for name in BATCH_SHARED}
+        for role, law in c.contact.to_dict().items():  # e.g. contact.tangential.friction
+            values.update({f"contact.{role}": None} if law is None else
+                          {f"contact.{role}.{k}": v for k, v in law.items()})
+        if c.shear_local_damping is None:
+            values.update(local_damping=c.local_damping, consolidation_local_damping=c.consolidation_local_damping)
+        return values
+
+    names = list(configs)
+    first = shared(configs[names[0]])
+    for name in names[1:]:
+        for key, value in shared(configs[name]).items():
+            if value != first[key]:
+                raise SceneError(key, f"run {name} has {value!r} where run {names[0]} has {first[key]!r}",
+                                 "batch runs whose shear settings and contact law agree (or run without --batched)")
 
 
 class BatchedShear:
@@ -666,12 +690,11 @@ class BatchedShear:
         from ..batch import Batch
 
         first = pipelines[0].config
-        for k, p in enumerate(pipelines[1:], start=1):
-            for name in BATCH_SHARED:
-                if getattr(p.config, name) != getattr(first, name):
-                    raise SceneError(f"shear.{name}", f"run {k} has {getattr(p.config, name)!r} where run 0 has "
-                                     f"{getattr(first, name)!r}", "batch runs whose shear settings agree")
+        check_batchable({p.output_dir.name: p.config for p in pipelines})
         started = time.perf_counter()
+        if first.shear_local_damping is not None:  # as a shear alone sets it at its start
+            for sim in sims:
+                sim.set_local_damping(first.shear_local_damping)
         batch = Batch(sims)
         batch.sim.set_dt(first.shear_dt_fraction * batch.sim.critical_dt)
         if first.shear_local_damping is not None:

@@ -36,7 +36,7 @@ class Model:
     [m/kg], ``inverse_inertia`` [1/(kg m)].
     Walls (shape (wall_count,)): ``wall_normal`` (inward unit vectors), ``wall_stiffness``
     [N/m], ``wall_friction``, ``wall_length_walls`` (vec2i, the opposite pair giving the length, or -1),
-    ``wall_fixed_length`` [m].
+    ``wall_fixed_length`` [m], ``wall_servo_max_speed`` [m/s] (a servo's speed limit).
     Bonds (shape (bond_count,)): ``bond_a < bond_b`` disk indices, ``bond_rest_length`` [m];
     ``bond_power_laws`` (18,): the bond law's stiffnesses, strengths and envelope terms as
     (c, p) of c Rbar^p (Bonds.power_laws; ``bond_properties``: the same per bond, float64,
@@ -90,7 +90,7 @@ class Model:
             self.wall_length_walls = wp.zeros(0, dtype=wp.vec2i, device=device)
             self.wall_fixed_length = wp.zeros(0, dtype=dtype, device=device)
             self.servo_relaxation = 0.5
-            self.servo_max_speed = 1.0
+            self.wall_servo_max_speed = wp.zeros(0, dtype=dtype, device=device)
         else:
             self.wall_normal = array(walls.normal, vec)
             self.wall_stiffness = array(walls.stiffness)
@@ -98,7 +98,8 @@ class Model:
             self.wall_length_walls = array(walls.length_walls.astype(np.int32), wp.vec2i)
             self.wall_fixed_length = array(walls.fixed_length)
             self.servo_relaxation = walls.servo_relaxation
-            self.servo_max_speed = walls.servo_max_speed
+            # a servo's speed limit [m/s], per wall (a batch's members keep their own)
+            self.wall_servo_max_speed = array(np.broadcast_to(np.asarray(walls.servo_max_speed, float), (walls.count,)))
         # the four walls of Walls.box, whose gaps the force kernel takes without a dot product
         self.box_walls = bool(walls is not None and not generic and walls.count == 4
                               and np.array_equal(walls.normal, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]))

@@ -94,8 +94,10 @@ class Solver:
         if not m.batched:
             return np.zeros((0, 2), dtype=np.int32), 0
         starts = m.member_start
+        # (in cells, clamped as the kernels clamp cell coordinates)
         low = np.array([np.floor(position[a:b].min(axis=0) / cell) for a, b in zip(starts[:-1], starts[1:])])
         high = np.array([np.ceil(position[a:b].max(axis=0) / cell) for a, b in zip(starts[:-1], starts[1:])])
+        low, high = np.clip(low, -1e9, 1e9), np.clip(high, -1e9, 1e9)
         extent = float(np.max(high - low))
         stride = int(math.ceil(1.5 * extent)) + 4
         columns = int(math.ceil(math.sqrt(m.member_count)))
@@ -206,7 +208,7 @@ class Solver:
         m, s, c = self.model, self.state, self.control
         dtype = self._dtype
         return [m.wall_count, c.wall_mode, c.wall_target_stress, m.wall_length_walls, m.wall_fixed_length,
-                m.wall_stiffness, dtype(m.servo_relaxation), dtype(m.servo_max_speed), s.wall_force,
+                m.wall_stiffness, dtype(m.servo_relaxation), m.wall_servo_max_speed, s.wall_force,
                 s.wall_contacts, s.wall_position, s.wall_velocity, c.wall_target_velocity, s.wall_ramp,
                 c.wall_ramp_rate]
 

@@ -38,7 +38,7 @@ def device_arrays(obj):
 # derived from the bond record on loading (State.spread_bond_state); and a batch's member
 # arrays, empty in every checkpoint (a batch has none: mhwarp.batch).
 SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "disk_member",
-           "member_start_device"}
+           "member_start_device", "wall_servo_max_speed"}  # (this one: the scene's walls.servo_max_speed)
 # Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
 # wall forces that only a GPU keeps): another device's copy is not loaded.
 DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
