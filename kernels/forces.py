@@ -102,9 +102,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 f = f + fs * tw
                 tq = tq - ri * fs
                 if wp.static(rolling):
-                    # the disk as b on a wall that does not turn: rolling rate wi, Rbar = ri
-                    tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
-                                           wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
+                    # the disk as b on a wall that does not turn: rolling rate wi, Rbar = ri; a
+                    # frictionless wall turns no disk, whatever the other walls' friction
+                    if wall_friction_coef[w] > zero:
+                        tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
+                                               wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
             if wp.static(half_pairs):
                 # summed in disk order (up to 4,096 disks the bits of reduce.py's one-level
                 # sum on the CPU); a contact counts where its force does, as there

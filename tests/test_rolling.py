@@ -224,3 +224,20 @@ def test_a_following_stage_carries_the_disk_wall_histories(device):
     held = sim.state_data.wall_shear.numpy()
     assert np.count_nonzero(held) > 10
     np.testing.assert_array_equal(nxt.state_data.wall_shear.numpy(), held)
+
+
+def test_a_frictionless_wall_turns_no_disk_whatever_the_others(device):
+    """A spinning disk resting under gravity on a frictionless floor keeps its spin, also
+    when another wall of the box (which it never touches) has some friction: the walls'
+    rolling moment is each wall's own (docs/physics.md: with wall friction)."""
+    spins = []
+    for top_friction in (0.0, 1e-30):
+        scene = mhwarp.Scene(position=[[0.05, R]], radius=[R], angular_velocity=[30.0], gravity=(0.0, -9.81),
+                             precision="float64")
+        scene.contact = mhwarp.LinearContact(KN, KS, friction=0.5, rolling=0.2)
+        scene.walls = mhwarp.Walls.box(0.0, 0.1, 0.0, 0.1, friction=[0.0, 0.0, 0.0, top_friction])
+        sim = mhwarp.Simulation(scene, device=device)
+        sim.run(2000)
+        assert sim.wall_state().contacts[2] == 1  # on the floor
+        spins.append(sim.state().angular_velocity[0])
+    assert spins[0] == 30.0 and spins[1] == 30.0
