@@ -25,7 +25,7 @@ from .laws import bond_failure_mode, envelope_strength
 
 
 @functools.cache
-def make_bond_law(dtype, pdtype=None):
+def make_bond_law(dtype, pdtype=None, exponents=(0,) * 9):
     """The bond law over ``dtype`` forces and ``pdtype`` rest lengths (default ``dtype``):
     ``bond_law(e, d, slip, rolling_rate, shear, moment, dt, rest_length, laws, base, rbar) ->
     (F_n, F_s, M, mode)`` for bond ``e`` at centre distance ``d`` (the stretch d_0 - d taken
@@ -35,29 +35,33 @@ def make_bond_law(dtype, pdtype=None):
     radius ``rbar`` (one beta, hydrate state and thickness per scene): ``laws`` holds the
     (c, p) of each, in the order of mhwarp.physics.bonds.KERNEL_PROPERTIES, so a bond costs
     its rest length alone in memory. ``base``: where the scene's laws start in ``laws`` (a
-    batch of specimens keeps one set of 18 values a member, mhwarp.batch; else 0)."""
+    batch of specimens keeps one set of 18 values a member, mhwarp.batch; else 0).
+    ``exponents``: the nine p, compiled in (the scene's, Bonds.power_laws: they follow from
+    the thickness and rolling-length choices, not from the bond), so a property costs its
+    c and p multiplications; the p stored in ``laws`` are the same (the Model checks)."""
     pdtype = dtype if pdtype is None else pdtype
+    P = tuple(int(p) for p in exponents)
 
     @wp.func
-    def scaled(laws: wp.array(dtype=dtype), base: int, k: int, rbar: dtype):
-        """Property k: c Rbar^p."""
+    def scaled(laws: wp.array(dtype=dtype), base: int, k: int, rbar: dtype, p: int):
+        """Property k: c Rbar^p (p a compile-time constant at every call)."""
         value = laws[base + 2 * k]
-        for _ in range(int(laws[base + 2 * k + 1])):
+        for _ in range(p):
             value = value * rbar
         return value
 
     @wp.func
     def bond_law(e: int, d: pdtype, slip: dtype, rolling_rate: dtype, shear: dtype, moment: dtype, dt: dtype,
                  rest_length: wp.array(dtype=pdtype), laws: wp.array(dtype=dtype), base: int, rbar: dtype):
-        fn = scaled(laws, base, 0, rbar) * dtype(rest_length[e] - d)
-        fs = shear - scaled(laws, base, 1, rbar) * slip * dt
-        m = moment + scaled(laws, base, 2, rbar) * rolling_rate * dt
-        rt = scaled(laws, base, 3, rbar)
-        rc = scaled(laws, base, 4, rbar)
-        shear_coefficient = scaled(laws, base, 5, rbar)
-        shear_exponent = scaled(laws, base, 6, rbar)  # p = 0
-        rolling_coefficient = scaled(laws, base, 7, rbar)
-        rolling_exponent = scaled(laws, base, 8, rbar)  # p = 0
+        fn = scaled(laws, base, 0, rbar, wp.static(P[0])) * dtype(rest_length[e] - d)
+        fs = shear - scaled(laws, base, 1, rbar, wp.static(P[1])) * slip * dt
+        m = moment + scaled(laws, base, 2, rbar, wp.static(P[2])) * rolling_rate * dt
+        rt = scaled(laws, base, 3, rbar, wp.static(P[3]))
+        rc = scaled(laws, base, 4, rbar, wp.static(P[4]))
+        shear_coefficient = scaled(laws, base, 5, rbar, wp.static(P[5]))
+        shear_exponent = scaled(laws, base, 6, rbar, wp.static(P[6]))  # p = 0
+        rolling_coefficient = scaled(laws, base, 7, rbar, wp.static(P[7]))
+        rolling_exponent = scaled(laws, base, 8, rbar, wp.static(P[8]))  # p = 0
         rsb = envelope_strength(fn, rt, rc, shear_coefficient, shear_exponent)
         if rolling_exponent == shear_exponent:
             # Eq. 5b is Eq. 5a scaled by f_r L_r ell / (f_s L_s) when n = m (MH: 0.38 both)

@@ -30,7 +30,8 @@ from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangent
 @functools.cache
 def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_bonds: bool,
                          local: bool, external: bool, half_pairs: bool = False,
-                         pdtype=None, bond_parallel: bool = True, box_walls: bool = False, batched: bool = False):
+                         pdtype=None, bond_parallel: bool = True, box_walls: bool = False, batched: bool = False,
+                         bond_exponents=(0,) * 9):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
     ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
@@ -42,7 +43,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     ``box_walls``: the walls are the four of ``Walls.box`` (normals +-x, +-y), whose gaps
     are taken without a dot product. ``batched``: the scene is a batch of specimens, each
     with the four walls of ``Walls.box`` (member m owns walls 4m ... 4m + 3) and its own bond
-    laws (18 values a member), found through ``disk_member``.
+    laws (18 values a member), found through ``disk_member``. ``bond_exponents``: the p of
+    the bond law's power laws, compiled in (kernels/bonds.py).
     Walls take the normal law's stiffness of their own, the tangential law with their own
     friction coefficient, and the rolling law (a wall does not rotate; Rbar = the radius).
     """
@@ -62,7 +64,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     # per-wall contact history: the tangential value, then the rolling one
     WH = 1 + int(rolling)
 
-    bond_law = make_bond_law(dtype, pdtype)
+    bond_law = make_bond_law(dtype, pdtype, tuple(bond_exponents))
     if batched and not box_walls:
         raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
     LAWS = 18  # bond-law values per member (9 properties as (c, p))

@@ -138,10 +138,17 @@ class Model:
         self.bond_b = array(pairs[:, 1].astype(np.int32), wp.int32)
         self.bond_rest_length = array(rest, self.pdtype)
         # the bond law's properties as c Rbar^p, derived on the device from the two radii
-        self.bond_power_laws = array(np.zeros(0) if props is None else bonds.power_laws().ravel())
-        if props is not None and self.bond_power_laws.shape[0] != 18 * max(self.member_count, 1):
+        laws = np.zeros((0, 9, 2)) if props is None else bonds.power_laws().reshape(-1, 9, 2)
+        if props is not None and len(laws) != max(self.member_count, 1):
             raise ValueError("the bond laws must be 9 (c, p) pairs a specimen (kernels/forces.py reads 18 values "
                              "a member)")
+        self.bond_power_laws = array(laws.ravel())
+        # the exponents p, compiled into the bond law: one set for every member with bonds
+        exponents = {tuple(int(p) for p in member[:, 1]) for member in laws if np.any(member[:, 0] != 0.0)}
+        if len(exponents) > 1:
+            raise ValueError("the members' bond properties scale with other powers of the radius (bond thickness "
+                             "or rolling length chosen differently): batch specimens of one choice")
+        self.bond_exponents = exponents.pop() if exponents else (0,) * 9
         # CSR adjacency: for each disk, its bonds in ascending partner order
         ends = np.concatenate([pairs[:, 0], pairs[:, 1]])
         partners = np.concatenate([pairs[:, 1], pairs[:, 0]])

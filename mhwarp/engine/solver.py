@@ -115,7 +115,8 @@ class Solver:
         self._k_forces = make_particle_forces(
             m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
             c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
-            bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched)
+            bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched,
+            bond_exponents=m.bond_exponents)
         self._servo_walls = bool(m.wall_count and c.has_servo_walls)
         self.features = {"precision": "float64" if m.dtype == wp.float64 else
                          ("mixed" if m.pdtype == wp.float64 else "float32"),
