@@ -11,7 +11,8 @@
 #   bash benchmarks/device_session.sh visit # issue 17, call 1: CUDA suite, step profiles, bonded
 #                                           # throughput (about 8 minutes)
 #   bash benchmarks/device_session.sh visit2 # call 2, right after: unbonded throughput, copy
-#                                           # bandwidth and bytes per particle-step, the default job
+#                                           # bandwidth and bytes per particle-step, a batch of 1, 4
+#                                           # and 12 specimens against one alone, the default job
 #   bash benchmarks/device_session.sh batch # call 3: one run and the 12-run matrix batched
 #                                           # (--batched), both to FINAL strain, timed (needs
 #                                           # .device-wheels in carry)
@@ -132,8 +133,6 @@ visit)
   suite=$res/pytest-cuda-$MHWARP_COMMIT.txt
   timeout 300 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
   echo "pytest rc=$?"; tail -n 14 $suite; pack
-  timeout 120 python benchmarks/batch_throughput.py --device cuda:0 --particles 6000 --members 1 4 12 \
-    --out $res --name batch-cuda 2>&1 | tail -n 6; pack
   for p in mixed float32; do
     timeout 60 python benchmarks/step_profile.py --device cuda:0 --particles 6000 --bonded --precision $p \
       --out $res 2>&1 | tail -n 9
@@ -149,6 +148,8 @@ visit2)
     --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10
   timeout 40 python benchmarks/bandwidth.py --device cuda:0 --out $res \
     --throughput $res/throughput-cuda.json $res/throughput-cuda-bonded.json 2>&1 | tail -n 14; pack
+  timeout 120 python benchmarks/batch_throughput.py --device cuda:0 --particles 6000 --members 1 4 12 \
+    --out $res --name batch-cuda 2>&1 | tail -n 6; pack
   timeout "${LIMIT:-200}" mhwarp run --device cuda:0 --output /tmp/job > $res/job.log 2>&1
   echo "job rc=$?"; tail -n 8 $res/job.log; cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; pack
   ;;
