@@ -25,7 +25,7 @@ from .laws import bond_failure_mode, envelope_strength
 
 
 @functools.cache
-def make_bond_law(dtype, pdtype=None, exponents=(0,) * 9):
+def make_bond_law(dtype, pdtype, exponents):
     """The bond law over ``dtype`` forces and ``pdtype`` rest lengths (default ``dtype``):
     ``bond_law(e, d, slip, rolling_rate, shear, moment, dt, rest_length, laws, base, rbar) ->
     (F_n, F_s, M, mode)`` for bond ``e`` at centre distance ``d`` (the stretch d_0 - d taken
@@ -37,7 +37,7 @@ def make_bond_law(dtype, pdtype=None, exponents=(0,) * 9):
     its rest length alone in memory. ``base``: where the scene's laws start in ``laws`` (a
     batch of specimens keeps one set of 18 values a member, mhwarp.batch; else 0).
     ``exponents``: the nine p, compiled in (the scene's, Bonds.power_laws: they follow from
-    the thickness and rolling-length choices, not from the bond), so a property costs its
+    the thickness choice, not from the bond), so a property costs its
     c and p multiplications; the p stored in ``laws`` are the same (the Model checks)."""
     pdtype = dtype if pdtype is None else pdtype
     P = tuple(int(p) for p in exponents)

@@ -31,7 +31,7 @@ from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangent
 def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_bonds: bool,
                          local: bool, external: bool, half_pairs: bool = False,
                          pdtype=None, bond_parallel: bool = True, box_walls: bool = False, batched: bool = False,
-                         bond_exponents=(0,) * 9):
+                         bond_exponents=None):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
     ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
@@ -64,7 +64,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     # per-wall contact history: the tangential value, then the rolling one
     WH = 1 + int(rolling)
 
-    bond_law = make_bond_law(dtype, pdtype, tuple(bond_exponents))
+    if has_bonds and bond_exponents is None:
+        raise ValueError("a bonded gather needs the bond law's exponents (Model.bond_exponents)")
+    bond_law = make_bond_law(dtype, pdtype, tuple(bond_exponents or (0,) * 9))
     if batched and not box_walls:
         raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
     LAWS = 18  # bond-law values per member (9 properties as (c, p))

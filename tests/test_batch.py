@@ -135,6 +135,10 @@ def test_a_batch_refuses_members_it_cannot_step_together(device):
         batch.members[0].set_wall_servo(4, 1e5)
     with pytest.raises(ValueError, match="checkpoint"):
         batch.sim.save_checkpoint("unused.h5")
+    scene = box_specimen(2, 90, 0.08, 0.6)
+    scene.walls.servo_max_speed = np.array([1.0, 1.0, 0.5, 0.5])  # per wall: a batch's, not a scene's
+    with pytest.raises(mhwarp.SceneError, match="walls.servo_max_speed"):
+        mhwarp.Simulation(scene, device=device)
 
 
 def test_a_non_finite_member_is_named(device):
@@ -191,3 +195,22 @@ def test_members_must_agree_on_time_and_wall_friction(device):
     with pytest.raises(ValueError, match="wall friction"):
         Batch([mhwarp.Simulation(box_specimen(1, 90, 0.08, 0.6), device=device),
                mhwarp.Simulation(scene, device=device)])
+
+
+def test_a_batch_takes_its_stable_step_under_the_law_in_force(device):
+    """set_contact on a batch: the critical step is its members' under the new law."""
+    import copy
+    sims = members(device, None)
+    batch = Batch(sims)
+    before = batch.sim.critical_dt
+    stiff = mhwarp.LinearContact(3.0e10, 2.0e10, friction=0.5)
+    with pytest.raises(mhwarp.StabilityError):
+        batch.sim.set_contact(stiff)
+    batch.sim.set_dt(0.05 * before)
+    batch.sim.set_contact(stiff)
+    alone = []
+    for sim in sims:  # each specimen under the stiff law, on its own
+        scene = copy.copy(sim.scene)
+        scene.contact = stiff
+        alone.append(mhwarp.critical_time_step(scene)[0])
+    assert batch.sim.critical_dt == min(alone) < 0.5 * before

@@ -88,10 +88,14 @@ def test_a_batched_campaign_refuses_runs_it_cannot_batch_before_starting(tmp_pat
     import pytest
 
     from mhwarp.errors import SceneError
-    with pytest.raises(SceneError, match=r"contact.tangential.friction.*run S24_p0.5MPa has 0.3 where run S24_p1MPa"):
+    with pytest.raises(SceneError, match=r"contact.friction.*run S24_p0.5MPa has 0.3 where run S24_p1MPa"):
         run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6, 0.5e6], workers=1, particle_count=150,
                      log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"friction": 0.3}}, batched=True)
-    with pytest.raises(SceneError, match="strain_rate"):
+    with pytest.raises(SceneError, match="shear.strain_rate"):
         run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6, 0.5e6], workers=1, particle_count=150,
                      log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"strain_rate": 0.02}}, batched=True)
+    with pytest.raises(SceneError, match="contact.rolling_coefficient"):  # a law part in one run only
+        run_campaign(None, tmp_path, saturations=[0.24], pressures=[1e6, 0.5e6], workers=1, particle_count=150,
+                     log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"rolling_coefficient": 0.1}},
+                     batched=True)
     assert not (tmp_path / "campaign.md").exists() and not list(tmp_path.glob("S24*"))

@@ -647,32 +647,36 @@ class ShearRun:
 
 
 # the settings every member of a batched shear shares (the rest may differ: sigma3, S_Hb,
-# seed, size, hydrate, ...), and the shear's contact law; without shear_local_damping the
-# damping the consolidation leaves too
+# seed, size, hydrate, ...): the shear's strain path, outputs and damping, the contact law,
+# the bond formation; without shear_local_damping the damping the consolidation leaves
 BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_strain", "record_every_strain",
                 "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain",
-                "bond_formation")
+                "bond_formation", "normal_stiffness", "shear_stiffness", "friction", "rolling_coefficient",
+                "rolling_stiffness", "rolling_damping_ratio")
 
 
 def check_batchable(configs):
     """Refuse runs ({name: BiaxialConfig}) whose shears cannot be one batch, naming the
-    first run and setting that differs from the first run's."""
+    first run and setting (as the scene file names it) that differs from the first run's."""
+    from .settings import SETTINGS
+    section = {s.name: s.section for s in SETTINGS}
+
     def shared(c):
-        values = {f"shear.{name}" if name.startswith("shear") else name: getattr(c, name) for name in BATCH_SHARED}
-        for role, law in c.contact.to_dict().items():  # e.g. contact.tangential.friction
-            values.update({f"contact.{role}": None} if law is None else
-                          {f"contact.{role}.{k}": v for k, v in law.items()})
+        names = list(BATCH_SHARED)
         if c.shear_local_damping is None:
-            values.update(local_damping=c.local_damping, consolidation_local_damping=c.consolidation_local_damping)
-        return values
+            names.append("consolidation_local_damping" if c.consolidation_local_damping is not None
+                         else "local_damping")
+        return {f"{section.get(name, 'run')}.{name}": getattr(c, name) for name in names}
 
     names = list(configs)
     first = shared(configs[names[0]])
     for name in names[1:]:
-        for key, value in shared(configs[name]).items():
-            if value != first[key]:
-                raise SceneError(key, f"run {name} has {value!r} where run {names[0]} has {first[key]!r}",
-                                 "batch runs whose shear settings and contact law agree (or run without --batched)")
+        values = shared(configs[name])
+        for key in sorted(set(values) | set(first)):
+            if values.get(key) != first.get(key):
+                raise SceneError(key, f"run {name} has {values.get(key)!r} where run {names[0]} has "
+                                 f"{first.get(key)!r}", "batch runs whose shear settings and contact law agree "
+                                 "(or run without --batched)")
 
 
 class BatchedShear:

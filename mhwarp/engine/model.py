@@ -10,6 +10,7 @@ import warp as wp
 
 from ..kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_DEEP_OVERLAP, STATUS_SIZE
 from ..kernels.reduce import reduction_group
+from ..errors import SceneError
 
 INT_MAX = int(np.iinfo(np.int32).max)
 
@@ -99,6 +100,9 @@ class Model:
             self.wall_fixed_length = array(walls.fixed_length)
             self.servo_relaxation = walls.servo_relaxation
             # a servo's speed limit [m/s], per wall (a batch's members keep their own)
+            if not self.batched and np.ndim(walls.servo_max_speed) != 0:
+                raise SceneError("walls.servo_max_speed", "is not one number",
+                                 "give one speed limit [m/s] for the scene's servos (Walls.set_servo)")
             self.wall_servo_max_speed = array(np.broadcast_to(np.asarray(walls.servo_max_speed, float), (walls.count,)))
         # the four walls of Walls.box, whose gaps the force kernel takes without a dot product
         self.box_walls = bool(walls is not None and not generic and walls.count == 4
@@ -147,7 +151,7 @@ class Model:
         exponents = {tuple(int(p) for p in member[:, 1]) for member in laws if np.any(member[:, 0] != 0.0)}
         if len(exponents) > 1:
             raise ValueError("the members' bond properties scale with other powers of the radius (bond thickness "
-                             "or rolling length chosen differently): batch specimens of one choice")
+                             "given in one, derived in another): batch specimens of one choice")
         self.bond_exponents = exponents.pop() if exponents else (0,) * 9
         # CSR adjacency: for each disk, its bonds in ascending partner order
         ends = np.concatenate([pairs[:, 0], pairs[:, 1]])

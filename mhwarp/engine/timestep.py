@@ -102,7 +102,14 @@ def critical_time_step(scene):
     never touch."""
     members = getattr(scene, "member_scenes", None)
     if members:
-        steps = [critical_time_step(member) for member in members]
+        import copy
+
+        def under_batch_law(member):  # the law in force is the batch's (Control.set_contact)
+            member = copy.copy(member)
+            member.contact = scene.contact
+            return member
+
+        steps = [critical_time_step(under_batch_law(member)) for member in members]
         k = min(range(len(steps)), key=lambda m: steps[m][0])
         return steps[k][0], f"member {k} of the batch, the stiffest: {steps[k][1]}"
     lightest = int(np.argmin(scene.mass))
