@@ -19,62 +19,42 @@ def reduction_group(device):
 
 
 @functools.cache
-def make_column_sum(dtype):
+def make_column_sum(dtype, segmented=False):
+    """The column sum of one level. ``segmented``: the first level of a batch's wall sums
+    (mhwarp.batch): wall w = 4 m + l of member m sums column l (one per local wall) over the
+    disks of member m only (``member_start``), in groups from the member's first disk, so
+    each member's partial sums are those of the specimen alone; groups past a member's end
+    are zero (exact in the later, plain levels)."""
+
     @wp.kernel(module="unique")
     def column_sum(status: wp.array(dtype=wp.int32), group: int, length: int, row_stride: int, column_stride: int,
                    count_positive: int, values: wp.array(dtype=dtype), counts: wp.array(dtype=wp.int32),
-                   out_length: int, out_values: wp.array(dtype=dtype), out_counts: wp.array(dtype=wp.int32)):
+                   member_start: wp.array(dtype=wp.int32), out_length: int, out_values: wp.array(dtype=dtype),
+                   out_counts: wp.array(dtype=wp.int32)):
         """out[c * out_length + g] = sum of values[c * column_stride + k * row_stride] over the
         group g; counts are summed alongside, or (count_positive) counted from values > 0."""
         column, g = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
+        first = column * column_stride
+        n = length
+        if wp.static(segmented):
+            m = column // 4
+            first = (column - 4 * m) * column_stride + member_start[m] * row_stride
+            n = member_start[m + 1] - member_start[m]
         total = dtype(0.0)
         number = int(0)
         start = g * group
-        stop = wp.min(start + group, length)
+        stop = wp.min(start + group, n)
         for k in range(start, stop):
-            value = values[column * column_stride + k * row_stride]
+            value = values[first + k * row_stride]
             total += value
             if count_positive != 0:
                 if value > dtype(0.0):
                     number += 1
             else:
-                number += counts[column * column_stride + k * row_stride]
+                number += counts[first + k * row_stride]
         out_values[column * out_length + g] = total
         out_counts[column * out_length + g] = number
 
     return column_sum
-
-
-@functools.cache
-def make_member_column_sum(dtype):
-    @wp.kernel(module="unique")
-    def member_column_sum(status: wp.array(dtype=wp.int32), group: int, particle_count: int,
-                          member_start: wp.array(dtype=wp.int32), values: wp.array(dtype=dtype), out_length: int,
-                          out_values: wp.array(dtype=dtype), out_counts: wp.array(dtype=wp.int32)):
-        """The first level of a batch's wall sums (mhwarp.batch): wall w = 4 m + l of member m
-        sums column l of ``values`` (one per local wall, particle_count long) over the disks
-        of member m only, in groups of ``group`` from the member's first disk, so each
-        member's partial sums are those of the specimen alone; groups past a member's end
-        are zero (exact in the later levels). Counts are of the values > 0."""
-        wall, g = wp.tid()
-        if status[wp.static(STATUS_OVERFLOW)] != 0:
-            return
-        m = wall // 4
-        local = wall - 4 * m
-        first = member_start[m]
-        length = member_start[m + 1] - first
-        total = dtype(0.0)
-        number = int(0)
-        start = g * group
-        stop = wp.min(start + group, length)
-        for k in range(start, stop):
-            value = values[local * particle_count + first + k]
-            total += value
-            if value > dtype(0.0):
-                number += 1
-        out_values[wall * out_length + g] = total
-        out_counts[wall * out_length + g] = number
-
-    return member_column_sum

@@ -23,7 +23,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .engine.observe import force_ratio
+from .engine.observe import force_ratio, kinetic_energy
 from .errors import NonFiniteStateError
 from .simulation import Simulation
 
@@ -330,9 +330,7 @@ class MemberView:
         return view
 
     def kinetic_energy(self):
-        d = self.state()
-        mass, inertia = self.scene.mass, self.scene.inertia
-        return float(0.5 * np.sum(mass * np.sum(d.velocity**2, axis=1)) + 0.5 * np.sum(inertia * d.angular_velocity**2))
+        return kinetic_energy(self.state(), self.scene.mass, self.scene.inertia)
 
     def unbalanced_force_ratio(self, contacts=None):
         contacts = self.contact_state() if contacts is None else contacts

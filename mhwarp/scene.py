@@ -42,6 +42,9 @@ def _positive(name, value, unit, allow_zero=False):
     return value
 
 
+BOX_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))  # Walls.box: left, right, bottom, top
+
+
 class Walls:
     """Rigid walls, each the line ``{x : n . x = position}`` with inward unit normal n.
 
@@ -87,7 +90,7 @@ class Walls:
         if not (xmax > xmin and ymax > ymin):
             raise SceneError("walls.box", f"x [{xmin}, {xmax}], y [{ymin}, {ymax}] is empty",
                              "give xmin < xmax and ymin < ymax [m]")
-        walls = cls(normal=[[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]],
+        walls = cls(normal=BOX_NORMALS,
                     position=[xmin, -xmax, ymin, -ymax], stiffness=stiffness, friction=friction)
         walls.length_walls[:] = [[2, 3], [2, 3], [0, 1], [0, 1]]
         return walls

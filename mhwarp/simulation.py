@@ -25,6 +25,7 @@ from .engine.timestep import critical_time_step
 from .errors import NonFiniteStateError
 from .io import checkpoint
 from .io.writers import fire
+from .physics.bonds import Bonds
 
 __all__ = ["Simulation", "resolve_device"]
 
@@ -47,7 +48,7 @@ def scene_parameters(scene, contact=None):
         params["wall_stiffness"] = scene.walls.stiffness.tolist()
     if getattr(scene, "members", None) is not None:
         params["members"] = len(scene.members) - 1
-    if scene.bonds is not None and not hasattr(scene.bonds, "beta"):  # a batch's bonds (mhwarp.batch)
+    if scene.bonds is not None and not isinstance(scene.bonds, Bonds):  # a batch's (mhwarp.batch.MemberBonds)
         params["bond_count"] = len(scene.bonds.pairs)
     elif scene.bonds is not None:
         b = scene.bonds

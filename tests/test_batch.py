@@ -40,6 +40,15 @@ def members(device, half_pairs, precision="float32", rolling=False):
     return [loaded(mhwarp.Simulation(s, device=device, half_pairs=half_pairs)) for s in scenes]
 
 
+def at_one_dt(sims, steps=0):
+    """The specimens at the smallest of their time steps (the batch's), run ``steps`` each."""
+    dt = min(s.dt for s in sims)
+    for sim in sims:
+        sim.set_dt(dt)
+        sim.run(steps)
+    return sims
+
+
 def assert_same(member, solo):
     """Every disk, wall and bond quantity of ``member`` bitwise equal to ``solo``'s."""
     a, b = member.state(), solo.state()
@@ -69,11 +78,7 @@ def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs, monk
     if half_pairs is False:
         import mhwarp.engine.model as model
         monkeypatch.setattr(model, "reduction_group", lambda device: 16)
-    solos = members(device, where_half)
-    dt = min(s.dt for s in solos)
-    for sim in solos:
-        sim.set_dt(dt)
-        sim.run(120)
+    solos = at_one_dt(members(device, where_half), 120)
     batch = Batch(solos)
     assert batch.sim.model.member_count == 2 and batch.sim.model.wall_count == 8
     pressed = np.zeros((2, 4), dtype=bool)
@@ -94,10 +99,7 @@ def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs, monk
 def test_a_member_with_rolling_resistance_in_mixed_precision(device):
     """The same in the default precision with rolling resistance (wall histories of two
     slots a disk and wall)."""
-    solos = members(device, None, precision="mixed", rolling=True)
-    dt = min(s.dt for s in solos)
-    for sim in solos:
-        sim.set_dt(dt)
+    solos = at_one_dt(members(device, None, precision="mixed", rolling=True))
     batch = Batch(solos)
     batch.run(300)
     for sim in solos:
@@ -133,6 +135,13 @@ def test_a_batch_refuses_members_it_cannot_step_together(device):
     batch = Batch([a, mhwarp.Simulation(box_specimen(2, 90, 0.08, 0.6), device=device)])
     with pytest.raises(ValueError, match="walls 0 ... 3"):
         batch.members[0].set_wall_servo(4, 1e5)
+    with pytest.raises(AttributeError, match="a member of a batch has no 'run'"):
+        batch.members[0].run(10)
+    thick = box_specimen(2, 90, 0.08, 0.6)
+    thick.bonds.thickness = 0.001  # bond properties of other powers of the radius
+    with pytest.raises(ValueError, match="other powers of the radius"):
+        Batch([mhwarp.Simulation(box_specimen(1, 90, 0.08, 0.6), device=device),
+               mhwarp.Simulation(thick, device=device)])
     with pytest.raises(ValueError, match="checkpoint"):
         batch.sim.save_checkpoint("unused.h5")
     scene = box_specimen(2, 90, 0.08, 0.6)
@@ -157,11 +166,7 @@ def test_a_batch_starts_where_its_members_are(device, tmp_path):
     """Before any batched step each member reads as its specimen (walls' sums included);
     the batch's stable step is its stiffest member's; reads outside ``caching`` are fresh;
     a plain checkpoint holds no batch arrays and loads, a batch's is refused."""
-    sims = members(device, None)
-    dt = min(s.dt for s in sims)
-    for sim in sims:
-        sim.set_dt(dt)
-        sim.run(60)
+    sims = at_one_dt(members(device, None), 60)
     batch = Batch(sims)
     for member, solo in zip(batch.members, sims):
         assert_same(member, solo)

@@ -45,7 +45,7 @@ def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
     assert "has finished" in _resume_hint(args)
 
 
-def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device):
+def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device, capsys):
     """--batched: the runs stop before their shear and shear as one batch. The run whose
     own critical step is the batch's (the stiffest) gets the results of its run alone, to
     the bit; the other shears at the batch's smaller dt (0.99 of its own here), its peak
@@ -72,6 +72,7 @@ def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device):
         assert (tmp_path / "batched" / name / "summary.json").exists()
         assert (tmp_path / "batched" / name / "results.h5").exists()
     assert "S24_p1MPa" in (tmp_path / "batched" / "campaign.md").read_text()
+    assert "peak q" not in capsys.readouterr().out  # log=None: the campaign says nothing
 
 
 def test_a_batched_campaign_needs_runs_that_bond_then_shear(tmp_path):

@@ -11,6 +11,7 @@ import warp as wp
 from ..kernels import STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_DEEP_OVERLAP, STATUS_SIZE
 from ..kernels.reduce import reduction_group
 from ..errors import SceneError
+from ..scene import BOX_NORMALS
 
 INT_MAX = int(np.iinfo(np.int32).max)
 
@@ -106,7 +107,7 @@ class Model:
             self.wall_servo_max_speed = array(np.broadcast_to(np.asarray(walls.servo_max_speed, float), (walls.count,)))
         # the four walls of Walls.box, whose gaps the force kernel takes without a dot product
         self.box_walls = bool(walls is not None and not generic and walls.count == 4
-                              and np.array_equal(walls.normal, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]))
+                              and np.array_equal(walls.normal, BOX_NORMALS))
         self.disk_walls = 4 if self.batched else self.wall_count
         member_of = (np.repeat(np.arange(self.member_count), np.diff(self.member_start)) if self.batched
                      else np.zeros(0))
@@ -114,7 +115,7 @@ class Model:
         self.member_start_device = array(np.zeros(0) if members is None else self.member_start.astype(np.int32),
                                          wp.int32)
         if self.batched:
-            box = np.tile([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], (self.member_count, 1))
+            box = np.tile(BOX_NORMALS, (self.member_count, 1))
             if generic or walls is None or walls.count != 4 * self.member_count or not np.array_equal(walls.normal,
                                                                                                      box):
                 raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
@@ -237,7 +238,7 @@ class State:
         self.reduction_group = reduction_group(device)
         length = n
         if model.batched and not half:
-            # a batch's first level sums each member's disks alone (reduce.member_column_sum)
+            # a batch's first level sums each member's disks alone (reduce.make_column_sum, segmented)
             length = int(max(-(-np.diff(model.member_start) // self.reduction_group)))
             if length > 1:
                 self.wall_levels.append((wp.zeros(w * length, dtype=dtype, device=device),

@@ -35,9 +35,7 @@ class Observer:
 
     def kinetic_energy(self):
         """Translational plus rotational kinetic energy [J/m]."""
-        st = self.disks()
-        return float(0.5 * np.sum(self.mass * np.sum(st.velocity**2, axis=1))
-                     + 0.5 * np.sum(self.inertia * st.angular_velocity**2))
+        return kinetic_energy(self.disks(), self.mass, self.inertia)
 
     def neighbor_rows(self):
         """(index (N, capacity), count (N,), history (N, capacity, slots)) of the list."""
@@ -163,6 +161,13 @@ class Observer:
         contacts = self.contacts() if contacts is None else contacts
         return force_ratio(self.disks(), self.control.local_damping, contacts,
                            self.bonds() if self.model.bond_count else None)
+
+
+def kinetic_energy(disks, mass, inertia):
+    """Translational plus rotational kinetic energy [J/m] of ``disks`` (velocity,
+    angular_velocity) of masses [kg/m] and inertias [kg m]."""
+    return float(0.5 * np.sum(mass * np.sum(disks.velocity**2, axis=1))
+                 + 0.5 * np.sum(inertia * disks.angular_velocity**2))
 
 
 def force_ratio(disks, alpha, contacts, bonds=None):

@@ -20,7 +20,7 @@ from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATU
 from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
-from ..kernels.reduce import make_column_sum, make_member_column_sum
+from ..kernels.reduce import make_column_sum
 from ..kernels.walls import make_wall_kernels
 from .model import INT_MAX
 
@@ -65,7 +65,7 @@ class Solver:
         self._k_fused = make_fused_step(dtype, self.has_gravity, pdtype)
         self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
-        self._k_member_sum = make_member_column_sum(dtype)
+        self._k_member_sum = make_column_sum(dtype, segmented=True)
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
@@ -193,15 +193,15 @@ class Solver:
             out_values, out_counts = outputs.pop(0)
             out_length = out_values.shape[0] // w
             self._launch(self._k_member_sum, (w, out_length), [
-                s.status, s.reduction_group, m.particle_count, m.member_start_device, values, out_length,
-                out_values, out_counts])
+                s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts,
+                m.member_start_device, out_length, out_values, out_counts])
             values, counts, length = out_values, out_counts, out_length
             row_stride, column_stride, first = 1, out_length, 0
         for out_values, out_counts in outputs:
             out_length = out_values.shape[0] // w
             self._launch(self._k_column_sum, (w, out_length), [
-                s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts, out_length,
-                out_values, out_counts])
+                s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts,
+                m.member_start_device, out_length, out_values, out_counts])
             values, counts, length = out_values, out_counts, out_length
             row_stride, column_stride, first = 1, out_length, 0
 
