@@ -188,18 +188,11 @@ class Solver:
         values, counts, length = s.wall_particle_force, s.wall_contacts, m.particle_count
         row_stride, column_stride, first = 1, m.particle_count, 1
         outputs = s.wall_levels + [(s.wall_force, s.wall_contacts)]
-        if m.batched:
-            # the first level sums each member's disks alone, the later ones are plain
-            out_values, out_counts = outputs.pop(0)
+        for level, (out_values, out_counts) in enumerate(outputs):
             out_length = out_values.shape[0] // w
-            self._launch(self._k_member_sum, (w, out_length), [
-                s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts,
-                m.member_start_device, out_length, out_values, out_counts])
-            values, counts, length = out_values, out_counts, out_length
-            row_stride, column_stride, first = 1, out_length, 0
-        for out_values, out_counts in outputs:
-            out_length = out_values.shape[0] // w
-            self._launch(self._k_column_sum, (w, out_length), [
+            # a batch's first level sums each member's disks alone, the later ones are plain
+            kernel = self._k_member_sum if m.batched and level == 0 else self._k_column_sum
+            self._launch(kernel, (w, out_length), [
                 s.status, s.reduction_group, length, row_stride, column_stride, first, values, counts,
                 m.member_start_device, out_length, out_values, out_counts])
             values, counts, length = out_values, out_counts, out_length
