@@ -1,25 +1,31 @@
-"""Run time against error on the main job's own observables: the biaxial test's shear
-stage run with one numerical choice changed at a time, against the most converged run
-along that choice.
+"""Run time against error on the main job's own observables, judged over ensembles of
+specimens: the biaxial test's shear stage with one numerical choice changed at a time,
+each run on K specimens (seeds), compared with the same specimens under the halved
+(or the most converged) setting.
 
-    python benchmarks/convergence.py --device cuda:0 --out /tmp/conv          # every run
-    python benchmarks/convergence.py --axes rate --pressures 1e6 --device cpu  # a subset
-    python benchmarks/convergence.py --report --out /tmp/conv                  # table + figure
+    python benchmarks/convergence.py --seeds 3 --runs rate=0.05 rate=0.025 --pressures 1e6 --jobs 2
+    python benchmarks/convergence.py --report                        # table, verdicts, figure
 
 Axes (values; the base run's value first):
-  rate       shear strain rate [1/s]
-  dt         shear_dt_fraction (of dt_crit, mhwarp.engine.timestep)
-  precision  'mixed', 'float32', 'float64' (the bonded specimen converted at the shear start)
-  damping    Cundall alpha while shearing
-  size       disks in the specimen (a specimen of its own; its difference to the largest
-             is the size effect, not a numerical error)
-Each specimen (N, confining pressure) is generated, consolidated and bonded once, at the
-defaults, and checkpointed; every run shears a copy of it. Each run's result is cached as
-JSON under --out, so a later call (or a call cut short by a time limit) goes on where the
-last one stopped. Observables: peak q, axial strain at the peak, q at 10 % and at 15 %,
-maximum dilatancy, bonds broken by mode at 1 % strain and at the peak; across the three
-pressures, the Mohr-Coulomb cohesion and friction angle of the peaks. Tolerances: peak q
-2 %, residual q 5 % (relative).
+  rate       shear strain rate [1/s]; compared with its half
+  dt         shear_dt_fraction (of dt_crit, mhwarp.engine.timestep); compared with its half
+  damping    Cundall alpha while shearing; compared with its half
+  precision  'mixed', 'float32' against 'float64' (the bonded specimen converted at the shear
+             start)
+  size       disks in the specimen against the next larger size (specimens of their own:
+             the size effect, not a numerical error; unpaired)
+Each specimen (N, confining pressure, seed) is generated, consolidated and bonded once at
+the defaults and checkpointed under --out; every run shears a copy of it, so runs of one
+seed under two settings start from the same specimen and their difference is paired: the
+change of the ensemble mean is the mean of the per-seed differences, its standard error
+their standard deviation over sqrt(K). A run's result is cached as JSON (settings, seed,
+commit, machine, seconds, observables, records) under --cache, kept in the repository
+beside the results, so a later call goes on where the last one stopped.
+
+Verdict (mhwarp.biaxial.ensemble.judge) for peak q (tolerance 2 %) and q at 10 % and 15 %
+(5 %), relative to the reference's ensemble mean, at every pressure measured both ways:
+'converged' when |change| + 2 SE < tolerance, 'not converged' when |change| - 2 SE >
+tolerance, else 'not resolved at K seeds' with the seeds that would resolve it.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -37,30 +45,34 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, commit, device_name  # noqa: E402
 
-from mhwarp.biaxial.analysis import mohr_coulomb, summarize_run  # noqa: E402
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
+from mhwarp.biaxial.analysis import summarize_run  # noqa: E402
+from mhwarp.biaxial.ensemble import judge, mean_difference, mohr_coulomb_fit, spread  # noqa: E402
 from mhwarp.biaxial.schema import load_scene  # noqa: E402
+from mhwarp.biaxial.settings import SETTINGS  # noqa: E402
+from mhwarp.io.files import atomic_file  # noqa: E402
 from mhwarp.simulation import Simulation  # noqa: E402
 
-PRESSURES = [0.5e6, 1.0e6, 2.0e6]
-BASE = {"rate": 0.1, "dt": 0.8, "precision": "mixed", "damping": 0.7, "size": 6000}
-AXES = {"rate": [0.1, 0.4, 0.2, 0.05, 0.025], "dt": [0.8, 0.4, 0.2], "precision": ["mixed", "float32", "float64"],
-        "damping": [0.7, 0.5, 0.3], "size": [6000, 24000]}
-# the most converged value along each axis (the reference of its errors)
-REFERENCE = {"rate": min, "dt": min, "precision": lambda values: "float64", "damping": lambda values: 0.7,
-             "size": max}
+PRESSURES = [1.0e6, 2.0e6]
+FIRST_SEED = next(s.default for s in SETTINGS if s.name == "seed")
+BASE = {"rate": 0.05, "dt": 0.8, "precision": "mixed", "damping": 0.7, "size": 1500, "final": 0.15}
+AXES = {"rate": [0.05, 0.1, 0.025], "dt": [0.8, 0.4], "precision": ["mixed", "float64", "float32"],
+        "damping": [0.7, 0.35, 0.175], "size": [1500, 6000, 24000]}
 TOLERANCE = {"peak_q": 0.02, "q_at_10": 0.05, "q_at_15": 0.05}
+OTHER = ("strain_at_peak", "max_dilatancy", "broken_at_peak")
 MODES = ("tension", "compression", "shear", "rolling")
+CACHE = RESULTS / "convergence-runs"
 
 
-def specimen(out, count, pressure, device, log):
-    """The bonded checkpoint of (count, pressure), made once at the defaults."""
-    folder = out / "specimens" / f"n{count}-p{pressure:g}"
+def specimen(out, count, pressure, seed, device, log):
+    """The bonded checkpoint of (count, pressure, seed), made once at the defaults (the
+    generated specimen shared by the pressures of its seed)."""
+    folder = out / "specimens" / f"n{count}-p{pressure:g}-s{seed}"
     path = folder / "checkpoints" / "bond.h5"
     if path.exists():
         return path
-    config = load_scene(None, particle_count=count, confining_stress=pressure, output_vtk=False)
-    generated = out / "specimens" / f"n{count}-generate.h5"
+    config = load_scene(None, particle_count=count, confining_stress=pressure, seed=seed, output_vtk=False)
+    generated = out / "specimens" / f"n{count}-s{seed}-generate.h5"
     pipeline = Pipeline(config, folder, device=device, log=log)
     started = time.perf_counter()
     if generated.exists():
@@ -97,32 +109,33 @@ def observables(records, ramp_strain):
         broken = np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))))
         row[f"broken_{mode}_at_1"] = float(broken[one])
         row[f"broken_{mode}_at_peak"] = float(broken[peak])
+    row["broken_at_peak"] = sum(row[f"broken_{m}_at_peak"] for m in MODES)
     ratio = np.asarray(records["unbalanced_force_ratio"])
     row["unbalanced_force_ratio_mean"] = float(ratio[eps >= 0.5 * ramp_strain].mean())
     return row
 
 
 def run_name(settings):
-    """'base', or the settings that differ from BASE, e.g. 'rate-0.4_dt-0.4'."""
+    """'base', or the settings that differ from BASE, e.g. 'rate-0.1_dt-0.4'."""
     diff = [f"{k}-{v}" for k, v in settings.items() if v != BASE[k]]
     return "_".join(diff) or "base"
 
 
-def shear_run(out, axis, value, pressure, device, log, base=None):
-    """One shear of the (size, pressure) specimen with BASE (updated by ``base``) but
-    ``axis`` = ``value``."""
-    settings = dict(BASE, **(base or {}))
+def shear_run(out, cache, axis, value, pressure, seed, device, log):
+    """One shear of the (size, pressure, seed) specimen with BASE but ``axis`` = ``value``."""
+    settings = dict(BASE)
     settings[axis] = value
-    name = f"{run_name(settings)}-p{pressure:g}"
-    cached = out / "runs" / f"{name}.json"
+    name = f"{run_name(settings)}-p{pressure:g}-s{seed}"
+    cached = cache / f"{name}.json"
     if cached.exists():
         return json.loads(cached.read_text())
-    source = specimen(out, int(settings["size"]), pressure, device, log)
+    source = specimen(out, int(settings["size"]), pressure, seed, device, log)
     sim = Simulation.from_checkpoint(source, device=device, precision=settings["precision"])
     extra = sim.checkpoint_extra
-    config = load_scene(None, particle_count=int(settings["size"]), confining_stress=pressure, output_vtk=False,
-                        strain_rate=settings["rate"], shear_dt_fraction=settings["dt"],
-                        shear_local_damping=settings["damping"], precision=settings["precision"])
+    config = load_scene(None, particle_count=int(settings["size"]), confining_stress=pressure, seed=seed,
+                        output_vtk=False, strain_rate=settings["rate"], shear_dt_fraction=settings["dt"],
+                        shear_local_damping=settings["damping"], precision=settings["precision"],
+                        final_axial_strain=settings["final"])
     folder = out / "shear" / name
     pipeline = Pipeline(config, folder, device=device, log=log)
     pipeline.summary = extra["summary"]
@@ -130,230 +143,288 @@ def shear_run(out, axis, value, pressure, device, log, base=None):
     STAGES[3].run(pipeline, sim)
     seconds = time.perf_counter() - started
     shear = pipeline.summary["shear"]
-    row = {"axis": axis, "value": value, "pressure": pressure, "settings": settings, "seconds": seconds,
-           "steps": shear["steps"], "dt": shear["dt"], "particles": int(settings["size"]),
-           "particle_steps_per_s": shear["particle_steps_per_s"],
+    row = {"axis": axis, "value": value, "pressure": pressure, "seed": seed, "settings": settings,
+           "commit": commit(), "machine": device_name(device), "host": platform.node(),
+           "date": time.strftime("%Y-%m-%d"), "seconds": seconds, "steps": shear["steps"], "dt": shear["dt"],
+           "particles": int(settings["size"]), "particle_steps_per_s": shear["particle_steps_per_s"],
            "void_ratio": extra["summary"]["consolidation"]["void_ratio"],
            "bond_count": extra["summary"]["bonding"]["bond_count"],
            **observables(pipeline.records, config.shear_ramp_strain),
            "records": {k: pipeline.records[k] for k in ("axial_strain", "q", "volumetric_strain")}}
-    cached.parent.mkdir(parents=True, exist_ok=True)
-    cached.write_text(json.dumps(row))
+    cache.mkdir(parents=True, exist_ok=True)
+    with atomic_file(cached) as tmp:
+        tmp.write_text(json.dumps(row))
     print(f"{name}: {seconds:.1f} s, peak q {row['peak_q'] / 1e6:.4f} MPa at {row['strain_at_peak']:.2%}, "
           f"q(10%) {row['q_at_10'] / 1e6:.4f}, q(15%) {row['q_at_15'] / 1e6:.4f}", flush=True)
     return row
 
 
-def choose_rate(out):
-    """The fastest measured strain rate whose halving changes peak q by < 2 % and the q at
-    10 % and 15 % by < 5 % at every pressure measured at both rates (None if none)."""
-    runs = {}
-    for path in (out / "runs").glob("*.json"):
-        r = json.loads(path.read_text())
-        if all(v == BASE[k] for k, v in r["settings"].items() if k != "rate"):  # the base's rate ladder
-            runs[(r["settings"]["rate"], r["pressure"])] = r
-    rates = sorted({rate for rate, _ in runs}, reverse=True)
-    for rate in rates:
-        half = [p for (r, p) in runs if r == rate and (rate / 2, p) in runs]
-        if half and all(relative(runs[(rate, p)][k], runs[(rate / 2, p)][k]) < tol
-                        for p in half for k, tol in TOLERANCE.items()):
-            return rate, sorted(half)
-    return None, []
+def comparisons(axis, values):
+    """(value, reference, paired) pairs of one axis among the measured ``values``."""
+    if axis in ("rate", "dt", "damping"):
+        return [(v, v / 2, True) for v in values if v / 2 in values]
+    if axis == "precision":
+        return [(v, "float64", True) for v in values if v != "float64" and "float64" in values]
+    ordered = sorted(values)
+    return [(a, b, False) for a, b in zip(ordered, ordered[1:])]
 
 
-def relative(value, reference):
-    return abs(value - reference) / abs(reference) if reference else float("nan")
-
-
-def report(out, results_dir, device):
-    rows = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
-    if not rows:
-        raise SystemExit(f"no runs under {out}/runs")
-    # a group: runs that differ in one setting only (the axis), at the same other settings
-    groups = {}
+def load_runs(cache):
+    rows = [json.loads(p.read_text()) for p in sorted(Path(cache).glob("*.json"))]
+    by = {}  # axis -> value -> pressure -> seed -> row; the base run belongs to every axis
     for r in rows:
         for axis in AXES:
-            others = json.dumps({k: v for k, v in r["settings"].items() if k != axis}, sort_keys=True)
-            groups.setdefault((axis, others), {}).setdefault(json.dumps(r["settings"][axis]), {})[r["pressure"]] = r
-    table = []
-    for (axis, others), values in groups.items():
-        if len(values) < 2:
-            continue
-        at = {k: v for k, v in json.loads(others).items() if v != BASE[k]}
-        decoded = [json.loads(v) for v in values]
-        reference = json.dumps(REFERENCE[axis](decoded))
-        if reference not in values:
-            continue
-        ref = values[reference]
+            if all(v == BASE[k] for k, v in r["settings"].items() if k != axis):
+                by.setdefault(axis, {}).setdefault(r["settings"][axis], {}).setdefault(
+                    r["pressure"], {})[r["seed"]] = r
+    return rows, by
+
+
+def strength(runs_at):
+    """Per-seed and pooled Mohr-Coulomb fits of {pressure: {seed: row}} (seeds with two or
+    more pressures), and the secant angle per pressure."""
+    pressures = sorted(runs_at)
+    seeds = sorted({s for p in pressures for s in runs_at[p]})
+    per_seed = {}
+    for seed in seeds:
+        have = [p for p in pressures if seed in runs_at[p]]
+        if len(have) >= 2:
+            try:
+                per_seed[seed] = mohr_coulomb_fit([runs_at[p][seed]["sigma3_at_peak"] for p in have],
+                                                  [runs_at[p][seed]["sigma1_at_peak"] for p in have])
+            except ValueError:
+                pass
+    result = {"per_seed": per_seed, "cohesion": spread([f["cohesion"] for f in per_seed.values()]),
+              "friction_angle": spread([f["friction_angle"] for f in per_seed.values()])}
+    states = [(r["sigma3_at_peak"], r["sigma1_at_peak"]) for p in pressures for r in runs_at[p].values()]
+    if len(pressures) >= 2:
+        try:
+            result["pooled"] = mohr_coulomb_fit(*zip(*states))
+        except ValueError:
+            pass
+    result["secant"] = {f"{p:g}": spread([math.degrees(math.asin((r["sigma1_at_peak"] - r["sigma3_at_peak"]) /
+                                                                (r["sigma1_at_peak"] + r["sigma3_at_peak"])))
+                                         for r in runs_at[p].values()]) for p in pressures}
+    return result
+
+
+SEVERITY = {"converged": 0, "not resolved": 1, "not converged": 2}
+
+
+def report(cache, results_dir, device):
+    rows, by = load_runs(cache)
+    if not rows:
+        raise SystemExit(f"no runs under {cache}")
+    table, ensembles = [], []
+    for axis, values in by.items():
         for value, runs in values.items():
-            pressures = sorted(set(runs) & set(ref))
-            if not pressures:
-                continue
-            half = values.get(json.dumps(json.loads(value) / 2)) if axis in ("rate", "dt") else None
-            halving = {}
-            if half:
-                both = sorted(set(runs) & set(half))
-                halving = {f"halving_{k}": max(relative(runs[p][k], half[p][k]) for p in both)
-                           for k in TOLERANCE} if both else {}
-                halving["halving_pressures"] = both
-            entry = {"axis": axis, "at": at, "value": json.loads(value), "reference": json.loads(reference),
-                     **halving,
-                     "pressures": pressures, "seconds": sum(runs[p]["seconds"] for p in pressures),
-                     "steps": sum(runs[p]["steps"] for p in pressures)}
-            for key in ("peak_q", "q_at_10", "q_at_15", "max_dilatancy"):
-                entry[f"error_{key}"] = max(relative(runs[p][key], ref[p][key]) for p in pressures)
-            entry["error_strain_at_peak"] = max(abs(runs[p]["strain_at_peak"] - ref[p]["strain_at_peak"])
-                                                for p in pressures)
-            for when in ("1", "peak"):
-                entry[f"error_broken_at_{when}"] = max(
-                    relative(sum(runs[p][f"broken_{m}_at_{when}"] for m in MODES),
-                             sum(ref[p][f"broken_{m}_at_{when}"] for m in MODES)) for p in pressures)
-            entry["error"] = max(entry[f"error_{k}"] / tol for k, tol in TOLERANCE.items())
-            if len(pressures) >= 2:
-                c, phi = mohr_coulomb([runs[p]["sigma3_at_peak"] for p in pressures],
-                                      [runs[p]["sigma1_at_peak"] for p in pressures])
-                c_ref, phi_ref = mohr_coulomb([ref[p]["sigma3_at_peak"] for p in pressures],
-                                              [ref[p]["sigma1_at_peak"] for p in pressures])
-                entry.update(cohesion=c, friction_angle=phi, error_cohesion=relative(c, c_ref),
-                             error_friction_angle=abs(phi - phi_ref))
-            entry["peak_q"] = {f"{p:g}": runs[p]["peak_q"] for p in pressures}
-            entry["q_at_15"] = {f"{p:g}": runs[p]["q_at_15"] for p in pressures}
-            entry["unbalanced_force_ratio_mean"] = max(runs[p]["unbalanced_force_ratio_mean"] for p in pressures)
-            table.append(entry)
-    table.sort(key=lambda e: (e["axis"], json.dumps(e["at"]), -e["value"] if isinstance(e["value"], float)
-                              else 0, str(e["value"])))
-    meta = {"title": "Convergence of the biaxial shear stage: run time against error", "device": device,
+            for pressure, seeds in sorted(runs.items()):
+                entry = {"axis": axis, "value": value, "pressure": pressure, "seeds": sorted(seeds),
+                         "seconds": spread([r["seconds"] for r in seeds.values()])["mean"]}
+                for key in (*TOLERANCE, *OTHER):
+                    entry[key] = spread([r[key] for r in seeds.values()])
+                ensembles.append(entry)
+        for value, reference, paired in comparisons(axis, list(values)):
+            for pressure in sorted(set(values[value]) & set(values[reference])):
+                a, b = values[value][pressure], values[reference][pressure]
+                entry = {"axis": axis, "value": value, "reference": reference, "pressure": pressure,
+                         "paired": paired, "seeds": sorted(set(a) & set(b)) if paired else
+                         {"value": sorted(a), "reference": sorted(b)},
+                         "seconds": spread([r["seconds"] for r in a.values()])["mean"],
+                         "reference_seconds": spread([r["seconds"] for r in b.values()])["mean"]}
+                worst, needed = "converged", None
+                for key, tol in TOLERANCE.items():
+                    d = mean_difference({s: r[key] for s, r in a.items()}, {s: r[key] for s, r in b.items()},
+                                        paired)
+                    rel, se = d["delta"] / d["reference_mean"], d["se"] / abs(d["reference_mean"])
+                    verdict, seeds = judge(rel, se, tol, d["n"])
+                    entry[key] = {"change": rel, "se": se, "n": d["n"], "tolerance": tol, "verdict": verdict,
+                                  "seeds_needed": seeds}
+                    if SEVERITY[verdict] > SEVERITY[worst]:
+                        worst = verdict
+                    if verdict == "not resolved" and seeds is not None:
+                        needed = max(needed or 0, seeds)
+                for key in OTHER:
+                    d = mean_difference({s: r[key] for s, r in a.items()}, {s: r[key] for s, r in b.items()},
+                                        paired)
+                    entry[key] = {"change": d["delta"], "se": d["se"], "n": d["n"]}
+                entry["verdict"] = worst if worst != "not resolved" else f"not resolved at {entry_n(entry)} seeds"
+                entry["seeds_needed"] = needed
+                table.append(entry)
+    strengths = []
+    for axis, values in by.items():
+        for value, runs in values.items():
+            if len(runs) >= 2 and (axis == "rate" or value != BASE[axis]):
+                strengths.append({"axis": axis, "value": value, **strength(runs)})
+    meta = {"title": "Convergence of the biaxial shear stage over ensembles of specimens", "device": device,
             "date": time.strftime("%Y-%m-%d"), "commit": commit(), "base": BASE, "tolerance": TOLERANCE,
-            "note": "One choice changed at a time from the base run; errors are the largest over the confining "
-                    "pressures, relative to the most converged value of the same axis; 'error' is the largest of "
-                    "the peak-q, q(10 %) and q(15 %) errors in units of their tolerances (<= 1: within)."}
+            "machines": sorted({r.get("machine", "?") for r in rows}),
+            "commits": sorted({r.get("commit", "?") for r in rows}),
+            "seeds": sorted({r["seed"] for r in rows}),
+            "note": "Changes are relative to the reference's ensemble mean, paired by seed where both runs shear "
+                    "the same specimen (SE: standard deviation of the per-seed differences over sqrt(n)), else the "
+                    "difference of two means (SE: root sum of squares of the two SEMs). Verdict: converged when "
+                    "|change| + 2 SE < tolerance, not converged when |change| - 2 SE > tolerance, else not "
+                    "resolved, with the seeds that would resolve it at the same SE per seed."}
     results_dir.mkdir(parents=True, exist_ok=True)
     kind = "cuda" if "CPU" not in device else "cpu"
-    (results_dir / f"convergence-{kind}.json").write_text(json.dumps({"meta": meta, "rows": table}, indent=2))
-    lines = [f"# {meta['title']}", "", f"Device: {device}; date {meta['date']}; commit {meta['commit']}.", "",
-             meta["note"], "", f"Base: {BASE}.", "",
-             "| axis | at | value | ref | pressures [MPa] | shear time [s] | peak q err | q(10%) err | q(15%) err | "
-             "strain at peak err | dilatancy err | broken at 1% err | broken at peak err | c [MPa] | phi [deg] | "
-             "c err | phi err [deg] | UFR mean | error / tol | halving: peak, q(10%), q(15%) |", "|" + "---|" * 20]
+    doc = {"meta": meta, "comparisons": table, "ensembles": ensembles, "strength": strengths}
+    with atomic_file(results_dir / f"convergence-{kind}.json") as tmp:
+        tmp.write_text(json.dumps(doc, indent=1, default=str))
+    lines = [f"# {meta['title']}", "", f"Machines: {'; '.join(meta['machines'])}. Report date {meta['date']}, "
+             f"commit {meta['commit']}; runs at commits {', '.join(meta['commits'])}; seeds "
+             f"{', '.join(map(str, meta['seeds']))}.", "", meta["note"], "", f"Base: {BASE}.", "",
+             "## Halving (or the reference setting): change of the ensemble mean +- SE", "",
+             "| axis | value | reference | sigma3 [MPa] | seeds | shear s/run | peak q | q(10%) | q(15%) | "
+             "strain at peak [abs] | verdict | seeds to resolve |", "|" + "---|" * 12]
     for e in table:
-        at = ", ".join(f"{k} {v}" for k, v in e["at"].items()) or "base"
-        halving = ("-" if "halving_peak_q" not in e else
-                   f"{e['halving_peak_q']:.2%}, {e['halving_q_at_10']:.2%}, {e['halving_q_at_15']:.2%}")
-        lines.append(
-            f"| {e['axis']} | {at} | {e['value']} | {e['reference']} | "
-            f"{', '.join(f'{p / 1e6:g}' for p in e['pressures'])} "
-            f"| {e['seconds']:.0f} | {e['error_peak_q']:.2%} | {e['error_q_at_10']:.2%} | {e['error_q_at_15']:.2%} | "
-            f"{e['error_strain_at_peak']:.2%} | {e['error_max_dilatancy']:.1%} | {e['error_broken_at_1']:.1%} | "
-            f"{e['error_broken_at_peak']:.1%} | {e.get('cohesion', math.nan) / 1e6:.3f} | "
-            f"{e.get('friction_angle', math.nan):.2f} | {e.get('error_cohesion', math.nan):.1%} | "
-            f"{e.get('error_friction_angle', math.nan):.2f} | {e['unbalanced_force_ratio_mean']:.1e} | "
-            f"{e['error']:.2f} | {halving} |")
-    (results_dir / f"convergence-{kind}.md").write_text("\n".join(lines) + "\n")
-    figure(table, rows, results_dir / f"convergence-{kind}.png", meta)
+        n = len(e["seeds"]) if e["paired"] else f"{len(e['seeds']['value'])}/{len(e['seeds']['reference'])}"
+        cells = [f"{e[k]['change']:+.2%} +- {e[k]['se']:.2%}" for k in TOLERANCE]
+        lines.append(f"| {e['axis']} | {e['value']} | {e['reference']} | {e['pressure'] / 1e6:g} | {n} | "
+                     f"{e['seconds']:.0f} | {' | '.join(cells)} | {e['strain_at_peak']['change']:+.2%} +- "
+                     f"{e['strain_at_peak']['se']:.2%} | {e['verdict']} | {e['seeds_needed'] or '-'} |")
+    lines += ["", "## Ensembles: mean +- standard deviation [min, max] over the seeds", "",
+              "| axis | value | sigma3 [MPa] | seeds | peak q [MPa] | strain at peak | q(10%) [MPa] | q(15%) [MPa] | "
+              "max dilatancy |", "|" + "---|" * 9]
+    for e in ensembles:
+        if e["axis"] != "rate" and e["value"] == BASE[e["axis"]]:
+            continue  # the base ensemble, listed once (with the rates)
+        lines.append(f"| {e['axis']} | {e['value']} | {e['pressure'] / 1e6:g} | {len(e['seeds'])} | "
+                     f"{fmt(e['peak_q'], 1e-6)} | {fmt(e['strain_at_peak'], 100, '.2f')} % | "
+                     f"{fmt(e['q_at_10'], 1e-6)} | "
+                     f"{fmt(e['q_at_15'], 1e-6)} | {fmt(e['max_dilatancy'], 1, '.3f')} |")
+    if strengths:
+        lines += ["", "## Mohr-Coulomb over the pressures", "",
+                  "| axis | value | c per seed [MPa] | phi per seed [deg] | pooled c +- SE [MPa] | pooled phi +- SE "
+                  "[deg] | secant phi per pressure [deg] |", "|" + "---|" * 7]
+        for s in strengths:
+            pooled = s.get("pooled")
+            lines.append(f"| {s['axis']} | {s['value']} | {fmt(s['cohesion'], 1e-6)} | "
+                         f"{fmt(s['friction_angle'], 1, '.2f')} "
+                         f"| {pooled['cohesion'] / 1e6:.3f} +- {pooled['se_cohesion'] / 1e6:.3f} | "
+                         f"{pooled['friction_angle']:.2f} +- {pooled['se_friction_angle']:.2f} | "
+                         + ", ".join(f"{p} Pa: {fmt(v, 1, '.2f')}" for p, v in s["secant"].items()) + " |"
+                         if pooled else f"| {s['axis']} | {s['value']} | - | - | - | - | - |")
+    with atomic_file(results_dir / f"convergence-{kind}.md") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    figure(table, by, results_dir / f"convergence-{kind}.png", meta)
     print("\n".join(lines))
 
 
-def figure(table, rows, path, meta):
+def entry_n(entry):
+    return len(entry["seeds"]) if entry["paired"] else min(len(v) for v in entry["seeds"].values())
+
+
+def fmt(s, scale, spec=".3f"):
+    """'mean +- std [min, max]' of a spread, scaled."""
+    if not s["n"]:
+        return "-"
+    if s["n"] == 1:
+        return f"{s['mean'] * scale:{spec}} (one specimen)"
+    return (f"{s['mean'] * scale:{spec}} +- {s['std'] * scale:{spec}} [{s['min'] * scale:{spec}}, "
+            f"{s['max'] * scale:{spec}}]")
+
+
+def figure(table, by, path, meta):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 5))
     markers = {"rate": "o", "dt": "s", "precision": "^", "damping": "D", "size": "v"}
-    points = [e for e in table if e["axis"] != "size" and e["value"] != e["reference"]]
-    for axis in markers:
-        pts = [e for e in points if e["axis"] == axis]
-        if pts:
-            ax.scatter([e["seconds"] for e in pts], [e["error"] for e in pts], marker=markers[axis], label=axis)
-            for e in pts:
-                ax.annotate(str(e["value"]), (e["seconds"], e["error"]), fontsize=7, xytext=(3, 3),
-                            textcoords="offset points")
-    front, best = [], math.inf
-    for e in sorted(points, key=lambda e: e["seconds"]):
-        if e["error"] < best:
-            best = e["error"]
-            front.append(e)
-    if front:
-        ax.step([e["seconds"] for e in front], [e["error"] for e in front], where="post", color="k", lw=0.8,
-                marker="o", markerfacecolor="none", markersize=11, label="Pareto front")
+    for axis, marker in markers.items():
+        pts = [e for e in table if e["axis"] == axis]
+        if not pts:
+            continue
+        error = [max(abs(e[k]["change"]) / t for k, t in TOLERANCE.items()) for e in pts]
+        worst = [max(TOLERANCE, key=lambda k: abs(e[k]["change"]) / TOLERANCE[k]) for e in pts]
+        bars = [2 * e[k]["se"] / TOLERANCE[k] if math.isfinite(e[k]["se"]) else 0.0 for e, k in zip(pts, worst)]
+        seconds = [e["seconds"] for e in pts]
+        ax.errorbar(seconds, error, yerr=bars, fmt=marker, capsize=3, label=axis)
+        for e, x, y in zip(pts, seconds, error):
+            ax.annotate(f"{e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa", (x, y), fontsize=6,
+                        xytext=(3, 3), textcoords="offset points")
     ax.axhline(1.0, color="r", ls="--", lw=0.8, label="tolerance")
     ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("shear time, all pressures [s]")
-    ax.set_ylabel("error / tolerance (peak q 2 %, residual q 5 %)")
-    ax.set_title(f"{meta['device']}, {meta['commit']}", fontsize=9)
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_xlabel("shear time of one run at the coarser setting [s]")
+    ax.set_ylabel("|change of the mean| / tolerance (bars: 2 SE)")
+    ax.set_title(f"ensembles, {', '.join(meta['commits'])}", fontsize=9)
     ax.legend(fontsize=8)
-    for r in rows:
-        if r["axis"] in ("rate", "base") and r["pressure"] == 1.0e6:
-            rec = r["records"]
-            ax2.plot(np.asarray(rec["axial_strain"]) * 100, np.asarray(rec["q"]) / 1e6, lw=0.9,
-                     label=f"{r['settings']['rate']} /s")
+    rates = by.get("rate", {})
+    for i, rate in enumerate(sorted(rates, reverse=True)):
+        seeds = rates[rate].get(1.0e6, {})
+        if not seeds:
+            continue
+        grid = np.linspace(0.0, 0.15, 151)
+        curves = np.array([np.interp(grid, r["records"]["axial_strain"], r["records"]["q"]) for r in seeds.values()])
+        mean = curves.mean(axis=0) / 1e6
+        ax2.plot(100 * grid, mean, color=f"C{i}", lw=1.2, label=f"{rate} /s, mean of {len(seeds)}")
+        if len(curves) > 1:
+            std = curves.std(axis=0, ddof=1) / 1e6
+            ax2.fill_between(100 * grid, mean - std, mean + std, color=f"C{i}", alpha=0.2, lw=0)
     ax2.set_xlabel("axial strain [%]")
-    ax2.set_ylabel("q [MPa]")
+    ax2.set_ylabel("q [MPa] (band: +- 1 std over seeds)")
     ax2.set_title("q at 1 MPa against the strain rate")
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
+
+
+def parse(item, flag):
+    axis, _, text = item.partition("=")
+    if axis not in AXES or not text:
+        raise SystemExit(f"{flag} {item!r}: give AXIS=VALUE with AXIS one of {', '.join(AXES)}")
+    return axis, type(AXES[axis][0])(text)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--out", default="/tmp/mhwarp-convergence", help="cache of specimens and runs")
+    parser.add_argument("--out", default="/tmp/mhwarp-convergence", help="work area: specimens and shear folders")
+    parser.add_argument("--cache", default=str(CACHE), help="finished runs, one JSON each (kept in the repository)")
     parser.add_argument("--results", default=str(RESULTS), help="where the table and figure go")
-    parser.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES))
-    parser.add_argument("--values", nargs="+", default=None, help="only these values of the (single) axis")
-    parser.add_argument("--pressures", type=float, nargs="+", default=PRESSURES)
     parser.add_argument("--runs", nargs="+", default=None, metavar="AXIS=VALUE",
-                        help="these runs, in this order (instead of --axes/--values)")
+                        help="these runs, in this order (default: every value of every axis)")
+    parser.add_argument("--pressures", type=float, nargs="+", default=PRESSURES)
+    parser.add_argument("--seeds", type=int, default=3, help="specimens (seeds) per setting and pressure")
+    parser.add_argument("--first-seed", type=int, default=FIRST_SEED, help="seeds are FIRST, FIRST+1, ...")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process")
-    parser.add_argument("--base", nargs="+", default=[], metavar="AXIS=VALUE",
-                        help="other settings than BASE for these runs (e.g. rate=0.4 for a dt ladder)")
+    parser.add_argument("--final-strain", type=float, default=BASE["final"],
+                        help="axial strain the shears stop at (not the default: a smoke test, named so in the cache)")
     parser.add_argument("--report", action="store_true", help="only write the table and figure")
     parser.add_argument("--no-report", action="store_true", help="only run")
     parser.add_argument("--quiet", action="store_true", help="no stage logs")
-    parser.add_argument("--choose-rate", action="store_true",
-                        help="print the fastest converged strain rate of the cached runs and the pressures behind it")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
-    out = Path(args.out)
-    if args.choose_rate:
-        rate, pressures = choose_rate(out)
-        print(rate if rate is not None else "none", *pressures)
-        return
-    def parse(item, flag):
-        axis, _, text = item.partition("=")
-        if axis not in AXES or not text:
-            raise SystemExit(f"{flag} {item!r}: give AXIS=VALUE with AXIS one of {', '.join(AXES)}")
-        return axis, type(AXES[axis][0])(text)
-
-    base = dict(parse(item, "--base") for item in args.base)
+    out, cache = Path(args.out), Path(args.cache)
+    BASE["final"] = args.final_strain
     if not args.report:
-        if args.runs:
-            plan = [parse(item, "--runs") for item in args.runs]
-        else:
-            plan = [(axis, type(AXES[axis][0])(v)) for axis in args.axes for v in (args.values or AXES[axis])]
-        log = None if args.quiet else sys.stderr
-        if args.jobs <= 1:
-            for axis, value in plan:
-                for pressure in args.pressures:
-                    shear_run(out, axis, value, pressure, args.device, log, base)
-        else:
-            if base:
-                raise SystemExit("--base runs one job at a time (leave out --jobs)")
-            run_in_processes(plan, args, out)
+        plan = ([parse(item, "--runs") for item in args.runs] if args.runs else
+                [(axis, v) for axis in AXES for v in AXES[axis]])
+        seeds = [args.first_seed + k for k in range(args.seeds)]
+        jobs = [(axis, value, p, s) for axis, value in plan for p in args.pressures for s in seeds]
+        run_jobs(jobs, args, out, cache)
     if not args.no_report:
-        report(out, Path(args.results), device_name(args.device))
+        report(cache, Path(args.results), device_name(args.device))
 
 
-def run_in_processes(plan, args, out):
-    """The plan's runs ``args.jobs`` at a time, one process each: the specimens first (each
-    size generated once, then one process per pressure), then the shear runs."""
+def run_jobs(jobs, args, out, cache):
+    """Every (axis, value, pressure, seed) of ``jobs`` not cached yet, ``args.jobs`` at a time
+    (one process each): the specimens first (each (size, seed) generated once, then one
+    process per pressure), then the shears in the order given."""
     import signal
     import subprocess
     from concurrent.futures import ThreadPoolExecutor
 
+    log = None if args.quiet else sys.stderr
+    todo = [j for j in jobs if not (cache / f"{run_name(dict(BASE, **{j[0]: j[1]}))}-p{j[2]:g}-s{j[3]}.json").exists()]
+    if args.jobs <= 1:
+        for axis, value, pressure, seed in todo:
+            shear_run(out, cache, axis, value, pressure, seed, args.device, log)
+        return
     children = set()
 
     def stop(signum, frame):  # a time limit ends the children too (no run is left half-way on)
@@ -363,33 +434,39 @@ def run_in_processes(plan, args, out):
 
     signal.signal(signal.SIGTERM, stop)
 
-    def call(items, pressures):
-        command = [sys.executable, __file__, "--device", args.device, "--out", str(out), "--no-report", "--quiet",
-                   "--pressures", *[str(p) for p in pressures], "--runs", *[f"{a}={v}" for a, v in items]]
-        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def call(command, what):
+        child = subprocess.Popen([sys.executable, __file__, *command], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
         children.add(child)
         stdout, stderr = child.communicate()
         children.discard(child)
         sys.stdout.write(stdout)
         if child.returncode:
-            sys.stdout.write(f"FAILED {items} at {pressures} Pa:\n{stderr[-2000:]}\n")
+            sys.stdout.write(f"FAILED {what}:\n{stderr[-2000:]}\n")
         sys.stdout.flush()
 
-    log = None if args.quiet else sys.stderr
-    # the base specimen's generation, shared by the pressures; then its consolidations and
-    # the base runs in parallel; then the plan, a process per (run, pressure), except that a
-    # run on a specimen of another size is one process for all pressures (it generates once)
-    if not (out / "specimens" / f"n{BASE['size']}-generate.h5").exists():
-        specimen(out, BASE["size"], args.pressures[0], args.device, log)
-    jobs = [([("size", BASE["size"])], [p]) for p in args.pressures]
-    for item in plan:
-        if item[0] == "size" and item[1] != BASE["size"]:
-            jobs.append(([item], args.pressures))
-        else:
-            jobs += [([item], [p]) for p in args.pressures]
+    common = ["--device", args.device, "--out", str(out), "--cache", str(cache), "--quiet",
+              "--final-strain", str(args.final_strain)]
+    sizes = {}
+    for axis, value, pressure, seed in todo:
+        size = value if axis == "size" else BASE["size"]
+        sizes.setdefault((size, seed), set()).add(pressure)
     with ThreadPoolExecutor(args.jobs) as pool:
-        list(pool.map(lambda job: call(*job), jobs))
+        list(pool.map(lambda key: call([*common, "--make-specimen", str(key[0]), str(min(sizes[key])), str(key[1])],
+                                       f"specimen {key}"), sizes))
+        specimens = [(size, p, seed) for (size, seed), ps in sizes.items() for p in sorted(ps)]
+        list(pool.map(lambda k: call([*common, "--make-specimen", *map(str, k)], f"specimen {k}"), specimens))
+        list(pool.map(lambda j: call([*common, "--no-report", "--seeds", "1", "--first-seed", str(j[3]),
+                                      "--pressures", str(j[2]), "--runs", f"{j[0]}={j[1]}"], str(j)), todo))
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 1 and "--make-specimen" in sys.argv:  # a child of run_jobs
+        i = sys.argv.index("--make-specimen")
+        count, pressure, seed = int(sys.argv[i + 1]), float(sys.argv[i + 2]), int(sys.argv[i + 3])
+        out = Path(sys.argv[sys.argv.index("--out") + 1])
+        wp.config.log_level = wp.LOG_WARNING
+        specimen(out, count, pressure, seed, sys.argv[sys.argv.index("--device") + 1], None)
+        sys.exit(0)
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
     main()
