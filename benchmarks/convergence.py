@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, commit, device_name  # noqa: E402
 
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
-from mhwarp.biaxial.analysis import summarize_run  # noqa: E402
+from mhwarp.biaxial.analysis import BREAK_MODES as MODES, run_observables  # noqa: E402
 from mhwarp.biaxial.ensemble import judge, mean_difference, mohr_coulomb_fit, spread  # noqa: E402
 from mhwarp.biaxial.schema import load_scene  # noqa: E402
 from mhwarp.biaxial.settings import SETTINGS  # noqa: E402
@@ -60,7 +60,6 @@ AXES = {"rate": [0.05, 0.1, 0.025], "dt": [0.8, 0.4], "precision": ["mixed", "fl
         "damping": [0.7, 0.35, 0.175], "size": [1500, 6000, 24000]}
 TOLERANCE = {"peak_q": 0.02, "q_at_10": 0.05, "q_at_15": 0.05}
 OTHER = ("strain_at_peak", "max_dilatancy", "broken_at_peak")
-MODES = ("tension", "compression", "shear", "rolling")
 CACHE = RESULTS / "convergence-runs"
 
 
@@ -90,26 +89,18 @@ def specimen(out, count, pressure, seed, device, log):
 
 
 def observables(records, ramp_strain):
-    """The main job's observables of one shear record (the unbalanced force ratio once the
-    walls are at speed, after half the ramp's strain)."""
-    s = summarize_run(records)
+    """The main job's observables of one shear record (mhwarp.biaxial.analysis.run_observables,
+    and the bonds broken by mode at 1 % strain, the mean unbalanced force ratio once the walls
+    are at speed, after half the ramp's strain)."""
+    s = run_observables(records)
     eps = np.asarray(records["axial_strain"])
-    q = np.asarray(records["q"])
-    peak = int(np.argmax(q))
     one = int(np.argmin(np.abs(eps - 0.01)))
-
-    def mean_q(lo, hi):
-        window = (eps >= lo) & (eps <= hi)
-        return float(q[window].mean()) if window.any() else float("nan")
-
     row = {"peak_q": s["peak_q"], "strain_at_peak": s["axial_strain_at_peak"], "sigma1_at_peak":
-           s["sigma1_at_peak"], "sigma3_at_peak": s["sigma3_at_peak"], "q_at_10": mean_q(0.095, 0.105),
-           "q_at_15": mean_q(0.14, 0.151), "max_dilatancy": s["max_dilatancy"]}
+           s["sigma1_at_peak"], "sigma3_at_peak": s["sigma3_at_peak"], "q_at_10": s["q_at_10"],
+           "q_at_15": s["q_at_15"], "max_dilatancy": s["max_dilatancy"], "broken_at_peak": s["broken_at_peak"]}
     for mode in MODES:
-        broken = np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))))
-        row[f"broken_{mode}_at_1"] = float(broken[one])
-        row[f"broken_{mode}_at_peak"] = float(broken[peak])
-    row["broken_at_peak"] = sum(row[f"broken_{m}_at_peak"] for m in MODES)
+        row[f"broken_{mode}_at_1"] = float(np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))))[one])
+        row[f"broken_{mode}_at_peak"] = s[f"broken_{mode}_at_peak"]
     ratio = np.asarray(records["unbalanced_force_ratio"])
     row["unbalanced_force_ratio_mean"] = float(ratio[eps >= 0.5 * ramp_strain].mean())
     return row

@@ -17,7 +17,7 @@ def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
     assert set(summaries) == {"S00_p1MPa", "S24_p0.5MPa", "S24_p1MPa"}
     assert list(failures) == ["S00_p0.5MPa"] and "consolidation did not reach" in failures["S00_p0.5MPa"]
     table = (tmp_path / "campaign.md").read_text()
-    assert "S00_p0.5MPa | 0.00 | 0.5 | failed" in table and "S24_p1MPa" in table
+    assert "S00_p0.5MPa | 0.00 | 0.5 | 20261214 | failed" in table and "S24_p1MPa" in table
     for name in ("campaign.h5", "campaign_stress_strain.png", "campaign_strength.png"):
         assert (tmp_path / name).exists()
     with h5py.File(tmp_path / "campaign.h5", "r") as f:

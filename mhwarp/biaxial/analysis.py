@@ -28,8 +28,36 @@ def summarize_run(records):
             "residual_q": float(q[late].mean()), "max_dilatancy": float(-min(slopes)) if slopes else float("nan"),
             "final_volumetric_strain": float(eps_v[-1]), "final_axial_strain": float(eps_a[-1]),
             "softening": float((q[peak] - q[late].mean()) / q[peak]) if q[peak] > 0 else 0.0,
-            "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1]
-                                            for m in ("tension", "compression", "shear", "rolling")))}
+            "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1] for m in BREAK_MODES))}
+
+
+BREAK_MODES = ("tension", "compression", "shear", "rolling")
+
+
+def run_observables(records):
+    """The observables a campaign and the convergence study report of one shear record
+    (summarize_run's, and): ``q_at_10`` and ``q_at_15`` [Pa], the mean q over axial strains
+    of 9.5-10.5 % and 14-15.1 % (NaN when the record does not reach them), and the bonds
+    broken by mode at the peak and at the end (``broken_<mode>_at_peak``,
+    ``broken_<mode>_final``) and in all modes at the peak (``broken_at_peak``)."""
+    s = summarize_run(records)
+    if not s:
+        return {}
+    eps = np.asarray(records["axial_strain"])
+    q = np.asarray(records["q"])
+    peak = int(np.argmax(q))
+
+    def mean_q(lo, hi):
+        window = (eps >= lo) & (eps <= hi)
+        return float(q[window].mean()) if window.any() else float("nan")
+
+    s.update(q_at_10=mean_q(0.095, 0.105), q_at_15=mean_q(0.14, 0.151))
+    for mode in BREAK_MODES:
+        broken = np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))), dtype=float)
+        s[f"broken_{mode}_at_peak"] = float(broken[peak])
+        s[f"broken_{mode}_final"] = float(broken[-1])
+    s["broken_at_peak"] = sum(s[f"broken_{m}_at_peak"] for m in BREAK_MODES)
+    return s
 
 
 def mohr_coulomb(sigma3, sigma1):

@@ -170,6 +170,9 @@ SETTINGS = (
       "(an unbonded shear)"),
     S("seed", "run", "int", 20261214, "integer", "seed of the random diameters and the jitter of the loose "
       "layers: the same seed gives the same specimen", low=0, high=2**63 - 1),
+    S("seeds", "run", "int", 1, "specimens", "replicate specimens of `mhwarp campaign` per (S_Hb, sigma3), of "
+      "seeds `seed`, `seed` + 1, ...: every observable is reported as mean, standard deviation and range over "
+      "them (`mhwarp run` makes one specimen, of `seed`)", low=1, high=1000),
     S("output_vtk", "run", "bool", True, "", "write the VTK frames of the shear stage"),
 )
 
