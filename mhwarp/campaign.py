@@ -31,16 +31,17 @@ OBSERVABLES = (("peak_q", "MPa", 1e-6, ".3f"), ("axial_strain_at_peak", "%", 100
                ("broken_shear_final", "bonds", 1.0, ".0f"), ("broken_rolling_final", "bonds", 1.0, ".0f"))
 
 
-def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=None):
+def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=None, threads=1):
     """One biaxial run (a dask task): returns (name, summary) or raises; ``until``: stop
-    before that stage (Pipeline.run)."""
+    before that stage (Pipeline.run); ``threads``: the CPU threads of the run."""
     import warp as wp
 
     from .biaxial import Pipeline, load_scene
 
     wp.config.log_level = wp.LOG_WARNING
     config = load_scene(scene, **overrides)
-    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run(overwrite=overwrite, until=until)
+    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads).run(
+        overwrite=overwrite, until=until)
     return name, summary
 
 
@@ -54,7 +55,38 @@ def _failure(error):
     return "".join(traceback.format_exception_only(type(error), error)).strip()
 
 
-def shear_batch(out, ready, device, log):
+def share_cores(workers, threads, runs, device, scheduler=None, cores=None):
+    """(workers, threads per run, what was chosen, in words): by default workers x threads
+    fill the cores this process may use and no more; runs on a GPU use one CPU thread each.
+    ``workers`` or ``threads`` given (>= 1) are kept and the other fills the cores; both
+    given, a product above the cores is kept and said."""
+    from .engine.threads import available_cores
+
+    cores = cores or available_cores()
+    if device != "cpu":
+        workers = min(workers or cores, max(runs, 1))
+        return workers, 1, f"{workers} workers on {device} (CPU threads do not apply)"
+    if scheduler:
+        threads = threads or 1
+        return None, threads, f"the scheduler's workers, {threads} CPU thread{'s' * (threads > 1)} a run"
+    if workers:
+        workers = min(workers, max(runs, 1))  # a worker with no run to take only costs a process
+    if workers and threads:
+        pass
+    elif workers:
+        threads = max(1, cores // workers)
+    elif threads:
+        workers = max(1, cores // threads)
+    else:
+        workers = max(1, min(cores, runs))
+        threads = max(1, cores // workers)
+    note = f"{workers} workers x {threads} thread{'s' * (threads > 1)} a run on {cores} cores"
+    if workers * threads > cores:
+        note += f" (oversubscribed: {workers * threads} threads for {cores} cores)"
+    return workers, threads, note
+
+
+def shear_batch(out, ready, device, log, threads=1):
     """The shears of the runs of ``ready`` {name: its summary, stopped before the shear at
     its bonding checkpoint in ``out``/<name>} as one batch on ``device``: (summaries,
     failures) by name. A run that fails to load or to write is reported alone; a batch
@@ -65,7 +97,8 @@ def shear_batch(out, ready, device, log):
     names, pipelines, sims, failures = [], [], [], {}
     for name in ready:
         try:
-            pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / "bond.h5", device=device, log=None)
+            pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / "bond.h5", device=device, log=None,
+                                               threads=threads)
         except Exception as error:
             failures[name] = f"before the batched shear: {_failure(error)}"
             continue
@@ -101,11 +134,12 @@ def shear_batch(out, ready, device, log):
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
                  particle_count=None, final_axial_strain=None, log="stderr",
-                 overrides=None, run_overrides=None, overwrite=False, batched=False, seeds=None):
+                 overrides=None, run_overrides=None, overwrite=False, batched=False, seeds=None, threads=None):
     """Run every (S_Hb, sigma3) pair on ``seeds`` replicate specimens (default: the scene's
     run.seeds; seeds run.seed, run.seed + 1, ...); ``overrides`` apply to all runs,
     ``run_overrides`` {run name: {field: value}} to single runs; ``batched``: the shears as
-    one batch (module docstring). Returns (summaries, failures) by run name."""
+    one batch (module docstring); ``workers`` x ``threads`` (CPU threads a run) share the
+    cores (share_cores). Returns (summaries, failures) by run name."""
     log = sys.stderr if log == "stderr" else log
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -168,20 +202,24 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
         if device == "cpu":
             say("  --batched on a CPU: the batch's shear will be slower than one process per core (one "
                 "thread steps every member in turn)", log)
+    for name, value in (("--workers", workers), ("--threads", threads)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+            from .errors import SceneError
+            raise SceneError(name, f"{value!r} is not a whole number >= 0", f"give {name} N with N >= 1 (0: chosen)")
+    workers, threads, chosen = share_cores(workers or None, threads or None, len(tasks), device, scheduler)
+    say(f"  campaign: {chosen}", log)
     claim_output_folder(out, overwrite)
     cluster = None
     if scheduler:
         client = Client(scheduler)
     else:
-        import os
-        cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
     started = time.perf_counter()
     summaries, failures = {}, {}
     try:  # the workers go down with the client, also on Ctrl-C or SIGTERM
         until = "shear" if batched else None
-        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, until,
+        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, until, threads,
                                  key=f"mhwarp-{name}", pure=False): name
                    for name, fields in tasks.items()}
         for future in as_completed(futures):
@@ -203,7 +241,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
             cluster.close()
     if batched and summaries:  # the workers are gone: the device is the batch's alone
         ready = {name: summaries[name] for name in tasks if name in summaries}
-        summaries, batch_failures = shear_batch(out, ready, device, log)
+        summaries, batch_failures = shear_batch(out, ready, device, log, threads=share_cores(1, None, 1, device)[1])
         failures.update(batch_failures)
         for name, summary in summaries.items():
             r = summary.get("results", {})

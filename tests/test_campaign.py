@@ -100,3 +100,20 @@ def test_a_batched_campaign_refuses_runs_it_cannot_batch_before_starting(tmp_pat
                      log=None, overrides=SMALL, run_overrides={"S24_p0.5MPa": {"rolling_coefficient": 0.1}},
                      batched=True)
     assert not (tmp_path / "campaign.md").exists() and not list(tmp_path.glob("S24*"))
+
+
+def test_a_campaign_shares_the_cores_between_workers_and_threads():
+    """workers x threads fill the cores by default and no more; a given count is kept and
+    the other fills the cores; more workers than runs are not started; a GPU's runs use
+    one CPU thread each."""
+    from mhwarp.campaign import share_cores
+    assert share_cores(None, None, 12, "cpu", cores=2)[:2] == (2, 1)
+    assert share_cores(None, None, 1, "cpu", cores=16)[:2] == (1, 16)
+    assert share_cores(None, None, 3, "cpu", cores=16)[:2] == (3, 5)
+    assert share_cores(4, None, 12, "cpu", cores=16)[:2] == (4, 4)
+    assert share_cores(None, 3, 12, "cpu", cores=16)[:2] == (5, 3)
+    assert share_cores(10000, None, 12, "cpu", cores=2)[:2] == (12, 1)
+    workers, threads, note = share_cores(4, 8, 12, "cpu", cores=16)
+    assert (workers, threads) == (4, 8) and "oversubscribed" in note
+    assert share_cores(None, None, 12, "cuda:0", cores=16)[:2] == (12, 1)
+    assert "2 workers x 1 thread a run on 2 cores" in share_cores(None, None, 12, "cpu", cores=2)[2]

@@ -110,7 +110,8 @@ def test_a_campaign_of_two_seeds_reports_both_specimens_and_their_spread(tmp_pat
     assert len(per_seed) == 2 and strength["seeds_fitted"][0] == 2
     assert np.isfinite(strength["cohesion"][0]) and np.isfinite(strength["se_cohesion"][0])  # 4 states, 2 dof
     table = (tmp_path / "c" / "campaign.md").read_text()
-    assert "2 per (S_Hb, sigma3)" in table and f"{row['peak_q_mean'] / 1e6:.3f} +- {row['peak_q_std'] / 1e6:.3f}" in table
+    assert "2 per (S_Hb, sigma3)" in table
+    assert f"{row['peak_q_mean'] / 1e6:.3f} +- {row['peak_q_std'] / 1e6:.3f}" in table
     # the seed of the first run again, alone: the same bits, so two runs of one seed have zero spread
     config = load_scene(None, particle_count=120, final_axial_strain=0.004, confining_stress=1.0e6, seed=seed,
                         bonding_saturation=0.24, **SMALL)
