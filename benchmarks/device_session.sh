@@ -19,6 +19,11 @@
 #   bash benchmarks/device_session.sh diag  # a short look: suite, step profile, 6k and 4M throughput
 #   bash benchmarks/device_session.sh size  # the convergence study's size axis (6,000 against
 #                                           # 24,000 disks at the defaults; cached, resumable)
+#   bash benchmarks/device_session.sh v3a   # this visit, call 1: CUDA suite, throughput (bonded,
+#                                           # unbonded; mixed, float32; 6,000 to 4M), bandwidth
+#   bash benchmarks/device_session.sh v3b   # call 2: the main job timed, then the 12-run matrix to
+#                                           # 15 % batched (needs .device-wheels in carry)
+#   bash benchmarks/device_session.sh v3c   # call 3: seeds 2-4 of every S_Hb at 1 MPa, batched
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
 #                                           # within LIMIT, then each later call made while the
 #                                           # machine is still warm resumes it from its newest
@@ -47,7 +52,53 @@ campaign() {  # $1: folder, $2: seconds, $3: mu_r (0: none)
   mkdir -p $res/$(basename "$1"); cp "$1"/campaign.* "$1"/*.png $res/$(basename "$1")/ 2>/dev/null
   for d in "$1"/S*; do cp $d/summary.json $res/$(basename "$1")/$(basename $d)-summary.json 2>/dev/null; done
 }
+gpu_campaign() {  # $1: folder, $2: seconds, then campaign options; runs without VTK, packed with results.h5
+  local folder=$1 limit=$2 scene=${SCENE:-/tmp/novtk.toml}; shift 2
+  [ -n "${SCENE:-}" ] || printf '[run]\noutput_vtk = false\n' > /tmp/novtk.toml
+  start=$(date +%s.%N)
+  timeout "$limit" mhwarp campaign "$scene" --batched --device cuda:0 --workers "${JOBS:-6}" \
+    --output "$folder" --overwrite "$@" > $res/$(basename "$folder").log 2>&1
+  echo "campaign $(basename "$folder") rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"
+  tail -n 30 $res/$(basename "$folder").log
+  mkdir -p $res/$(basename "$folder")
+  cp "$folder"/campaign.* "$folder"/*.png $res/$(basename "$folder")/ 2>/dev/null
+  for d in "$folder"/S*; do
+    cp $d/summary.json $res/$(basename "$folder")/$(basename $d)-summary.json 2>/dev/null
+    cp $d/results.h5 $res/$(basename "$folder")/$(basename $d)-results.h5 2>/dev/null
+  done
+}
 case ${1:-v1} in
+v3a)
+  # issue 32, call 1 of this visit: the CUDA suite, then throughput in mixed and float32 at
+  # 6,000, 1M and 4M disks, bonded and unbonded, and bytes per particle-step
+  suite=$res/pytest-cuda-$MHWARP_COMMIT.txt
+  timeout 260 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
+  echo "pytest rc=$?"; tail -n 14 $suite; pack
+  timeout 140 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 --bonded \
+    --precision mixed float32 --no-baseline --out $res --name throughput-cuda-bonded 2>&1 | tail -n 8; pack
+  timeout 110 python benchmarks/throughput.py --device cuda:0 --sizes 6000 1000000 4000000 \
+    --precision mixed float32 --out $res --name throughput-cuda 2>&1 | tail -n 10; pack
+  timeout 40 python benchmarks/bandwidth.py --device cuda:0 --out $res \
+    --throughput $res/throughput-cuda.json $res/throughput-cuda-bonded.json 2>&1 | tail -n 14; pack
+  ;;
+v3b)
+  # call 2: the main job on the GPU, timed; then the paper's 12-run matrix at 6,000 disks to
+  # 15 % as one batch (--batched), timed against it (issues 32 and 28)
+  dask
+  start=$(date +%s.%N)
+  timeout "${LIMIT:-200}" mhwarp run --device cuda:0 --output /tmp/job --overwrite > $res/job.log 2>&1
+  echo "job rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"; tail -n 8 $res/job.log
+  cp /tmp/job/summary.json $res/job-summary.json 2>/dev/null; cp /tmp/job/results.h5 $res/job-results.h5 2>/dev/null
+  pack
+  gpu_campaign /tmp/matrix "${LIMIT2:-360}"; pack
+  ;;
+v3c)
+  # call 3, on what is left: more specimens at 1 MPa (seeds 2 to 4 of every S_Hb), batched
+  dask
+  seed=$(python -c "from mhwarp.biaxial import load_scene; print(load_scene(None).seed + 1)")
+  printf '[run]\noutput_vtk = false\nseed = %s\n' "$seed" > /tmp/seeds.toml
+  SCENE=/tmp/seeds.toml gpu_campaign /tmp/seeds "${LIMIT:-300}" --pressures 1e6 --seeds "${SEEDS:-3}"; pack
+  ;;
 v1)
   suite=$res/pytest-cuda-$MHWARP_COMMIT.txt  # the name benchmarks/targets.py reads
   timeout 240 python -m pytest -q -rs tests --device cuda:0 -p no:cacheprovider > $suite 2>&1
