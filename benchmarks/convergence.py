@@ -222,7 +222,8 @@ def report(cache, results_dir, device):
                          "paired": paired, "seeds": sorted(set(a) & set(b)) if paired else
                          {"value": sorted(a), "reference": sorted(b)},
                          "seconds": spread([r["seconds"] for r in a.values()])["mean"],
-                         "reference_seconds": spread([r["seconds"] for r in b.values()])["mean"]}
+                         "reference_seconds": spread([r["seconds"] for r in b.values()])["mean"],
+                         "particle_steps": spread([r["steps"] * r["particles"] for r in a.values()])["mean"]}
                 worst, needed = "converged", None
                 for key, tol in TOLERANCE.items():
                     d = mean_difference({s: r[key] for s, r in a.items()}, {s: r[key] for s, r in b.items()},
@@ -330,7 +331,7 @@ def figure(table, by, path, meta):
         error = [max(abs(e[k]["change"]) / t for k, t in TOLERANCE.items()) for e in pts]
         worst = [max(TOLERANCE, key=lambda k: abs(e[k]["change"]) / TOLERANCE[k]) for e in pts]
         bars = [2 * e[k]["se"] / TOLERANCE[k] if math.isfinite(e[k]["se"]) else 0.0 for e, k in zip(pts, worst)]
-        seconds = [e["seconds"] for e in pts]
+        seconds = [e["particle_steps"] for e in pts]
         ax.errorbar(seconds, error, yerr=bars, fmt=marker, capsize=3, label=axis)
         for e, x, y in zip(pts, seconds, error):
             ax.annotate(f"{e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa", (x, y), fontsize=6,
@@ -338,7 +339,7 @@ def figure(table, by, path, meta):
     ax.axhline(1.0, color="r", ls="--", lw=0.8, label="tolerance")
     ax.set_xscale("log")
     ax.set_yscale("symlog", linthresh=0.1)
-    ax.set_xlabel("shear time of one run at the coarser setting [s]")
+    ax.set_xlabel("particle-steps of one shear at the coarser setting (the cost; seconds in the table)")
     ax.set_ylabel("|change of the mean| / tolerance (bars: 2 SE)")
     ax.set_title(f"ensembles, {', '.join(meta['commits'])}", fontsize=9)
     ax.legend(fontsize=8)

@@ -1,6 +1,6 @@
 """The unbonded specimen's friction angle against the rolling-resistance coefficient mu_r,
-at the converged defaults (0.05 /s, mixed, 0.8 dt_crit), and the mu_r that reaches a target
-angle (30 degrees, as the paper proposes).
+at the defaults (0.05 /s, mixed, 0.8 dt_crit; docs/numerics.md says which are converged), and the
+mu_r that reaches a target angle (30 degrees, as the paper proposes).
 
     python benchmarks/rolling_calibration.py --device cuda:0 --out /tmp/roll --jobs 4
     python benchmarks/rolling_calibration.py --report --out /tmp/roll
