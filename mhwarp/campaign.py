@@ -8,6 +8,7 @@ run as one batch of specimens (mhwarp.batch) on the campaign's device, for GPUs,
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 import traceback
@@ -169,6 +170,12 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
         from .errors import SceneError
         raise SceneError("run.seed", f"{base.seed} + {count} replicate seeds pass 2**63 - 1", "give a smaller seed")
     replicate_seeds = [base.seed + k for k in range(count)]
+    for flag, values in (("--saturations", saturations), ("--pressures", pressures)):
+        bad = [v for v in values if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)]
+        if bad or not values:
+            from .errors import SceneError
+            raise SceneError(flag, f"{bad[0]!r} is not a finite number" if bad else "is empty",
+                             "give finite values: saturations as fractions (0.24), pressures in Pa (1e6)")
     for saturation in saturations:
         for pressure in pressures:
             for seed in replicate_seeds:
@@ -193,9 +200,9 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                                      "batch runs that bond, then shear (the shears start together at the bonding)")
                 tasks[name] = fields
                 configs[name] = config
-    say(f"  campaign: {len(saturations)} saturations x {len(pressures)} pressures x {count} "
-        f"{'specimen' if count == 1 else 'specimens (seeds ' + f'{replicate_seeds[0]}-{replicate_seeds[-1]})'} = "
-        f"{len(tasks)} runs", log)
+    matrix = (f"  campaign: {len(saturations)} saturations x {len(pressures)} pressures x {count} "
+              f"{'specimen' if count == 1 else 'specimens (seeds ' + f'{replicate_seeds[0]}-{replicate_seeds[-1]})'}"
+              f" = {len(tasks)} runs")
     if batched and configs:
         from .biaxial.stages import check_batchable
         check_batchable(configs)  # before any run starts
@@ -205,16 +212,23 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     for name, value in (("--workers", workers), ("--threads", threads)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
             from .errors import SceneError
-            raise SceneError(name, f"{value!r} is not a whole number >= 0", f"give {name} N with N >= 1 (0: chosen)")
+            raise SceneError(name, f"{value!r} is not a whole number >= 0",
+                             f"give {name} N with N >= 1 (or 0 to fill the cores)")
     workers, threads, chosen = share_cores(workers or None, threads or None, len(tasks), device, scheduler)
-    say(f"  campaign: {chosen}", log)
     claim_output_folder(out, overwrite)
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        try:  # a wrong address is one line, in seconds
+            client = Client(scheduler, timeout="10s")
+        except (OSError, ValueError, TypeError, TimeoutError) as error:
+            from .errors import SceneError
+            raise SceneError("--scheduler", f"{scheduler!r} could not be reached ({_failure(error).splitlines()[-1]})",
+                             "give the address of a running dask scheduler (tcp://host:8786), or leave --scheduler "
+                             "out for a local cluster") from None
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
+    say(f"{matrix}; {chosen}", log)
     started = time.perf_counter()
     summaries, failures = {}, {}
     try:  # the workers go down with the client, also on Ctrl-C or SIGTERM

@@ -117,3 +117,17 @@ def test_a_campaign_shares_the_cores_between_workers_and_threads():
     assert (workers, threads) == (4, 8) and "oversubscribed" in note
     assert share_cores(None, None, 12, "cuda:0", cores=16)[:2] == (12, 1)
     assert "2 workers x 1 thread a run on 2 cores" in share_cores(None, None, 12, "cpu", cores=2)[2]
+
+
+def test_a_campaign_refuses_bad_options_in_one_line_before_any_run(tmp_path, capsys):
+    """Each bad option: rc 2, one line naming the option and the fix, nothing written."""
+    from mhwarp.cli import main
+    cases = {("--workers", "-1"): "--workers", ("--saturations", "nan"): "--saturations",
+             ("--pressures", "-1e6"): "confining_stress", ("--scheduler", "banana"): "--scheduler",
+             ("--scheduler", "tcp://127.0.0.1:1"): "--scheduler", ("--seeds", "0"): "--seeds"}
+    for (flag, value), named in cases.items():
+        out = tmp_path / f"c{abs(hash((flag, value)))}"
+        assert main(["campaign", flag, value, "--particles", "200", "--output", str(out)]) == 2, (flag, value)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0] and ("Fix" in err[0] or "give" in err[0]), (flag, value, err)
+        assert not (out / "campaign.md").exists() and not list(out.glob("S*"))
