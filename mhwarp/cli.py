@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import signal
 import sys
 import time
@@ -15,6 +16,17 @@ def _device(value):
     if value != "cpu" and not value.startswith("cuda"):
         raise argparse.ArgumentTypeError(f"--device {value!r}: use cpu or cuda:0")
     return value
+
+
+def _threads(value):
+    """--threads N: a whole number >= 0 (0: the cores this process may use)."""
+    try:
+        count = int(value)
+    except ValueError:
+        count = -1
+    if count < 0:
+        raise argparse.ArgumentTypeError(f"--threads {value!r}: a whole number, 0 for every core this process may use")
+    return count
 
 
 def _quiet_warp():
@@ -53,6 +65,8 @@ def cmd_run(args):
     print(f"done in {time.perf_counter() - started:.1f} s: peak q = {r.get('peak_q', float('nan')) / 1e6:.3f} MPa "
           f"at {r.get('axial_strain_at_peak', float('nan')):.2%} axial strain, residual q = "
           f"{r.get('residual_q', float('nan')) / 1e6:.3f} MPa; results in {args.output}/results.h5", file=sys.stderr)
+    print(f"mhwarp run: one specimen (seed {config.seed}); specimens of one scene scatter by several per cent "
+          "(docs/numerics.md): `mhwarp campaign --seeds K` gives the spread", file=sys.stderr)
     for warning in summary.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
     return 0
@@ -106,7 +120,7 @@ def cmd_campaign(args):
                                        pressures=args.pressures, scheduler=args.scheduler, workers=args.workers,
                                        device=args.device, particle_count=args.particles,
                                        final_axial_strain=args.final_strain, overwrite=args.overwrite,
-                                       batched=args.batched)
+                                       batched=args.batched, seeds=args.seeds, threads=args.threads)
     if failures:
         print(f"mhwarp campaign: {len(failures)} of {len(failures) + len(summaries)} runs failed "
               f"({', '.join(sorted(failures))}); see {args.output}/campaign.md", file=sys.stderr)
@@ -156,6 +170,10 @@ def main(argv=None):
 
 def _main(argv=None):
     parser = argparse.ArgumentParser(prog="mhwarp", description="2D DEM of methane-hydrate-cemented sand on Warp")
+    # "-1e6" is a value, not an option (argparse knows only -1 and -1.5): a negative pressure
+    # then reaches the campaign's check, which names the field
+    negative_number = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+    parser._negative_number_matcher = negative_number
     sub = parser.add_subparsers(dest="command")
 
     def common(p):
@@ -184,15 +202,23 @@ def _main(argv=None):
     dflt.set_defaults(func=cmd_default)
 
     camp = sub.add_parser("campaign", help="the paper's matrix of runs on dask.distributed")
+    camp._negative_number_matcher = negative_number
     camp.add_argument("scene", nargs="?")
     camp.add_argument("--output", default="mhwarp-campaign")
     camp.add_argument("--overwrite", action="store_true", help="replace the outputs of earlier runs")
     camp.add_argument("--saturations", type=float, nargs="+", default=[0.0, 0.15, 0.24, 0.41])
     camp.add_argument("--pressures", type=float, nargs="+", default=[0.5e6, 1.0e6, 2.0e6], help="Pa")
     camp.add_argument("--scheduler", help="address of an existing dask scheduler (default: a LocalCluster)")
-    camp.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: CPU count)")
+    camp.add_argument("--workers", type=int, default=None,
+                      help="LocalCluster workers (default: workers x threads fill the cores)")
     camp.add_argument("--particles", type=int)
     camp.add_argument("--final-strain", type=float)
+    camp.add_argument("--threads", type=_threads, default=None, metavar="N",
+                      help="CPU threads of each run (default: workers x threads fill the cores; the campaign says "
+                           "what it chose); the same results to the bit for any N")
+    camp.add_argument("--seeds", type=int, default=None, metavar="K",
+                      help="replicate specimens per (S_Hb, sigma3), seeds run.seed ... run.seed + K - 1 (default: "
+                           "the scene's run.seeds, 1); every observable is reported with its spread over them")
     camp.add_argument("--batched", action="store_true",
                       help="shear every run as one batch of specimens on --device (for a GPU; docs/performance.md)")
     common(camp)

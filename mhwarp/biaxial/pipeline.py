@@ -189,6 +189,9 @@ class Pipeline:
         self.summary["total_seconds"] = seconds
         self.summary["device"] = str(sim.device)
         self.summary["results"] = summarize_run(self.records)
+        self.summary["specimens"] = {"count": 1, "seed": self.config.seed, "note": (
+            "one specimen: the scatter between specimens of this scene (seeds) is not in these numbers; "
+            "`mhwarp campaign --seeds K` reports each observable over K specimens")}
         self.write_results()
         return self.summary
 
