@@ -313,7 +313,8 @@ def strength_stats(rows, pore_filling):
     for saturation in sorted({row["S_Hb"] for row in rows}):
         ok = [row for row in rows if row["S_Hb"] == saturation and row["status"] == "ok"]
         shp = max(pore_filling[row["name"]] for row in rows if row["S_Hb"] == saturation)
-        entry = {"S_Hb": saturation, "S_H": saturation + shp if saturation else 0.0, "per_seed": {},
+        # S_H = S_Hb + S_Hp also without bonds: the paper's unbonded specimens hold S_Hp = 26 %
+        entry = {"S_Hb": saturation, "S_H": saturation + shp, "per_seed": {},
                  "pooled": None, "secant": {}}
         for seed in sorted({row["seed"] for row in ok}):
             states = [row for row in ok if row["seed"] == seed]

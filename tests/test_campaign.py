@@ -28,6 +28,7 @@ def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
     bonded = strength[strength["S_Hb"] == 0.24][0]
     assert np.isfinite(bonded["cohesion"]) and np.isfinite(bonded["friction_angle"])
     assert bonded["S_H"] == np.float64(0.24) + np.float64(0.3)  # S_Hp from the scene, not a default
+    assert strength[strength["S_Hb"] == 0.0][0]["S_H"] == np.float64(0.3)  # S_H = S_Hb + S_Hp without bonds too
 
 
 def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
