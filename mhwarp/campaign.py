@@ -61,9 +61,9 @@ def share_cores(workers, threads, runs, device, scheduler=None, cores=None):
     fill the cores this process may use and no more; runs on a GPU use one CPU thread each.
     ``workers`` or ``threads`` given (>= 1) are kept and the other fills the cores; both
     given, a product above the cores is kept and said."""
-    from .engine.threads import available_cores
+    import os
 
-    cores = cores or available_cores()
+    cores = cores or len(os.sched_getaffinity(0))
     if device != "cpu":
         workers = min(workers or cores, max(runs, 1))
         return workers, 1, f"{workers} workers on {device} (CPU threads do not apply)"
