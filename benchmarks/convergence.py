@@ -22,8 +22,8 @@ their standard deviation over sqrt(K). A run's result is cached as JSON (setting
 commit, machine, seconds, observables, records) under --cache, kept in the repository
 beside the results, so a later call goes on where the last one stopped.
 
-Verdict (mhwarp.biaxial.ensemble.judge) for peak q (tolerance 2 %) and q at 10 % and 15 %
-(5 %), relative to the reference's ensemble mean, at every pressure measured both ways:
+Verdict (mhwarp.biaxial.ensemble.judge) for peak q (tolerance 2 %) and q at 10 %, at 15 %
+and over 10-15 % (5 %), relative to the reference's ensemble mean, at every pressure measured both ways:
 'converged' when |change| + 2 SE < tolerance, 'not converged' when |change| - 2 SE >
 tolerance, else 'not resolved at K seeds' with the seeds that would resolve it.
 """
@@ -58,7 +58,7 @@ FIRST_SEED = next(s.default for s in SETTINGS if s.name == "seed")
 BASE = {"rate": 0.05, "dt": 0.8, "precision": "mixed", "damping": 0.7, "size": 1500, "final": 0.15}
 AXES = {"rate": [0.05, 0.1, 0.025], "dt": [0.8, 0.4], "precision": ["mixed", "float64", "float32"],
         "damping": [0.7, 0.35, 0.175], "size": [1500, 6000, 24000]}
-TOLERANCE = {"peak_q": 0.02, "q_at_10": 0.05, "q_at_15": 0.05}
+TOLERANCE = {"peak_q": 0.02, "q_at_10": 0.05, "q_at_15": 0.05, "q_10_to_15": 0.05}
 OTHER = ("strain_at_peak", "max_dilatancy", "broken_at_peak")
 CACHE = RESULTS / "convergence-runs"
 
@@ -97,7 +97,8 @@ def observables(records, ramp_strain):
     one = int(np.argmin(np.abs(eps - 0.01)))
     row = {"peak_q": s["peak_q"], "strain_at_peak": s["axial_strain_at_peak"], "sigma1_at_peak":
            s["sigma1_at_peak"], "sigma3_at_peak": s["sigma3_at_peak"], "q_at_10": s["q_at_10"],
-           "q_at_15": s["q_at_15"], "max_dilatancy": s["max_dilatancy"], "broken_at_peak": s["broken_at_peak"]}
+           "q_at_15": s["q_at_15"], "q_10_to_15": s["q_10_to_15"], "max_dilatancy": s["max_dilatancy"],
+           "broken_at_peak": s["broken_at_peak"]}
     for mode in MODES:
         row[f"broken_{mode}_at_1"] = float(np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))))[one])
         row[f"broken_{mode}_at_peak"] = s[f"broken_{mode}_at_peak"]
@@ -162,6 +163,10 @@ def comparisons(axis, values):
 
 def load_runs(cache):
     rows = [json.loads(p.read_text()) for p in sorted(Path(cache).glob("*.json"))]
+    for r in rows:  # observables added since a run was cached, from its stored records
+        if "q_10_to_15" not in r:
+            r["q_10_to_15"] = run_observables({**r["records"], "sigma1": r["records"]["q"],
+                                               "sigma3": np.zeros(len(r["records"]["q"]))})["q_10_to_15"]
     by = {}  # axis -> value -> pressure -> seed -> row; the base run belongs to every axis
     for r in rows:
         for axis in AXES:
@@ -268,7 +273,7 @@ def report(cache, results_dir, device):
              f"{', '.join(map(str, meta['seeds']))}.", "", meta["note"], "", f"Base: {BASE}.", "",
              "## Halving (or the reference setting): change of the ensemble mean +- SE", "",
              "| axis | value | reference | sigma3 [MPa] | seeds | shear s/run | peak q | q(10%) | q(15%) | "
-             "strain at peak [abs] | verdict | seeds to resolve |", "|" + "---|" * 12]
+             "q(10-15%) | strain at peak [abs] | verdict | seeds to resolve |", "|" + "---|" * 13]
     for e in table:
         n = len(e["seeds"]) if e["paired"] else f"{len(e['seeds']['value'])}/{len(e['seeds']['reference'])}"
         cells = [f"{e[k]['change']:+.2%} +- {e[k]['se']:.2%}" for k in TOLERANCE]
@@ -277,14 +282,14 @@ def report(cache, results_dir, device):
                      f"{e['strain_at_peak']['se']:.2%} | {e['verdict']} | {e['seeds_needed'] or '-'} |")
     lines += ["", "## Ensembles: mean +- standard deviation [min, max] over the seeds", "",
               "| axis | value | sigma3 [MPa] | seeds | peak q [MPa] | strain at peak | q(10%) [MPa] | q(15%) [MPa] | "
-              "max dilatancy |", "|" + "---|" * 9]
+              "q(10-15%) [MPa] | max dilatancy |", "|" + "---|" * 10]
     for e in ensembles:
         if e["axis"] != "rate" and e["value"] == BASE[e["axis"]]:
             continue  # the base ensemble, listed once (with the rates)
         lines.append(f"| {e['axis']} | {e['value']} | {e['pressure'] / 1e6:g} | {len(e['seeds'])} | "
                      f"{fmt(e['peak_q'], 1e-6)} | {fmt(e['strain_at_peak'], 100, '.2f')} % | "
-                     f"{fmt(e['q_at_10'], 1e-6)} | "
-                     f"{fmt(e['q_at_15'], 1e-6)} | {fmt(e['max_dilatancy'], 1, '.3f')} |")
+                     f"{fmt(e['q_at_10'], 1e-6)} | {fmt(e['q_at_15'], 1e-6)} | {fmt(e['q_10_to_15'], 1e-6)} | "
+                     f"{fmt(e['max_dilatancy'], 1, '.3f')} |")
     if strengths:
         lines += ["", "## Mohr-Coulomb over the pressures", "",
                   "| axis | value | c per seed [MPa] | phi per seed [deg] | pooled c +- SE [MPa] | pooled phi +- SE "

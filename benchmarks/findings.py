@@ -10,8 +10,8 @@ benchmarks/results/<name>.{json,md}. Spreads are mean +- sample standard deviati
 The criteria (the paper gives its findings in words; these are the project's reading):
   1 strain softening with bonds: (peak q - q at 15 %) / peak q > 10 % in every bonded group
   2 peak past ~3 % at high S_H: mean axial strain at the peak >= 2.5 % for S_Hb >= 0.24 at every pressure
-  3 residuals coincide: at each pressure the q at 15 % of the S_Hb groups differ by less
-    than 10 % of their mean (largest minus smallest group mean)
+  3 residuals coincide: at each pressure the residual q (mean over 10-15 % axial strain) of
+    the S_Hb groups differ by less than 10 % of their mean (largest minus smallest group mean)
   4 dilation with bonds: the bonded groups' maximum dilatancy above the unbonded group's
     by more than twice the standard error of the difference, at every pressure
   5 cohesion rises with S_H: pooled c of each S_Hb above the one before by more than twice
@@ -89,7 +89,7 @@ def rows_of(runs, strength, rolling=None):
                                        for s in saturations for p in pressures if (s, p) in peak),
                  "criterion": "mean strain at the peak >= 2.5 % for S_Hb >= 0.24 at every pressure",
                  "reproduced": ok})
-    q15 = groups(runs, "q_at_15")
+    q15 = groups(runs, "q_10_to_15")
     parts, ok = [], True
     for p in pressures:
         means = [q15[(s, p)]["mean"] for s in saturations if (s, p) in q15]
@@ -101,8 +101,8 @@ def rows_of(runs, strength, rolling=None):
         parts.append(f"{p / 1e6:g} MPa: " + ", ".join(f"{text(q15[(s, p)], 1e-6, '.3f')}" for s in saturations
                                                       if (s, p) in q15) + f" MPa (range {ratio:.0%} of the mean)")
     rows.append({"finding": "3 the residual strength coincides at large strain whatever the saturation",
-                 "measured": "q at 15 % by S_Hb " + ", ".join(f"{s:.2f}" for s in saturations) + ": " +
-                 "; ".join(parts), "criterion": "at each pressure the S_Hb means of q at 15 % within 10 % of "
+                 "measured": "q over 10-15 % by S_Hb " + ", ".join(f"{s:.2f}" for s in saturations) + ": " +
+                 "; ".join(parts), "criterion": "at each pressure the S_Hb means of q over 10-15 % within 10 % of "
                  "their mean", "reproduced": bool(ok)})
     dil = groups(runs, "max_dilatancy")
     ok = 0.0 in saturations and bool(bonded)

@@ -37,7 +37,8 @@ BREAK_MODES = ("tension", "compression", "shear", "rolling")
 def run_observables(records):
     """The observables a campaign and the convergence study report of one shear record
     (summarize_run's, and): ``q_at_10`` and ``q_at_15`` [Pa], the mean q over axial strains
-    of 9.5-10.5 % and 14-15.1 % (NaN when the record does not reach them), and the bonds
+    of 9.5-10.5 % and 14-15.1 % (NaN when the record does not reach them), ``q_10_to_15``
+    the mean over 10-15.1 % (a residual strength less tied to one stick-slip event), and the bonds
     broken by mode at the peak and at the end (``broken_<mode>_at_peak``,
     ``broken_<mode>_final``) and in all modes at the peak (``broken_at_peak``)."""
     s = summarize_run(records)
@@ -51,7 +52,8 @@ def run_observables(records):
         window = (eps >= lo) & (eps <= hi)
         return float(q[window].mean()) if window.any() else float("nan")
 
-    s.update(q_at_10=mean_q(0.095, 0.105), q_at_15=mean_q(0.14, 0.151))
+    s.update(q_at_10=mean_q(0.095, 0.105), q_at_15=mean_q(0.14, 0.151),
+             q_10_to_15=mean_q(0.10, 0.151) if eps[-1] >= 0.14 else float("nan"))
     for mode in BREAK_MODES:
         broken = np.asarray(records.get(f"broken_{mode}", np.zeros(len(eps))), dtype=float)
         s[f"broken_{mode}_at_peak"] = float(broken[peak])
