@@ -27,7 +27,8 @@ def run_name(saturation, pressure, seed=None):
 # to the unit of the tables, format)
 OBSERVABLES = (("peak_q", "MPa", 1e-6, ".3f"), ("axial_strain_at_peak", "%", 100.0, ".2f"),
                ("q_at_10", "MPa", 1e-6, ".3f"), ("q_at_15", "MPa", 1e-6, ".3f"),
-               ("q_10_to_15", "MPa", 1e-6, ".3f"), ("residual_q", "MPa", 1e-6, ".3f"), ("max_dilatancy", "1", 1.0, ".3f"),
+               ("q_10_to_15", "MPa", 1e-6, ".3f"), ("residual_q", "MPa", 1e-6, ".3f"),
+               ("max_dilatancy", "1", 1.0, ".3f"),
                ("broken_tension_final", "bonds", 1.0, ".0f"), ("broken_compression_final", "bonds", 1.0, ".0f"),
                ("broken_shear_final", "bonds", 1.0, ".0f"), ("broken_rolling_final", "bonds", 1.0, ".0f"))
 
