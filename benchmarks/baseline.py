@@ -92,11 +92,11 @@ class NaiveStepper:
         wp.launch(self.k_kick_drift, m.particle_count, [
             self.status, self.rebuild_flag, dtype(dt), zero, dtype(1e30), m.inverse_mass, m.inverse_inertia,
             self.force, self.torque, self.position, self.velocity, self.angle, self.angular_velocity,
-            self.at_build], device=self.device)
+            self.at_build, 0], device=self.device)
         self._forces()
         wp.launch(self.k_kick, m.particle_count, [
             self.status, dtype(dt), zero, m.inverse_mass, m.inverse_inertia, self.force,
-            self.torque, self.position, self.velocity, self.angular_velocity], device=self.device)
+            self.torque, self.position, self.velocity, self.angular_velocity, 0], device=self.device)
 
     def run(self, steps):
         graph_steps = self.sim.graph_steps

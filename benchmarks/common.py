@@ -71,9 +71,20 @@ def time_steps(run, steps, device, repeats=3):
     return float(np.median(times))
 
 
+def cpu_model():
+    """The CPU's model name (Linux), or 'unknown CPU'."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
 def device_name(device):
     d = wp.get_device(device)
-    return d.name if d.is_cuda else f"CPU ({os.cpu_count()} cores visible, Warp CPU kernels single-threaded)"
+    return d.name if d.is_cuda else f"CPU ({os.cpu_count()} cores visible; {cpu_model()})"
 
 
 def commit():

@@ -62,10 +62,19 @@ def write_data(path, scene, box):
     Path(path).write_text("\n".join(lines) + "\n")
 
 
-def run_lammps(scene, dt, skin, steps, warm):
+def run_lammps(scene, dt, skin, steps, warm, ranks=1):
+    """(loop seconds, kinetic energy, version) of LAMMPS on ``ranks`` MPI ranks (mpirun when
+    more than one: its spatial decomposition of the box)."""
     lmp = shutil.which("lmp")
     if lmp is None:
         raise SystemExit("LAMMPS is not installed: apt-get install lammps")
+    command = [lmp]
+    if ranks > 1:
+        mpirun = shutil.which("mpirun")
+        if mpirun is None:
+            raise SystemExit("mpirun is not installed (Debian's lammps brings Open MPI's)")
+        # (as root, Open MPI asks for these; --bind-to core keeps one rank a core)
+        command = [mpirun, "--allow-run-as-root", "--oversubscribe", "-np", str(ranks), "--bind-to", "core", lmp]
     box = scene.walls.box_bounds()
     c = scene.contact
     with tempfile.TemporaryDirectory() as work:
@@ -74,7 +83,7 @@ def run_lammps(scene, dt, skin, steps, warm):
             kn=c.normal_stiffness, kt=c.shear_stiffness, mu=c.friction, skin=skin, dt=dt, steps=steps, warm=warm,
             density=float(scene.density[0]),
             xlo=box[0], xhi=box[1], ylo=box[2], yhi=box[3]))
-        result = subprocess.run([lmp, "-in", "in.bench", "-log", "log.lammps"], cwd=work, capture_output=True,
+        result = subprocess.run(command + ["-in", "in.bench", "-log", "log.lammps"], cwd=work, capture_output=True,
                                 text=True)
         if result.returncode != 0:
             raise RuntimeError(f"LAMMPS failed:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}")

@@ -15,6 +15,10 @@ A batch of independent specimens (mhwarp.batch) overlaps in space: each member's
 coordinates are shifted by a whole number of cells of its own (``member_cell_offset``),
 which keeps the members' cells apart without touching a position, and a pair of two
 members (a hash collision) is never listed.
+
+The kernels over disks or cells that may run over a CPU thread's range take ``offset``,
+the range's first index (mhwarp.engine.threads). Binning fills the cells through
+``atomic_add``, which Warp's CPU runs as a plain read-modify-write: it runs on one thread.
 """
 
 import functools
@@ -77,8 +81,8 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1,
                   index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
                   history: wp.array(dtype=dtype),
                   old_index: wp.array(dtype=wp.int32), old_count: wp.array(dtype=wp.int32),
-                  old_history: wp.array(dtype=dtype)):
-        i = wp.tid()
+                  old_history: wp.array(dtype=dtype), offset: int):
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         n = count[i]
@@ -89,8 +93,8 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1,
                 old_history[(i * capacity + k) * wp.static(H) + h] = history[(i * capacity + k) * wp.static(H) + h]
 
     @wp.kernel(module="unique")
-    def clear_cells(status: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32)):
-        c = wp.tid()
+    def clear_cells(status: wp.array(dtype=wp.int32), cell_count: wp.array(dtype=wp.int32), offset: int):
+        c = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         cell_count[c] = 0
@@ -126,8 +130,8 @@ def make_broadphase(dtype, has_bonds: bool, pdtype=None, history_slots: int = 1,
                    disk_member: wp.array(dtype=wp.int32), member_cell_offset: wp.array(dtype=wp.vec2i),
                    index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
                    history: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
-                   position_at_build: wp.array(dtype=vec)):
-        i = wp.tid()
+                   position_at_build: wp.array(dtype=vec), offset: int):
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         xi = position[i]

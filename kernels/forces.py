@@ -12,6 +12,22 @@ forces are summed in disk order as they are found (no per-disk column, no reduct
 launch). Terms a scene lacks (walls, wall
 friction, bonds, damping, external loads) are compiled out.
 
+Several CPU threads (``stage``, mhwarp.engine.threads) run the half-pair kernel over
+contiguous index ranges, one a thread, with the bits of one thread. Inside a range the
+reactions are handed over in index order as before; a pair whose higher disk lies in a
+later range (a *crossing* pair, few when neighbours have near indices) is evaluated before,
+by ``"cross"`` (from its lower disk, which stores what it would hand over: the force on the
+higher disk, the shear force, the rolling moment, per neighbour slot and per bond), and
+``"handover"`` puts into each disk's accumulator what its lower partners of earlier ranges
+hand it, in the order one thread adds them (partner by partner, a bond before a contact):
+these come before any partner of its own range. ``"range"`` is then the one-pass kernel
+over the range, reading the crossing pairs it owns from the store. A crossing pair that does
+not act stores zeros, which add nothing: a running sum that starts at +0 never becomes -0
+(x + y is -0 only if both are), and x + 0 = x for every other x. The launches take
+``offset`` and ``stop``, their range. On several threads the wall forces are left in per-disk
+columns and summed in disk order by reduce.py (``make_ordered_wall_sum``), with the bits of
+the one-pass kernel's running sums.
+
 A batch of independent specimens (mhwarp.batch) reads a per-disk member index: a disk
 meets the four box walls of its member and its bonds read its member's bond laws; the
 broad phase never pairs disks of two members, so the gather needs no other test.
@@ -31,7 +47,7 @@ from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangent
 def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_bonds: bool,
                          local: bool, external: bool, half_pairs: bool = False,
                          pdtype=None, bond_parallel: bool = True, box_walls: bool = False, batched: bool = False,
-                         bond_exponents=None):
+                         bond_exponents=None, stage: str = "all"):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
     ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
@@ -44,13 +60,20 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     are taken without a dot product. ``batched``: the scene is a batch of specimens, each
     with the four walls of ``Walls.box`` (member m owns walls 4m ... 4m + 3) and its own bond
     laws (18 values a member), found through ``disk_member``. ``bond_exponents``: the p of
-    the bond law's power laws, compiled in (kernels/bonds.py).
+    the bond law's power laws, compiled in (kernels/bonds.py). ``stage`` (half pairs only):
+    ``"all"`` the one-pass kernel; ``"cross"``, ``"handover"`` and ``"range"`` its three
+    launches over the ranges of several threads (module docstring).
     Walls take the normal law's stiffness of their own, the tangential law with their own
     friction coefficient, and the rolling law (a wall does not rotate; Rbar = the radius).
     """
     pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
     pvec = wp.types.vector(2, pdtype)
+    if stage not in ("all", "cross", "handover", "range") or (stage != "all" and not half_pairs):
+        raise ValueError(f"stage = {stage!r}: 'all', or 'cross', 'handover' and 'range' with half pairs")
+    cross_stage, handover_stage, range_stage = stage == "cross", stage == "handover", stage == "range"
+    # the one-pass kernel on one thread sums the walls as it finds them; on ranges, columns
+    walls_summed_here = half_pairs and stage == "all"
     parts, _, H = compose(law)
     normal_law, normal_base, _ = parts["normal"]
     tangential_law, tangential_base, tangential_slot = parts["tangential"]
@@ -111,7 +134,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                     if wall_friction_coef[w] > zero:
                         tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
                                                wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
-            if wp.static(half_pairs):
+            if wp.static(walls_summed_here):
                 # summed in disk order (up to 4,096 disks the bits of reduce.py's one-level
                 # sum on the CPU); a contact counts where its force does, as there
                 wall_force[w] = wall_force[w] + fn
@@ -121,11 +144,74 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 # one contiguous column per wall, summed by reduce.py
                 wall_particle_force[local * particle_count + i] = fn
         else:
-            if wp.static(not half_pairs):
+            if wp.static(not walls_summed_here):
                 wall_particle_force[local * particle_count + i] = zero
             if wp.static(wall_friction):
                 for h in range(wp.static(WH)):
                     wall_shear[wslot * wp.static(WH) + h] = zero
+        return f, tq
+
+    @wp.func
+    def slot_of(a: int, b: int, capacity: int, index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
+        """The slot of disk b in disk a's row (rows are sorted, and the list is symmetric)."""
+        low = int(0)
+        high = count[a]
+        while low < high:
+            middle = (low + high) // 2
+            if index[a * capacity + middle] < b:
+                low = middle + 1
+            else:
+                high = middle
+        return a * capacity + low
+
+    @wp.func
+    def handed_over(i: int, limit: int, capacity: int, ri: dtype, index: wp.array(dtype=wp.int32),
+                    count: wp.array(dtype=wp.int32), bond_offset: wp.array(dtype=wp.int32),
+                    bond_id: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
+                    bond_intact: wp.array(dtype=wp.int32), bond_shear_force: wp.array(dtype=dtype),
+                    bond_moment: wp.array(dtype=dtype), pair_force: wp.array(dtype=vec),
+                    pair_shear: wp.array(dtype=dtype), pair_moment: wp.array(dtype=dtype),
+                    bond_force: wp.array(dtype=vec)):
+        """What disk i's partners below ``limit`` hand it, summed as the one-pass kernel's
+        accumulator sums it: partner by partner in index order, a partner's bond before its
+        contact (the order in which that partner evaluates them)."""
+        zero = dtype(0.0)
+        f = vec(zero, zero)
+        tq = zero
+        e = int(0)
+        e_stop = int(0)
+        if wp.static(has_bonds):
+            e = bond_offset[i]
+            e_stop = bond_offset[i + 1]
+        k = int(0)
+        n = count[i]
+        none = int(2147483647)
+        while True:
+            bond_j = none
+            if e < e_stop:
+                if bond_partner[e] < limit:
+                    bond_j = bond_partner[e]
+            contact_j = none
+            if k < n:
+                if index[i * capacity + k] < limit:
+                    contact_j = index[i * capacity + k]
+            if bond_j == none and contact_j == none:
+                break
+            if bond_j <= contact_j:
+                if wp.static(has_bonds):
+                    bond = bond_id[e]
+                    if bond_intact[bond] != 0:
+                        f = f + bond_force[bond]
+                        tq = tq - ri * bond_shear_force[bond] - bond_moment[bond]
+                e += 1
+            else:
+                slot = slot_of(contact_j, i, capacity, index, count)
+                mb = zero
+                if wp.static(rolling):
+                    mb = pair_moment[slot]
+                f = f + pair_force[slot]
+                tq = tq - ri * pair_shear[slot] + mb
+                k += 1
         return f, tq
 
     @wp.kernel(module="unique")
@@ -152,15 +238,25 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         external_force: wp.array(dtype=vec), external_torque: wp.array(dtype=dtype),
         reaction_force: wp.array(dtype=vec), reaction_torque: wp.array(dtype=dtype),
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
+        pair_force: wp.array(dtype=vec), pair_shear: wp.array(dtype=dtype), pair_moment: wp.array(dtype=dtype),
+        bond_force: wp.array(dtype=vec), offset: int, stop: int,
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         zero = dtype(0.0)
         one = dtype(1.0)
         f = vec(zero, zero)
         tq = zero
-        if wp.static(half_pairs):
+        if wp.static(handover_stage):
+            # the accumulator starts with what the partners of earlier ranges hand over
+            f, tq = handed_over(i, offset, capacity, radius[i], index, count, bond_offset, bond_id, bond_partner,
+                                bond_intact, bond_shear_force, bond_moment, pair_force, pair_shear, pair_moment,
+                                bond_force)
+            reaction_force[i] = f
+            reaction_torque[i] = tq
+            return
+        if wp.static(half_pairs and not cross_stage):
             # everything the lower disks handed over; cleared for the next launch
             f = reaction_force[i]
             tq = reaction_torque[i]
@@ -183,6 +279,16 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 if wp.static(half_pairs):
                     if j < i:
                         continue  # the lower end has evaluated it
+                if wp.static(cross_stage):
+                    if j < stop:
+                        continue  # in the range: its own launch evaluates it
+                if wp.static(range_stage):
+                    if j >= stop:
+                        # crossing into a later range: evaluated and stored before
+                        bond = bond_id[e]
+                        f = f - bond_force[bond]
+                        tq = tq - ri * bond_shear_force[bond] + bond_moment[bond]
+                        continue
                 a = wp.min(i, j)
                 b = wp.max(i, j)
                 bond = bond_id[e]
@@ -213,6 +319,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                         bond_break_mode[bond] = mode
                     continue
                 force_on_b = fn * n + fs * t
+                if wp.static(cross_stage):
+                    bond_force[bond] = force_on_b  # (its shear force and moment: the record)
+                    continue
                 if wp.static(half_pairs):
                     reaction_force[b] = reaction_force[b] + force_on_b
                     reaction_torque[b] = reaction_torque[b] - rb * fs - m
@@ -228,6 +337,22 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
             j = index[slot]
             if wp.static(half_pairs):
                 if j < i:
+                    continue
+            if wp.static(cross_stage):
+                if j < stop:
+                    continue
+                # what a crossing pair that does not act hands over (its zeros add nothing)
+                pair_force[slot] = vec(zero, zero)
+                pair_shear[slot] = zero
+                if wp.static(rolling):
+                    pair_moment[slot] = zero
+            if wp.static(range_stage):
+                if j >= stop:
+                    mb_stored = zero
+                    if wp.static(rolling):
+                        mb_stored = pair_moment[slot]
+                    f = f - pair_force[slot]
+                    tq = tq - ri * pair_shear[slot] - mb_stored
                     continue
             if wp.static(has_bonds and not bond_parallel):
                 end = -1
@@ -270,6 +395,12 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 mb = rolling_func(contact_parameters, wp.static(rolling_base), history,
                                   slot * wp.static(H) + wp.static(rolling_slot), wb - wa, fn, rbar, inertia_r, dt)
             force_on_b = fn * n + fs * t
+            if wp.static(cross_stage):
+                pair_force[slot] = force_on_b
+                pair_shear[slot] = fs
+                if wp.static(rolling):
+                    pair_moment[slot] = mb
+                continue
             if wp.static(half_pairs):
                 reaction_force[b] = reaction_force[b] + force_on_b
                 reaction_torque[b] = reaction_torque[b] - rb * fs + mb
@@ -280,9 +411,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 f = f - force_on_b
                 tq = tq - ra * fs - mb
 
+        if wp.static(cross_stage):
+            return
         if wp.static(has_walls):
             particle_count = position.shape[0]
-            if wp.static(half_pairs):
+            if wp.static(walls_summed_here):
                 if i == 0:
                     # threads run in index order: disk 0 opens this evaluation's wall sums
                     for w in range(wall_count):

@@ -13,6 +13,9 @@ kernels fewer per step, and one pass less over the disk state. These kernels are
 without floating-point contraction (``EXACT``): CUDA would otherwise fuse multiply-adds
 differently in the fused and the separate kernels, and the two paths would differ in the
 last bit.
+
+Each kernel over the disks takes ``offset``, the first disk of the launch (0, or the start
+of a CPU thread's range: mhwarp.engine.threads).
 """
 
 import functools
@@ -83,8 +86,8 @@ def make_integrator(dtype, has_gravity: bool, pdtype=None):
                    force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
                    position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
                    angle: wp.array(dtype=dtype), angular_velocity: wp.array(dtype=dtype),
-                   position_at_build: wp.array(dtype=pvec)):
-        i = wp.tid()
+                   position_at_build: wp.array(dtype=pvec), offset: int):
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         v, w = half_kick(velocity[i], angular_velocity[i], force[i], torque[i], inverse_mass[i],
@@ -98,8 +101,8 @@ def make_integrator(dtype, has_gravity: bool, pdtype=None):
              inverse_mass: wp.array(dtype=dtype), inverse_inertia: wp.array(dtype=dtype),
              force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
              position: wp.array(dtype=pvec), velocity: wp.array(dtype=vec),
-             angular_velocity: wp.array(dtype=dtype)):
-        i = wp.tid()
+             angular_velocity: wp.array(dtype=dtype), offset: int):
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         f = force[i]
@@ -135,8 +138,8 @@ def make_fused_step(dtype, has_gravity: bool, pdtype=None):
             wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
             wall_position: wp.array(dtype=pdtype), wall_velocity: wp.array(dtype=dtype),
             wall_target_velocity: wp.array(dtype=dtype), wall_ramp: wp.array(dtype=wp.float64),
-            wall_ramp_rate: wp.array(dtype=wp.float64)):
-        i = wp.tid()
+            wall_ramp_rate: wp.array(dtype=wp.float64), offset: int):
+        i = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         if i == 0:

@@ -19,6 +19,41 @@ def reduction_group(device):
 
 
 @functools.cache
+def make_ordered_wall_sum(dtype, segmented=False):
+    """Each wall's force and contacts from its per-disk column, in disk order, as the CPU's
+    one-pass half-pair kernel sums them as it finds them (kernels/forces.py): for the same
+    bits on several threads, one thread a wall (``offset``: the first wall). A disk off the
+    wall holds +0, which adds nothing to a sum that started at +0, so it is skipped.
+    ``segmented``: a batch (wall w = 4 m + l sums column l over member m's disks)."""
+
+    @wp.kernel(module="unique")
+    def ordered_wall_sum(status: wp.array(dtype=wp.int32), length: int, column_stride: int,
+                         values: wp.array(dtype=dtype), member_start: wp.array(dtype=wp.int32),
+                         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32), offset: int):
+        column = wp.tid() + offset
+        if status[wp.static(STATUS_OVERFLOW)] != 0:
+            return
+        first = column * column_stride
+        n = length
+        if wp.static(segmented):
+            m = column // 4
+            first = (column - 4 * m) * column_stride + member_start[m]
+            n = member_start[m + 1] - member_start[m]
+        total = dtype(0.0)
+        number = int(0)
+        for k in range(n):
+            value = values[first + k]
+            if value != dtype(0.0):
+                total += value
+                if value > dtype(0.0):
+                    number += 1
+        wall_force[column] = total
+        wall_contacts[column] = number
+
+    return ordered_wall_sum
+
+
+@functools.cache
 def make_column_sum(dtype, segmented=False):
     """The column sum of one level. ``segmented``: the first level of a batch's wall sums
     (mhwarp.batch): wall w = 4 m + l of member m sums column l (one per local wall) over the

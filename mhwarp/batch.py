@@ -139,9 +139,10 @@ class Batch:
     forces and wall sums are carried over, so the batch continues each member exactly; their
     writers and output folders are not (a batch writes through its members, e.g.
     BatchedShear). ``with batch.caching():`` observes the whole batch once a step for all
-    members' reads (outside it every read is fresh)."""
+    members' reads (outside it every read is fresh). threads: the batch's CPU threads, as for a
+    Simulation (None or 0: the cores this process may use; any count gives the same bits)."""
 
-    def __init__(self, sims, dt=None, graph_steps=None):
+    def __init__(self, sims, dt=None, graph_steps=None, threads=None):
         sims = list(sims)
         if not sims:
             raise ValueError("a batch needs at least one member")
@@ -159,7 +160,7 @@ class Batch:
         self.sim = Simulation(scene, dt=dt, device=str(first.device), skin=min(s.skin for s in sims),
                               graph_steps=first.graph_steps if graph_steps is None else graph_steps,
                               max_initial_overlap=None,
-                              half_pairs=first.model.half_pairs)
+                              half_pairs=first.model.half_pairs, threads=threads)
         self.bond_starts = (scene.bonds.member_bond_ranges() if scene.bonds is not None
                             else np.zeros(len(sims) + 1, np.int64))
         self._carry(sims, step)
@@ -212,7 +213,8 @@ class Batch:
         walls = [x.wall_state() for x in sims]
         s.wall_force.assign(np.concatenate([w.force for w in walls]))
         s.wall_contacts.assign(np.concatenate([w.contacts for w in walls]).astype(np.int32))
-        if s.wall_particle_force.shape[0]:
+        if s.wall_particle_force.shape[0] and not m.half_pairs:
+            # (half pairs make their columns anew at every evaluation)
             columns = [x.state_data.wall_particle_force.numpy().reshape(WALLS, -1) for x in sims]
             s.wall_particle_force.assign(np.concatenate(columns, axis=1).ravel())
         sim.solver.wall_force_current = True

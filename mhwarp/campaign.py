@@ -42,7 +42,7 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
 
     wp.config.log_level = wp.LOG_WARNING
     config = load_scene(scene, **overrides)
-    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None).run(
+    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads).run(
         overwrite=overwrite, until=until)
     return name, summary
 
@@ -99,7 +99,8 @@ def shear_batch(out, ready, device, log, threads=1):
     names, pipelines, sims, failures = [], [], [], {}
     for name in ready:
         try:
-            pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / "bond.h5", device=device, log=None)
+            pipeline, sim, _ = from_checkpoint(Path(out) / name / "checkpoints" / "bond.h5", device=device, log=None,
+                                               threads=threads)
         except Exception as error:
             failures[name] = f"before the batched shear: {_failure(error)}"
             continue

@@ -29,6 +29,13 @@ def _threads(value):
     return count
 
 
+def add_threads_option(p):
+    """--threads on a subcommand (mhwarp.engine.threads; the results do not depend on it)."""
+    p.add_argument("--threads", type=_threads, default=0, metavar="N",
+                   help="CPU threads of one run (default 0: every core this process may use; 1: one thread); "
+                        "the same results to the bit for any N; ignored on a GPU")
+
+
 def _quiet_warp():
     import warp as wp
     wp.config.log_level = wp.LOG_WARNING
@@ -52,9 +59,9 @@ def cmd_run(args):
     bonds = f"S_Hb = {config.bonding_saturation:.0%}" if "bond" in config.stages else "no bonds"
     print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
           f"{bonds}, sigma3 = {config.confining_stress / 1e6:g} MPa, stages {', '.join(config.stages)}, "
-          f"device {args.device}, output {args.output}/", file=sys.stderr)
+          f"device {args.device}{_thread_note(args)}, output {args.output}/", file=sys.stderr)
     started = time.perf_counter()
-    summary = Pipeline(config, args.output, device=args.device).run(overwrite=args.overwrite)
+    summary = Pipeline(config, args.output, device=args.device, threads=args.threads).run(overwrite=args.overwrite)
     r = summary.get("results", {})
     if not r:
         print(f"done in {time.perf_counter() - started:.1f} s (no shear stage): checkpoints of the stages in "
@@ -72,6 +79,14 @@ def cmd_run(args):
     return 0
 
 
+def _thread_note(args):
+    if args.device != "cpu":
+        return ""
+    from .engine.threads import resolve_threads
+    import warp as wp
+    return f" ({resolve_threads(args.threads, wp.get_device('cpu'))} threads)"
+
+
 def cmd_resume(args):
     from .biaxial.pipeline import resume
     from .simulation import Simulation
@@ -84,10 +99,10 @@ def cmd_resume(args):
     finally:
         f.close()
     if extra.get("pipeline") == "biaxial":
-        summary = resume(args.checkpoint, device=args.device)
+        summary = resume(args.checkpoint, device=args.device, threads=args.threads)
         print(json.dumps(summary.get("results", {}), indent=2), file=sys.stderr)
         return 0
-    sim = Simulation.from_checkpoint(args.checkpoint, device=args.device)
+    sim = Simulation.from_checkpoint(args.checkpoint, device=args.device, threads=args.threads)
     extra = sim.checkpoint_extra
     target = extra.get("target_step")
     if target is None:
@@ -187,11 +202,13 @@ def _main(argv=None):
     run.add_argument("--precision", choices=["float32", "mixed", "float64"])
     run.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --output")
     common(run)
+    add_threads_option(run)
     run.set_defaults(func=cmd_run)
 
     res = sub.add_parser("resume", help="continue a run from a checkpoint")
     res.add_argument("checkpoint")
     common(res)
+    add_threads_option(res)
     res.set_defaults(func=cmd_resume)
 
     chk = sub.add_parser("check", help="validate a scene file and print the resolved parameters")

@@ -73,7 +73,10 @@ class Simulation:
     max_initial_overlap: refuse a scene whose disks overlap by more than this fraction of
     the smaller radius; None accepts any overlap. half_pairs: None (default) evaluates each
     pair once on the CPU (threads run in disk order) and from both sides on a GPU; False on
-    the CPU runs the GPU's way (what the tests use to check it without a GPU).
+    the CPU runs the GPU's way (what the tests use to check it without a GPU). threads: CPU
+    threads for the steps, None or 0 (default) the cores this process may use
+    (``os.sched_getaffinity``), 1 one thread (the captured graph); any count gives the same
+    bits (mhwarp.engine.threads); ignored on a GPU.
     Outputs: ``writers`` (mhwarp.io.writers, e.g. ``standard_writers(100, 600)``) into
     ``output_dir``; seed and parameters go to the results.
     """
@@ -81,7 +84,7 @@ class Simulation:
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
                  specialize=True, output_dir=None, writers=None, seed=None, parameters=None, half_pairs=None,
-                 _resume=False):
+                 threads=None, _resume=False):
         self.scene = scene
         self.device = resolve_device(device)
         critical_dt, reason = critical_time_step(scene)
@@ -92,7 +95,7 @@ class Simulation:
         self.solver = Solver(self.model, self.state_data, self.control, scene,
                              skin=float(0.25 * np.mean(scene.radius) if skin is None else skin), rebuild=rebuild,
                              use_graph=use_graph, cell_capacity=cell_capacity,
-                             max_initial_overlap=max_initial_overlap)
+                             max_initial_overlap=max_initial_overlap, threads=threads)
         self.observe = Observer(self.solver, scene.radius, scene.mass, scene.inertia,
                                 None if scene.bonds is None else scene.bonds.formation)
         self.graph_steps = int(graph_steps)
@@ -120,6 +123,7 @@ class Simulation:
     skin = property(lambda self: self.solver.skin)
     features = property(lambda self: self.solver.features, doc="What the compiled kernels include.")
     neighbor_capacity = property(lambda self: self.state_data.capacity)
+    threads = property(lambda self: self.solver.threads, doc="CPU threads that run the steps (1 on a GPU).")
 
     @property
     def time(self) -> float:
@@ -170,11 +174,12 @@ class Simulation:
         return checkpoint.save(self, path, extra=dict(self.checkpoint_extra, **(extra or {})))
 
     @classmethod
-    def from_checkpoint(cls, path, device=None, precision=None, half_pairs=None):
+    def from_checkpoint(cls, path, device=None, precision=None, half_pairs=None, threads=None):
         """Restore a Simulation from a checkpoint; its outputs continue in the same folder.
-        ``precision``: continue in another precision (the state is converted); ``half_pairs``:
-        as for a new Simulation."""
-        sim, extra = checkpoint.load(path, cls, device=device, precision=precision, half_pairs=half_pairs)
+        ``precision``: continue in another precision (the state is converted); ``half_pairs``,
+        ``threads``: as for a new Simulation (a checkpoint does not depend on the threads)."""
+        sim, extra = checkpoint.load(path, cls, device=device, precision=precision, half_pairs=half_pairs,
+                                     threads=threads)
         sim.checkpoint_extra = extra
         return sim
 

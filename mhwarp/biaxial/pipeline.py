@@ -112,12 +112,15 @@ def check_fits(config, device):
 
 class Pipeline:
     """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
-    checkpoints/<stage>.h5, plots, and the VTK series of the shear stage."""
+    checkpoints/<stage>.h5, plots, and the VTK series of the shear stage. threads: the CPU
+    threads of every stage's Simulation (None or 0: the cores this process may use; the
+    results do not depend on it)."""
 
-    def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log="stderr"):
+    def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log="stderr", threads=None):
         self.config = config
         self.output_dir = Path(output_dir)
         self.device = device
+        self.threads = threads
         self.log = sys.stderr if log == "stderr" else log  # the stream of now, None for silence
         self.summary = {"warnings": []}
         self.records = {}
@@ -274,10 +277,10 @@ def normalized(stored):
         return known
 
 
-def from_checkpoint(checkpoint_path, device=None, log="stderr"):
+def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
     """(pipeline, sim, extra): the run a stage checkpoint holds, in the run folder that holds
-    the checkpoint, with its records and summary."""
-    sim = Simulation.from_checkpoint(checkpoint_path, device=device)
+    the checkpoint, with its records and summary (``threads``: as for a Pipeline)."""
+    sim = Simulation.from_checkpoint(checkpoint_path, device=device, threads=threads)
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
         raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
@@ -295,15 +298,15 @@ def from_checkpoint(checkpoint_path, device=None, log="stderr"):
         raise CheckpointError(f"{folder} holds checkpoints of another run ({', '.join(foreign)}): the outputs would "
                               "mix; copy the run's checkpoints (at least generate.h5 and this one) into a new folder "
                               "and resume there")
-    pipeline = Pipeline(config, folder, device=str(sim.device), log=log)
+    pipeline = Pipeline(config, folder, device=str(sim.device), log=log, threads=threads)
     pipeline.summary = extra["summary"]
     pipeline.records = extra["records"]
     return pipeline, sim, extra
 
 
-def resume(checkpoint_path, device=None, log="stderr"):
+def resume(checkpoint_path, device=None, log="stderr", threads=None):
     """Continue a pipeline from a stage checkpoint (after that stage, or inside it)."""
-    pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log)
+    pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log, threads=threads)
     config = pipeline.config
     if extra["stage"] not in config.stages:
         raise CheckpointError(f"{checkpoint_path}: stage {extra['stage']!r} is not one of the run's stages")

@@ -84,12 +84,13 @@ def layer_void_ratios(position, radius, xmin, xmax, ymin, ymax, layers):
     return (area - solid) / solid
 
 
-def generate(config, device="cpu", log="stderr", checkpoint=None, resume=None):
+def generate(config, device="cpu", log="stderr", checkpoint=None, resume=None, threads=None):
     """Build the specimen of ``config`` (mhwarp.biaxial.BiaxialConfig); returns
     (Simulation at the end of generation, report dict). ``checkpoint(sim, progress)``, when
     given, is called after every layer but the last; ``resume=(sim, progress)`` continues
     from such a checkpoint to the same bits as a generation not stopped (the random
-    generator's state is part of ``progress``)."""
+    generator's state is part of ``progress``). ``threads``: the CPU threads of its
+    Simulations (as for a Simulation)."""
     log = sys.stderr if log == "stderr" else log
     rng = np.random.default_rng(config.seed)
     diameters = sample_diameters(config.particle_count, config.diameter_min, config.diameter_max, rng,
@@ -142,7 +143,7 @@ def generate(config, device="cpu", log="stderr", checkpoint=None, resume=None):
         stress = config.generation_stress * max(1.0, loose_height / config.generation_stress_height)
         speed = min(config.generation_strain_rate * loose_height, math.sqrt(0.05 * stress / config.grain_density))
         scene.walls.set_servo(3, stress, max_speed=speed)
-        sim = Simulation(scene, dt=None, device=device)
+        sim = Simulation(scene, dt=None, device=device, threads=threads)
         sim.set_dt(config.generation_dt_fraction * sim.critical_dt)
         # the top wall pushes with at most that stress, at most at the speed limit,
         # until the layers below it have the target height (or cannot be compacted further)

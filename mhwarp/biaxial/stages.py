@@ -77,7 +77,7 @@ class Generate(Stage):
         if resume:
             self.log(pipeline, f"resuming after layer {resume['layers_done']}")
         sim, report = generate(pipeline.config, device=pipeline.device, log=pipeline.log, checkpoint=checkpoint,
-                               resume=(sim, resume) if resume else None)
+                               resume=(sim, resume) if resume else None, threads=pipeline.threads)
         report["seconds"] = time.perf_counter() - started
         short = [k + 1 for k, layer in enumerate(report.get("layers", [])) if layer.get("stop") == "max_steps"]
         if short:
@@ -193,7 +193,7 @@ class Consolidate(Stage):
         if not path.exists():
             raise StageError(f"the consolidation must start again from the generated specimen, and {path} is "
                              "missing: resume in the run's own folder")
-        sim = Simulation.from_checkpoint(path, device=pipeline.device)
+        sim = Simulation.from_checkpoint(path, device=pipeline.device, threads=pipeline.threads)
         extra, c = sim.checkpoint_extra, pipeline.config
         stored = extra.get("config", {})
         unfinished = not extra.get("finished", True) and extra.get("progress")
@@ -209,7 +209,7 @@ class Consolidate(Stage):
         scene = sim.scene_now()
         scene.contact = c.contact_with_friction(friction)
         scene.local_damping = self.damping(c, sim)
-        nxt = Simulation(scene, device=pipeline.device)
+        nxt = Simulation(scene, device=pipeline.device, threads=pipeline.threads)
         nxt.carry_contacts_from(sim)
         nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
         for wall in range(4):
@@ -378,7 +378,7 @@ class Bond(Stage):
             self.log(pipeline, "S_Hb = 0: no bonds")
             scene = sim.scene_now()
             scene.contact = c.contact  # the shearing friction from here on
-            nxt = Simulation(scene, device=pipeline.device)
+            nxt = Simulation(scene, device=pipeline.device, threads=pipeline.threads)
             nxt.carry_contacts_from(sim)
             nxt.set_dt(c.consolidation_dt_fraction * nxt.critical_dt)
             return nxt
@@ -408,7 +408,7 @@ class Bond(Stage):
                       formation=c.bond_formation, **initial)
         scene = sim.scene_now(bonds=bonds)
         scene.contact = c.contact  # the shearing friction from here on
-        nxt = Simulation(scene, device=pipeline.device)
+        nxt = Simulation(scene, device=pipeline.device, threads=pipeline.threads)
         nxt.carry_contacts_from(sim)
         nxt.set_dt(c.shear_dt_fraction * nxt.critical_dt)
         props = nxt.model.bond_properties
@@ -699,7 +699,7 @@ class BatchedShear:
         if first.shear_local_damping is not None:  # as a shear alone sets it at its start
             for sim in sims:
                 sim.set_local_damping(first.shear_local_damping)
-        batch = Batch(sims)
+        batch = Batch(sims, threads=pipelines[0].threads)
         batch.sim.set_dt(first.shear_dt_fraction * batch.sim.critical_dt)
         if first.shear_local_damping is not None:
             batch.sim.set_local_damping(first.shear_local_damping)

@@ -188,7 +188,10 @@ class State:
     normal force from the disks [N/m]), ``wall_contacts``, ``wall_shear`` (N * disk_walls *
     wall_history_slots histories, disk-major), ``wall_particle_force`` (disk_walls * N,
     wall-major: one contiguous column per wall a disk meets; empty with half pairs, whose
-    force kernel sums the walls itself).
+    force kernel sums the walls itself, unless it runs on several threads).
+    Split half pairs (several CPU threads, kernels/forces.py ``stage``): ``pair_force``
+    [N/m] (the force on the higher disk), ``pair_shear`` [N/m] and ``pair_moment`` [N m/m]
+    (rolling laws only) per neighbour slot, ``bond_force`` [N/m] per bond; empty otherwise.
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_break_step`` (the time of a break is
     Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``: the bond's
@@ -219,6 +222,8 @@ class State:
         self.reaction_torque = wp.zeros(n if half else 0, dtype=dtype, device=device)
         self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=device)
         self.previous_count = wp.zeros(n, dtype=wp.int32, device=device)
+        self.split_pairs = False  # (allocate_split_pairs)
+        self.bond_force = wp.zeros(0, dtype=vec, device=device)
         self.allocate_neighbors(model, capacity)
 
         walls = scene.walls
@@ -287,9 +292,23 @@ class State:
         self.cell_count = wp.zeros(grid_dim * grid_dim, dtype=wp.int32, device=model.device)
         self.cell_particles = wp.zeros(grid_dim * grid_dim * cell_capacity, dtype=wp.int32, device=model.device)
 
+    def allocate_split_pairs(self, model: Model):
+        """The arrays of the half-pair gather in two launches (several CPU threads): the
+        per-slot and per-bond hand-overs, and the per-disk wall columns it sums in disk order."""
+        self.split_pairs = True
+        n, device = model.particle_count, model.device
+        self.bond_force = wp.zeros(model.bond_count, dtype=model.vec, device=device)
+        self.wall_particle_force = wp.zeros(n * model.disk_walls if model.wall_count else 0, dtype=model.dtype,
+                                            device=device)
+        self.allocate_neighbors(model, self.capacity)
+
     def allocate_neighbors(self, model: Model, capacity: int):
         device, dtype = model.device, model.dtype
         size = model.particle_count * capacity
+        slots = size if self.split_pairs else 0
+        self.pair_force = wp.zeros(slots, dtype=model.vec, device=device)
+        self.pair_shear = wp.zeros(slots, dtype=dtype, device=device)
+        self.pair_moment = wp.zeros(slots if model.history_slots > 1 else 0, dtype=dtype, device=device)
         self.capacity = capacity
         self.neighbor_index = wp.zeros(size, dtype=wp.int32, device=device)
         self.neighbor_history = wp.zeros(size * model.history_slots, dtype=dtype, device=device)

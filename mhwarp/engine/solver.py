@@ -4,7 +4,9 @@ growth of the neighbour list.
 A step is a flat run of small launches, each compiled only for the terms the scene has,
 captured once as a graph (a CUDA graph on GPUs, Warp's CPU capture on the CPU; neighbour-
 list rebuilds are a conditional branch decided on the device), and checked by the host
-once per chunk of steps for list overflow and non-finite state.
+once per chunk of steps for list overflow and non-finite state. On several CPU threads
+(mhwarp.engine.threads) the launches are split over index ranges and a run of steps is
+recorded and replayed from a pool of threads instead, with the same bits.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATU
 from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
-from ..kernels.reduce import make_column_sum
+from ..kernels.reduce import make_column_sum, make_ordered_wall_sum
 from ..kernels.walls import make_wall_kernels
 from .model import INT_MAX
+from .threads import Threads, resolve_threads
 
 
 def resolve_device(device):
@@ -40,13 +43,21 @@ class Solver:
 
     skin [m]: neighbour-list skin; rebuild: 'skin' (when a disk moved more than skin/2) or
     'always'; use_graph: capture chunks of steps; max_initial_overlap: refuse disks that
-    overlap by more than this fraction of the smaller radius at the first build.
+    overlap by more than this fraction of the smaller radius at the first build; threads:
+    CPU threads (mhwarp.engine.threads.resolve_threads: None or 0 the cores this process
+    may use; 1 the captured graph of one thread; ignored on a GPU).
     """
 
     def __init__(self, model, state, control, scene, skin, rebuild="skin", use_graph=True, cell_capacity=8,
-                 max_initial_overlap=0.5):
+                 max_initial_overlap=0.5, threads=None):
         self.model, self.state, self.control = model, state, control
         self.device = model.device
+        self.threads = resolve_threads(threads, self.device)
+        self._pool = Threads(self.device, self.threads, state.status) if self.threads > 1 else None
+        # half pairs on several threads: the gather in two launches (kernels/forces.py, stage)
+        self.split_pairs = model.half_pairs and self._pool is not None
+        if self.split_pairs:
+            state.allocate_split_pairs(model)
         if rebuild not in ("skin", "always"):
             raise ValueError(f"rebuild = {rebuild!r}: use 'skin' or 'always'")
         self.rebuild_policy = rebuild
@@ -66,6 +77,7 @@ class Solver:
         self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
         self._k_member_sum = make_column_sum(dtype, segmented=True)
+        self._k_ordered_wall_sum = make_ordered_wall_sum(dtype, segmented=m.batched)
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
@@ -112,11 +124,19 @@ class Solver:
         """Compile (or fetch) the force kernel for the law, damping and loads in force."""
         m, c = self.model, self.control
         g = m.generic
-        self._k_forces = make_particle_forces(
-            m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
-            c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
-            bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched,
-            bond_exponents=m.bond_exponents)
+
+        def forces_kernel(stage):
+            return make_particle_forces(
+                m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
+                c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
+                bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched,
+                bond_exponents=m.bond_exponents, stage=stage)
+
+        # on several threads the half pairs take three launches: the pairs that cross into a
+        # later range, their hand-over, then the one-pass kernel over each range
+        self._k_cross = forces_kernel("cross") if self.split_pairs else None
+        self._k_handover = forces_kernel("handover") if self.split_pairs else None
+        self._k_forces = forces_kernel("range" if self.split_pairs else "all")
         self._servo_walls = bool(m.wall_count and c.has_servo_walls)
         self.features = {"precision": "float64" if m.dtype == wp.float64 else
                          ("mixed" if m.pdtype == wp.float64 else "float32"),
@@ -133,21 +153,38 @@ class Solver:
         self._graphs = {}
 
     # -- launches ---------------------------------------------------------------------------
-    def _launch(self, kernel, dim, inputs):
-        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+    def _launch(self, kernel, dim, inputs, ranged=False, reports=False, bounded=False):
+        """``ranged``: the kernel takes the first index of its launch as its last input and
+        may run over ranges on several threads (``bounded``: the first and the end, as its
+        last two); ``reports``: it records largest/smallest values in the status (its first
+        input) with atomics (engine/threads.py)."""
+        if self._pool is not None:
+            self._pool.launch(kernel, dim, inputs, ranged, reports, bounded)
+        elif bounded:
+            wp.launch(kernel, dim=dim, inputs=list(inputs) + [0, dim], device=self.device)
+        else:
+            wp.launch(kernel, dim=dim, inputs=list(inputs) + [0] if ranged else inputs, device=self.device)
+
+    def _branch(self, flag, body):
+        """``body``'s launches when flag[0] != 0: a conditional node of the graph, or the
+        host's test on several threads."""
+        if self._pool is not None:
+            self._pool.branch(flag, body)
+        else:
+            wp.capture_if(flag, on_true=body)
 
     def rebuild(self):
         m, s = self.model, self.state
         self._launch(self._k_begin, 1, [s.status, s.rebuild_flag])
         self._launch(self._k_save, m.particle_count, [
             s.status, s.capacity, s.neighbor_index, s.neighbor_count, s.neighbor_history,
-            s.previous_index, s.previous_count, s.previous_history])
+            s.previous_index, s.previous_count, s.previous_history], ranged=True)
         self.build_list()
 
     def build_list(self):
         """Bin the disks and build the rows from the saved previous list."""
         m, s = self.model, self.state
-        self._launch(self._k_clear_cells, s.grid_dim * s.grid_dim, [s.status, s.cell_count])
+        self._launch(self._k_clear_cells, s.grid_dim * s.grid_dim, [s.status, s.cell_count], ranged=True)
         self._launch(self._k_bin, m.particle_count, [
             s.status, s.position, self._cell, s.grid_dim, s.cell_capacity, s.cell_count, s.cell_particles,
             m.disk_member, self.member_cell_offset])
@@ -158,12 +195,12 @@ class Solver:
             s.cell_capacity, s.cell_count, s.cell_particles, s.previous_index, s.previous_count,
             s.previous_history, m.bond_offset, m.bond_partner, m.bond_id, m.disk_member, self.member_cell_offset,
             s.neighbor_index,
-            s.neighbor_count, s.neighbor_history, s.neighbor_bond, s.position_at_build])
+            s.neighbor_count, s.neighbor_history, s.neighbor_bond, s.position_at_build], ranged=True, reports=True)
 
     def forces(self, dt):
         m, s, c = self.model, self.state, self.control
         dtype = self._dtype
-        self._launch(self._k_forces, m.particle_count, [
+        inputs = [
             s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
             s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
@@ -171,7 +208,14 @@ class Solver:
             m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws, m.disk_member, s.end_intact, s.end_shear,
             s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
-            c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque])
+            c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque, s.pair_force, s.pair_shear,
+            s.pair_moment, s.bond_force]
+        if self.split_pairs:
+            self._launch(self._k_cross, m.particle_count, inputs, bounded=True)
+            self._launch(self._k_handover, m.particle_count, inputs, bounded=True)
+        self._launch(self._k_forces, m.particle_count, inputs, bounded=True, reports=True)
+        if self.split_pairs and m.wall_count:
+            self._sum_walls_in_disk_order()
         self.wall_force_current = self.model.half_pairs
         if self._servo_walls:
             # a servo needs its wall force every step; otherwise it is summed when asked for
@@ -198,6 +242,15 @@ class Solver:
             values, counts, length = out_values, out_counts, out_length
             row_stride, column_stride, first = 1, out_length, 0
 
+    def _sum_walls_in_disk_order(self):
+        """The wall sums of the split half-pair gather: each wall's column (a batch's: each
+        member's part of it) in one group, in disk order, as the one-pass kernel sums them."""
+        m, s = self.model, self.state
+        n = m.particle_count
+        self._launch(self._k_ordered_wall_sum, m.wall_count, [
+            s.status, n, n, s.wall_particle_force, m.member_start_device, s.wall_force, s.wall_contacts],
+            ranged=True)
+
     def _wall_inputs(self):
         m, s, c = self.model, self.state, self.control
         dtype = self._dtype
@@ -220,26 +273,26 @@ class Solver:
         self.forces(dt)
         self._launch(self._k_kick, m.particle_count, [
             s.status, self._dtype(dt), self._gravity, m.inverse_mass, m.inverse_inertia,
-            s.force, s.torque, s.position, s.velocity, s.angular_velocity])
+            s.force, s.torque, s.position, s.velocity, s.angular_velocity], ranged=True, reports=True)
         self._launch(self._k_end_step, 1, [s.status, self._dtype(dt)] + self._wall_inputs())
 
     def step(self):
-        self._launch(self._k_kick_drift, self.model.particle_count, self._kick_drift_inputs())
-        wp.capture_if(self.state.rebuild_flag, on_true=self.rebuild)
+        self._launch(self._k_kick_drift, self.model.particle_count, self._kick_drift_inputs(), ranged=True)
+        self._branch(self.state.rebuild_flag, self.rebuild)
         self.finish_step()
 
     def steps(self, count):
         """``count`` steps as one sequence of launches (to capture): between two force
         evaluations one fused kernel ends a step and starts the next."""
         n = self.model.particle_count
-        self._launch(self._k_kick_drift, n, self._kick_drift_inputs())
+        self._launch(self._k_kick_drift, n, self._kick_drift_inputs(), ranged=True)
         for k in range(count):
-            wp.capture_if(self.state.rebuild_flag, on_true=self.rebuild)
+            self._branch(self.state.rebuild_flag, self.rebuild)
             if k == count - 1:
                 self.finish_step()
             else:
                 self.forces(self.control.dt)
-                self._launch(self._k_fused, n, self._kick_drift_inputs() + self._wall_inputs())
+                self._launch(self._k_fused, n, self._kick_drift_inputs() + self._wall_inputs(), ranged=True)
 
     # -- host checks and growth --------------------------------------------------------------
     def status(self):
@@ -324,6 +377,11 @@ class Solver:
     def _replay(self, chunk):
         """Run ``chunk`` steps as one captured graph (captured once per chunk length)."""
         graph = self._graphs.get(chunk)
+        if self._pool is not None:
+            if graph is None:
+                graph = self._graphs[chunk] = self._pool.record(lambda: self.steps(chunk))
+            self._pool.replay(graph)
+            return
         if graph is None:
             with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
                 self.steps(chunk)

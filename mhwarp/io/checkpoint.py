@@ -38,7 +38,9 @@ def device_arrays(obj):
 # derived from the bond record on loading (State.spread_bond_state); and a batch's member
 # arrays, empty in every checkpoint (a batch has none: mhwarp.batch).
 SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "disk_member",
-           "member_start_device", "wall_servo_max_speed"}  # (this one: the scene's walls.servo_max_speed)
+           "member_start_device", "wall_servo_max_speed",  # (this one: the scene's walls.servo_max_speed)
+           # the hand-overs of the half-pair gather on several threads, made anew every evaluation
+           "pair_force", "pair_shear", "pair_moment", "bond_force"}
 # Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
 # wall forces that only a GPU keeps): another device's copy is not loaded.
 DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
@@ -260,7 +262,7 @@ def _open(path):
     return f
 
 
-def load(path, simulation_class, device=None, precision=None, half_pairs=None):
+def load(path, simulation_class, device=None, precision=None, half_pairs=None, threads=None):
     """(Simulation, extra dict) restored from ``path``; bitwise the saved state, or with
     ``precision`` the saved state rounded to (or widened into) another precision."""
     from ..physics.bonds import Bonds, Calibration
@@ -323,7 +325,7 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None):
                              graph_steps=settings["graph_steps"],
                              neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
                              seed=settings["seed"], parameters=settings["parameters"],
-                             half_pairs=stored_half_pairs if half_pairs is None else half_pairs)
+                             half_pairs=stored_half_pairs if half_pairs is None else half_pairs, threads=threads)
             sim.control.time_segments = [(int(a), float(b), float(c)) for a, b, c in control["time_segments"]]
             state = sim.state_data
             cell_capacity = int(settings["cell_capacity"])

@@ -1,0 +1,227 @@
+"""Several CPU threads for one simulation, with the bits of one.
+
+Warp runs a CPU launch on one thread, and a launch releases the GIL while its kernel runs
+(a ctypes call), so launches over disjoint index ranges, issued from a pool of Python
+threads, run in parallel. ``Threads`` splits each launch of the step this way and keeps
+what one thread gives, bit for bit:
+
+- **No kernel depends on the order of its threads.** Every kernel run over ranges writes
+  only its own disks' (or cells') entries; the CPU's half-pair force gather, which hands
+  reactions to higher disks in index order, is split in two launches with the same bits
+  (kernels/forces.py, ``stage``); the wall forces are summed in disk order by one thread
+  (reduce.py's one-level sum); the binning of disks into cells, whose ``atomic_add`` Warp's
+  CPU runs as a plain read-modify-write, runs on one thread (the neighbour rows are sorted,
+  so they do not depend on the order of the cells anyway).
+- **Status flags without races.** A kernel that records a largest or smallest value in the
+  status array (``atomic_max``/``atomic_min``: a row overflow, a deep overlap, the first
+  non-finite state) writes, in each range, a private copy of the status, which the host
+  merges (largest, smallest) after the launch, over the ranges up to the first that
+  overflowed (one thread stops there): the values of one thread's run, so the rows grow
+  to the same capacity.
+- **Reductions in a fixed order.** The wall sums run in disk order on one thread whatever
+  the thread count; the energies and the unbalanced force are summed on the host
+  (mhwarp.engine.observe), which threads do not touch.
+
+A run of steps is recorded once (like a captured graph: the same launches with the same
+arguments, the rebuild as a branch the host decides from the rebuild flag) and replayed;
+``Solver`` drops a recording exactly when it would drop a graph.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+import warp as wp
+
+from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_DEEP_OVERLAP, STATUS_MAX_COUNT,
+                       STATUS_OVERFLOW, STATUS_SIZE)
+
+# status entries that kernels raise (overflow flag, largest counts) or lower (first bad
+# step and disk, deepest overlap's disk) with atomics
+RAISED = [STATUS_OVERFLOW, STATUS_MAX_COUNT, STATUS_CELL_MAX]
+LOWERED = [STATUS_BAD_STEP, STATUS_BAD_INDEX, STATUS_DEEP_OVERLAP]
+
+_pools: dict[int, "Workers"] = {}
+
+
+class Workers:
+    """``count`` daemon threads, each handed one call at a time through a pair of locks: a
+    lock's release wakes its waiter in about 13 us here, against some 140 us for a
+    ThreadPoolExecutor's queue and futures (measured on this 2-core machine)."""
+
+    def __init__(self, count: int):
+        self._go = [threading.Lock() for _ in range(count)]
+        self._done = [threading.Lock() for _ in range(count)]
+        self._calls = [None] * count
+        self._errors = [None] * count
+        for k in range(count):
+            self._go[k].acquire()
+            self._done[k].acquire()
+            threading.Thread(target=self._serve, args=(k,), name=f"mhwarp-cpu-{k + 1}", daemon=True).start()
+        self._lock = threading.Lock()  # one caller at a time
+
+    def _serve(self, k):
+        while True:
+            self._go[k].acquire()
+            try:
+                self._calls[k]()
+            except BaseException as error:  # handed to the caller
+                self._errors[k] = error
+            self._done[k].release()
+
+    def run(self, calls):
+        """Run calls[0] here and calls[1:] on the workers; return when all are done."""
+        with self._lock:
+            workers = len(calls) - 1
+            for k in range(workers):
+                self._calls[k], self._errors[k] = calls[k + 1], None
+                self._go[k].release()
+            try:
+                calls[0]()
+            finally:
+                for k in range(workers):
+                    self._done[k].acquire()
+            for k in range(workers):
+                if self._errors[k] is not None:
+                    raise self._errors[k]
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (not on every platform)
+        return os.cpu_count() or 1
+
+
+def resolve_threads(threads, device) -> int:
+    """The CPU threads a simulation on ``device`` uses: ``threads`` (1 or more), or with None
+    or 0 the cores this process may use; 1 on a GPU, where threads do not apply."""
+    if threads is None or (isinstance(threads, (int, np.integer)) and not isinstance(threads, bool)
+                           and threads == 0):
+        count = available_cores()
+    elif isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1:
+        count = int(threads)
+    else:
+        raise ValueError(f"threads = {threads!r}: use a whole number >= 1, or None or 0 for the cores this process "
+                         f"may use ({available_cores()})")
+    return 1 if device.is_cuda else count
+
+
+def _pool(workers: int) -> Workers:
+    """One pool of ``workers`` threads per count, shared by the simulations of a process."""
+    pool = _pools.get(workers)
+    if pool is None:
+        pool = _pools[workers] = Workers(workers)
+    return pool
+
+
+def split(length: int, parts: int):
+    """``length`` indices as at most ``parts`` contiguous ranges (start, stop), none empty,
+    the first ones one longer where it does not divide."""
+    parts = max(1, min(parts, length))
+    size, extra = divmod(length, parts)
+    ranges, start = [], 0
+    for k in range(parts):
+        stop = start + size + (k < extra)
+        ranges.append((start, stop))
+        start = stop
+    return ranges
+
+
+class Threads:
+    """Launches on ``count`` CPU threads (this one and ``count - 1`` pool workers) against
+    the status array ``status``."""
+
+    def __init__(self, device, count: int, status):
+        if not device.is_cpu or count < 2:
+            raise ValueError("Threads: a CPU and 2 threads or more")
+        self.device, self.count, self.status = device, int(count), status
+        self.pool = _pool(self.count - 1)
+        self.private = wp.zeros(self.count * STATUS_SIZE, dtype=wp.int32, device=device)
+        self._private_views = [self.private[k * STATUS_SIZE:(k + 1) * STATUS_SIZE] for k in range(self.count)]
+        self._private_host = self.private.numpy().reshape(self.count, STATUS_SIZE)  # (the same memory)
+        self._recording = None
+
+    # -- launches ---------------------------------------------------------------------------
+    def launch(self, kernel, dim, inputs, ranged=False, reports=False, bounded=False):
+        """``kernel`` over ``dim``; ``ranged``: over contiguous ranges on the threads (the
+        kernel takes the range's first index as its last input; ``bounded``: its first and
+        its end as the last two); ``reports``: its status (the first input) takes
+        largest/smallest values with atomics, so each range writes a private copy."""
+        ranged = ranged or bounded
+        if ranged and isinstance(dim, int) and dim > 1:
+            ranges = split(dim, self.count)
+            private = reports and len(ranges) > 1
+            commands = [wp.launch(kernel, dim=stop - start, device=self.device, record_cmd=True,
+                                  inputs=[self._private_views[k] if private else inputs[0]] + list(inputs[1:])
+                                  + ([start, stop] if bounded else [start]))
+                        for k, (start, stop) in enumerate(ranges)]
+            operation = ("launch", commands, private)
+        else:
+            extra = ([0, dim] if bounded else [0]) if ranged else []
+            commands = [wp.launch(kernel, dim=dim, device=self.device, record_cmd=True,
+                                  inputs=list(inputs) + extra)]
+            operation = ("launch", commands, False)
+        if self._recording is not None:
+            self._recording.append(operation)
+        else:
+            self._run(operation)
+
+    def branch(self, flag, body):
+        """The launches of ``body()``, run when ``flag[0]`` is non-zero at that point."""
+        if self._recording is None:
+            if flag.numpy()[0] != 0:
+                body()
+            return
+        outer, self._recording = self._recording, []
+        try:
+            body()
+            self._recording, inner = outer, self._recording
+        except BaseException:
+            self._recording = outer
+            raise
+        self._recording.append(("branch", flag.numpy(), inner))
+
+    def record(self, body):
+        """The launches of ``body()``, recorded (not run) for ``replay``."""
+        if self._recording is not None:
+            raise RuntimeError("a recording is already under way")
+        self._recording = []
+        try:
+            body()
+            return self._recording
+        finally:
+            self._recording = None
+
+    def replay(self, program):
+        for operation in program:
+            self._run(operation)
+
+    def _run(self, operation):
+        kind = operation[0]
+        if kind == "branch":
+            _, flag, inner = operation
+            if flag[0] != 0:
+                for inner_operation in inner:
+                    self._run(inner_operation)
+            return
+        _, commands, private = operation
+        if private:
+            main = self.status.numpy()
+            used = self._private_host[:len(commands)]
+            used[:] = main
+        if len(commands) == 1:
+            commands[0].launch()
+        else:
+            self.pool.run([command.launch for command in commands])
+        if private:
+            # one thread stops at the first disk that overflows (every later one returns at
+            # once): the ranges after the first that overflowed do not count
+            overflowed = np.flatnonzero(used[:, STATUS_OVERFLOW])
+            if overflowed.size:
+                used = used[:overflowed[0] + 1]
+            main[RAISED] = used[:, RAISED].max(axis=0)
+            main[LOWERED] = used[:, LOWERED].min(axis=0)

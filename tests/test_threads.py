@@ -1,0 +1,133 @@
+"""Several CPU threads for one run (mhwarp.engine.threads): the state after N steps is the
+same to the bit for 1, 2 and 3 threads, on a bonded specimen under servo walls (bonds
+breaking, the neighbour rows growing) and on a batch; the first non-finite state is
+reported alike. One thread is the captured graph of the one-pass half-pair kernel, so
+these tests hold the split gather (kernels/forces.py, ``stage``) to that kernel's bits."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import mhwarp
+from mhwarp.batch import Batch
+from mhwarp.engine.threads import available_cores, resolve_threads, split
+from test_batch import BOTTOM, LEFT, RIGHT, TOP, assert_same, at_one_dt, box_specimen, loaded
+
+THREADS = (1, 2, 3)
+
+
+@pytest.fixture
+def cpu_only(device):
+    if device != "cpu":
+        pytest.skip("threads apply to the CPU only (a GPU ignores them)")
+    return device
+
+
+def lattice_scene(rolling=False, formation="parallel", columns=15, rows=16):
+    """Disks on a triangular lattice whose pitch is below the largest diameter, in a wall box
+    with friction: about half the neighbours overlap, and every neighbour pair is bonded, so
+    many pairs act as a bond and a contact at once."""
+    rng = np.random.default_rng(27)
+    r_max, pitch = 0.004, 0.00795
+    k = np.arange(columns * rows)
+    row, col = k // columns, k % columns
+    position = np.stack([(col + 0.5 * (row % 2)) * pitch + r_max, row * pitch * np.sqrt(3) / 2 + r_max], axis=1)
+    radius = rng.uniform(0.0039, r_max, size=k.size)
+    scene = mhwarp.Scene(position=position, radius=radius, precision="mixed",
+                         velocity=rng.normal(0.0, 0.1, size=(k.size, 2)),
+                         angular_velocity=rng.normal(0.0, 20.0, size=k.size))
+    if rolling:
+        scene.contact = mhwarp.ContactLaw(rolling=mhwarp.RollingResistance(coefficient=0.1))
+    top = position.max(axis=0) + r_max
+    scene.walls = mhwarp.Walls.box(0.0, top[0], 0.0, top[1], friction=0.3)
+    scene.bonds = mhwarp.Bonds.at_contacts(scene, beta=0.5, gap_tolerance=0.0003, formation=formation)
+    return scene
+
+
+def specimen(threads, formation="parallel", rolling=False, half_pairs=None, capacity=12):
+    """240 bonded disks, lateral walls servo-held, platens driven in: about half the bonds
+    break in 300 steps."""
+    sim = mhwarp.Simulation(lattice_scene(rolling, formation), device="cpu", threads=threads, half_pairs=half_pairs,
+                            neighbor_capacity=capacity, skin=2.0e-5)  # (a thin skin: rebuilds every few steps)
+    sim.set_wall_servo(LEFT, 2.0e5)
+    sim.set_wall_servo(RIGHT, 2.0e5)
+    sim.set_wall_velocity(BOTTOM, 0.4, ramp_time=2e-5)
+    sim.set_wall_velocity(TOP, 0.4, ramp_time=2e-5)
+    return sim
+
+
+@pytest.mark.parametrize("formation, rolling, half_pairs, capacity", [
+    ("parallel", False, None, 12), ("takeover", True, None, 3), ("parallel", True, False, 12)])
+def test_any_thread_count_gives_the_bits_of_one(cpu_only, formation, rolling, half_pairs, capacity):
+    """300 steps at 1, 2 and 3 threads: every disk, wall, bond and contact quantity equal to
+    the bit. Cases: parallel bonds (the CPU's half pairs); takeover bonds with rolling
+    resistance from 3 neighbour slots (the rows grow while threaded); the GPU's both-sided
+    evaluation on the CPU (half_pairs=False)."""
+    sims = [specimen(t, formation, rolling, half_pairs, capacity) for t in THREADS]
+    for sim in sims:
+        sim.run(300)
+    assert [s.threads for s in sims] == list(THREADS)
+    reference = sims[0]
+    broken = int(np.sum(~reference.bond_state().intact))
+    assert 0 < broken < 0.8 * reference.model.bond_count, "the test would not see both breaks and intact bonds"
+    assert reference.rebuild_count > 1
+    if capacity < 12:
+        assert reference.neighbor_capacity > capacity  # the rows grew
+    for sim in sims[1:]:
+        assert_same(sim, reference)
+        a, b = sim.neighbor_rows(), reference.neighbor_rows()
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_a_batch_gives_the_bits_of_one_thread(cpu_only):
+    """A batch of two specimens (their own walls and servo limits), 250 steps in the batch at
+    1, 2 and 3 threads: every member equal to the bit."""
+    batches = []
+    for threads in THREADS:
+        scenes = [box_specimen(1, 90, 0.08, 0.6, "mixed"), box_specimen(2, 140, 0.1, 0.45, "mixed")]
+        scenes[0].walls.servo_max_speed = 0.9
+        sims = at_one_dt([loaded(mhwarp.Simulation(s, device="cpu", threads=1)) for s in scenes], 50)
+        batch = Batch(sims, threads=threads)
+        assert batch.sim.threads == threads
+        batch.sim.run(250)
+        batches.append(batch)
+    assert int(np.sum(~batches[0].members[1].bond_state().intact)) > 0
+    for batch in batches[1:]:
+        for member, reference in zip(batch.members, batches[0].members):
+            assert_same(member, reference)
+
+
+def test_the_first_non_finite_state_is_reported_alike(cpu_only):
+    """A disk set far inside another makes a non-finite state (an infinite velocity): the
+    step, the disk and what was non-finite are the same on 1 and 3 threads (the status
+    flags of each thread's range are merged, not raced)."""
+    reports = []
+    for threads in (1, 3):
+        sim = specimen(threads)
+        sim.run(20)
+        velocity = sim.state().velocity
+        velocity[[181, 100]] = np.inf  # in the ranges of the second and third of 3 threads
+        sim.set_state(velocity=velocity)
+        with pytest.raises(mhwarp.NonFiniteStateError) as caught:
+            sim.run(10)
+        reports.append(str(caught.value))
+    assert reports[0] == reports[1]
+    assert "disk 100" in reports[0]
+
+
+def test_threads_resolve_to_the_cores_this_process_may_use():
+    cpu = wp.get_device("cpu")
+    assert resolve_threads(None, cpu) == resolve_threads(0, cpu) == available_cores()
+    assert resolve_threads(3, cpu) == 3
+    for bad in (-1, 1.5, "2", True):
+        with pytest.raises(ValueError):
+            resolve_threads(bad, cpu)
+    assert split(10, 3) == [(0, 4), (4, 7), (7, 10)]
+    assert split(2, 3) == [(0, 1), (1, 2)]
+
+
+def test_a_gpu_ignores_threads(device):
+    if device == "cpu":
+        pytest.skip("a GPU's case")
+    assert resolve_threads(8, wp.get_device(device)) == 1
