@@ -297,3 +297,54 @@ def test_bad_bond_pairs_and_pair_evaluation_are_refused_by_name():
     for value in ("False", 2, "no"):
         with pytest.raises(ValueError, match="half_pairs = "):
             mhwarp.Simulation(scene, device="cpu", half_pairs=value)
+
+
+@pytest.mark.parametrize("text, field, words", [
+    # a gradation is checked as the sizes it gives (issue 29: it skipped every diameter check)
+    ("[specimen]\ngradation = [[0.06, 0.0], [0.09, 1.0]]\n[shear]\nstrain_rate = 0.5\n", "shear.strain_rate",
+     "inertial number 1.93e-03"),
+    ("[specimen]\ngradation = [[0.002, 0.0], [0.003, 1.0]]\n[bonds]\nbond_gap_tolerance = 0.002\n",
+     "bonds.bond_gap_tolerance", "half the smallest diameter (0.001 m)"),
+    ("[specimen]\ngradation = [[0.006, 0.0], [1e308, 1.0]]\n", "specimen.gradation", "above 1 m"),
+    ("[specimen]\ngradation = [[0.001, 0.0], [0.009, 1.0]]\n",
+     "contact.normal_stiffness", "overlap"),
+])
+def test_a_gradation_is_checked_as_the_sizes_it_gives(tmp_path, capsys, text, field, words):
+    scene = tmp_path / "g.toml"
+    scene.write_text(text)
+    code, err = run(["check", str(scene)], capsys)
+    assert code == 2 and field in err and words in err and "Traceback" not in err, err
+
+
+def test_a_gradation_gives_the_estimate_of_its_sizes():
+    """The same uniform sizes as a gradation and as diameters: the same sizes, step and
+    inertial number (the estimate read diameter_min/max, 10x off for the gradation above)."""
+    from mhwarp.biaxial import BiaxialConfig
+    given = BiaxialConfig(diameter_min=0.06, diameter_max=0.09, strain_rate=0.05)
+    graded = BiaxialConfig(gradation=[[0.06, 0.0], [0.09, 1.0]], strain_rate=0.05)
+    assert graded.grain_sizes() == pytest.approx(given.grain_sizes(), rel=1e-12)
+    assert graded.shear_steps_estimate() == pytest.approx(given.shear_steps_estimate(), rel=1e-12)
+    default = BiaxialConfig(gradation=[[0.06, 0.0], [0.09, 1.0]], strain_rate=0.05, diameter_min=0.001)
+    assert default.shear_steps_estimate() == pytest.approx(given.shear_steps_estimate(), rel=1e-12)
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[shear]\nstrain_rate = 5e-324\n", "shear.strain_rate"),
+    ("[shear]\nstrain_rate = 2.2e-308\n", "shear.strain_rate"),
+    ("[shear]\nshear_dt_fraction = 5e-324\n", "shear.shear_dt_fraction"),
+    ("[specimen]\ngeneration_dt_fraction = 2.2e-308\n", "specimen.generation_dt_fraction"),
+    ("[consolidation]\nconsolidation_dt_fraction = 5e-324\n", "consolidation.consolidation_dt_fraction"),
+    ("[specimen]\naspect_ratio = 5e-324\n", "specimen.layers"),
+    ("[specimen]\naspect_ratio = 2.2e-308\n", "specimen.layers"),
+    ("[shear]\nframe_every_strain = 5e-324\n", "shear.frame_every_strain"),
+    ("[shear]\ncheckpoint_every_strain = 5e-324\n", "shear.checkpoint_every_strain"),
+    ("[shear]\nrecord_every_strain = 2.2e-308\n", "shear.record_every_strain"),
+])
+def test_values_at_the_edge_of_floats_are_refused_by_check(tmp_path, capsys, text, field):
+    """What they imply (dt, step counts, intervals) is checked before any work: not a
+    ZeroDivision, Overflow or NaN traceback inside a stage."""
+    scene = tmp_path / "edge.toml"
+    scene.write_text(text)
+    code, err = run(["check", str(scene)], capsys)
+    assert code == 2 and field in err and "Fix:" in err and "Traceback" not in err, err
+    assert err.count("\n") == 1

@@ -9,6 +9,8 @@ import math
 import numbers
 import warnings
 
+import numpy as np
+
 from ..errors import SceneError
 from ..physics.hydrate import HydrateState
 from ..physics.laws import LinearContact, RollingResistance
@@ -17,6 +19,9 @@ from .specimen import gradation_table
 
 MIN_GRAINS_PER_LAYER = 3      # the height of one generation layer, in largest diameters
 MAX_DISKS = 120_000_000       # neighbour slots are indexed i * capacity + k in int32
+MIN_DT_FRACTION = 1e-6       # of dt_crit: below, a stage is a million times slower for nothing
+MAX_SHEAR_STEPS = 1e12       # as generation_max_steps and consolidation_max_steps at most
+MAX_INTERVALS = 1_000_000    # records, frames or checkpoints over the final strain
 
 
 def short(value, limit=80):
@@ -119,37 +124,41 @@ class _Checks:
         if self.particle_count > MAX_DISKS:
             self._fail("particle_count", f"{self.particle_count:,} disks exceed the {MAX_DISKS:,} that the int32 "
                        "neighbour indices address", f"give at most {MAX_DISKS:,} disks")
-        if self.bond_gap_tolerance > 0.5 * self.diameter_min:
+        if self.gradation is not None:
+            table = gradation_table(self.gradation)
+            if table[-1, 0] > BY_NAME["diameter_max"].high:
+                self._fail("gradation", f"its largest diameter {table[-1, 0]:g} m is above "
+                           f"{BY_NAME['diameter_max'].high:g} m", "give diameters in metres, at most 1 m")
+        # every check below reads the sizes the scene implies (its gradation, when given)
+        d_small, d_large, d_mean, _ = self.grain_sizes()
+        if self.bond_gap_tolerance > 0.5 * d_small:
             self._fail("bond_gap_tolerance", f"{self.bond_gap_tolerance:g} m is more than half the smallest "
-                       f"diameter ({0.5 * self.diameter_min:g} m): pairs that far apart are not cemented contacts "
-                       "(their bonds would cross other grains)", f"give a gap of at most {0.5 * self.diameter_min:g} m")
+                       f"diameter ({0.5 * d_small:g} m): pairs that far apart are not cemented contacts "
+                       "(their bonds would cross other grains)", f"give a gap of at most {0.5 * d_small:g} m")
         # a contact must not overlap by more than a few % of a radius at the confining stress
-        overlap = self.confining_stress * self.diameter_max / self.normal_stiffness
-        if overlap > 0.05 * 0.5 * self.diameter_min:
+        overlap = self.confining_stress * d_large / self.normal_stiffness
+        if overlap > 0.05 * 0.5 * d_small:
             self._fail("normal_stiffness", f"{self.normal_stiffness:g} N/m lets disks overlap by about "
                        f"{overlap:.3g} m at {self.confining_stress:g} Pa, more than 5 % of the smallest radius",
                        "give a stiffer contact (the paper: 3e8 N/m) or a lower confining stress")
-        if self.gradation is not None:
-            gradation_table(self.gradation)
-        # each generation layer must be a few grains thick, or it cannot be compacted
-        area = self.particle_count * math.pi * (0.25 * (self.diameter_min + self.diameter_max)) ** 2 \
-            * (1.0 + self.target_void_ratio)
-        width = math.sqrt(area / self.aspect_ratio)
-        if width / self.diameter_max < 2.0:
-            self._fail("aspect_ratio", f"{self.aspect_ratio} with {self.particle_count} disks makes a specimen "
-                       f"{width / self.diameter_max:.2g} grains wide", "give an aspect ratio (height/width) that "
-                       "leaves at least two grains across")
-        per_layer = width * self.aspect_ratio / self.diameter_max / self.layers
+        # each generation layer must be a few grains thick, or it cannot be compacted; height
+        # and width from the area directly (width * aspect_ratio overflows for a tiny ratio)
+        area = self.particle_count * math.pi * self.grain_sizes()[3] * (1.0 + self.target_void_ratio)
+        width, height = math.sqrt(area / self.aspect_ratio), math.sqrt(area * self.aspect_ratio)
+        per_layer = height / d_large / self.layers
         if per_layer < MIN_GRAINS_PER_LAYER:
-            self._fail("layers", f"{self.layers} layers of a specimen {width * self.aspect_ratio:.3g} m tall are "
+            self._fail("layers", f"{self.layers} layers of a specimen {height:.3g} m tall are "
                        f"{per_layer:.1f} grains thick", f"give fewer layers (at least {MIN_GRAINS_PER_LAYER} "
-                       "grains each) or a taller specimen")
-        inertial = self.inertial_number(0.5 * (self.diameter_min + self.diameter_max))
+                       "grains each) or a taller specimen (specimen.aspect_ratio)")
+        if not math.isfinite(width) or width / d_large < 2.0:
+            self._fail("aspect_ratio", f"{self.aspect_ratio} with {self.particle_count} disks makes a specimen "
+                       f"{width / d_large:.2g} grains wide", "give an aspect ratio (height/width) that "
+                       "leaves at least two grains across")
+        inertial = self.inertial_number(d_mean)
         if inertial > self.max_inertial_number:
             self._fail("strain_rate", f"{self.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
                        f"max_inertial_number = {self.max_inertial_number}",
                        "lower the strain rate (or raise max_inertial_number knowingly)")
-
         if self.rolling_coefficient == 0.0 and (self.rolling_stiffness is not None or self.rolling_damping_ratio):
             warnings.warn("contact.rolling_stiffness and rolling_damping_ratio act only with "
                           "contact.rolling_coefficient > 0: ignored", SettingWarning, stacklevel=3)
@@ -160,6 +169,77 @@ class _Checks:
             raise SceneError("bonds.pore_pressure, bonds.temperature, bonds.hydrate_density", str(error),
                        "give a hydrate state where the regressions of the hydrate's E, q_c and q_t are "
                        "positive (e.g. 8 MPa, 5 degC, 900 kg/m^3)") from None
+        self._check_derived()
+
+    def grain_sizes(self):
+        """(smallest, largest, mean diameter [m], mean squared radius [m^2]) of the disks the
+        scene makes: of ``gradation`` when given (its classes that hold disks, by number, as
+        mhwarp.biaxial.specimen.sample_diameters draws them), else uniform in [diameter_min,
+        diameter_max]."""
+        if self.gradation is None:
+            a, b = self.diameter_min, self.diameter_max
+            return a, b, 0.5 * (a + b), (a * a + a * b + b * b) / 12.0
+        table = gradation_table(self.gradation)
+        d, finer = table[:, 0], table[:, 1]
+        share = np.diff(finer)
+        middle = 0.5 * (d[1:] + d[:-1])
+        number = share / middle**2
+        number = number / number.sum()
+        held = np.flatnonzero(share > 0)
+        a, b = d[:-1], d[1:]
+        mean = float(np.sum(number * middle))
+        mean_r2 = float(np.sum(number * (a * a + a * b + b * b) / 12.0))
+        return float(d[held[0]]), float(d[held[-1] + 1]), mean, mean_r2
+
+    def critical_dt_estimate(self, bonded=None):
+        """Critical step [s] of the lightest disk in a triangular lattice with this scene's
+        springs (mhwarp.engine.timestep), with bond springs of beta = 1 when ``bonded``
+        (default: the bond stage is run at S_Hb > 0): the step the stages take fractions of,
+        known before any disk exists."""
+        from ..engine.timestep import lattice_max_frequency
+        from ..physics.bonds import bond_area_factor
+
+        if bonded is None:
+            bonded = "bond" in self.stages and self.bonding_saturation > 0
+        radius = 0.5 * self.grain_sizes()[0]
+        mass = self.grain_density * math.pi * radius**2
+        bond = self.hydrate.young_modulus / float(bond_area_factor(1.0)) if bonded else 0.0
+        law = self.contact
+        rolling = law.rolling_stiffness_factor * radius**2  # as engine.timestep.pair_springs takes it
+        omega = lattice_max_frequency(mass, radius, self.normal_stiffness + bond,
+                                      self.shear_stiffness + 2.0 / 3.0 * bond, bond * (radius**2) / 12.0 + rolling)
+        zeta = 0.0 if law.rolling is None else law.rolling.damping_ratio
+        return 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
+
+    def shear_steps_estimate(self):
+        """(steps, dt [s]) of the shear stage, from the critical step estimate."""
+        dt = self.shear_dt_fraction * self.critical_dt_estimate()
+        per_step = self.strain_rate * dt  # axial strain of a step at speed (0 where it underflows)
+        steps = (self.final_axial_strain + 0.5 * self.shear_ramp_strain) / per_step if per_step > 0 else math.inf
+        return steps, dt
+
+    def _check_derived(self):
+        """What the settings imply (time steps, step counts, intervals) is refused now, not
+        as a ZeroDivision, an overflow or a NaN inside a stage."""
+        for name in ("generation_dt_fraction", "consolidation_dt_fraction", "shear_dt_fraction"):
+            fraction = getattr(self, name)
+            if fraction < MIN_DT_FRACTION:
+                self._fail(name, f"{fraction!r} of dt_crit is below {MIN_DT_FRACTION:g}: the stage would take "
+                           f"over {1 / MIN_DT_FRACTION:,.0f} times the steps of a stable step for the same motion",
+                           "give a fraction of dt_crit in [1e-06, 1], e.g. 0.8")
+        if "shear" not in self.stages:
+            return
+        steps, dt = self.shear_steps_estimate()
+        if not math.isfinite(steps) or steps > MAX_SHEAR_STEPS:
+            self._fail("strain_rate", f"{self.strain_rate!r} 1/s at dt = {dt:.3g} s makes the shear to "
+                       f"{self.final_axial_strain} about {steps:.3g} steps, more than {MAX_SHEAR_STEPS:.0e}",
+                       "raise shear.strain_rate (the default: 0.05 1/s) or shear.shear_dt_fraction")
+        for name in ("record_every_strain", "frame_every_strain", "checkpoint_every_strain"):
+            count = self.final_axial_strain / getattr(self, name)
+            if not count <= MAX_INTERVALS:
+                self._fail(name, f"{getattr(self, name)!r} makes {count:.3g} intervals in the final strain "
+                           f"{self.final_axial_strain}, more than {MAX_INTERVALS:,}",
+                           f"give an interval of at least {self.final_axial_strain / MAX_INTERVALS:.3g}")
 
     def inertial_number(self, mean_diameter):
         """I = strain rate x mean diameter [m] x sqrt(grain density / confining stress)."""

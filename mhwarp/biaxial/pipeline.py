@@ -5,7 +5,6 @@ into one run folder, with a checkpoint after each stage (and inside the shear) f
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -67,23 +66,12 @@ SHEAR_RATE_ESTIMATE = {"cpu": 7.2e6, "cuda": 2.6e8}
 
 def estimate_shear(config, device):
     """(steps, seconds) the shear stage will take, estimated before anything runs: the
-    step from dt_crit of the lightest disk with bond springs of beta = 1 (beta comes from
-    the specimen), the rate from SHEAR_RATE_ESTIMATE."""
+    step from dt_crit of the lightest disk the scene makes (its gradation, when given) with
+    bond springs of beta = 1 (beta comes from the specimen), the rate from
+    SHEAR_RATE_ESTIMATE. The config has refused a step count that is not finite or too large."""
     import warp as wp
 
-    from ..physics.bonds import bond_area_factor
-    from ..engine.timestep import lattice_max_frequency
-
-    radius = 0.5 * config.diameter_min
-    mass = config.grain_density * math.pi * radius**2
-    bond = config.hydrate.young_modulus / bond_area_factor(1.0) if config.bonding_saturation > 0 else 0.0
-    law = config.contact
-    rolling = law.rolling_stiffness_factor * radius**2  # as engine.timestep.pair_springs takes it
-    omega = lattice_max_frequency(mass, radius, config.normal_stiffness + bond,
-                                  config.shear_stiffness + 2.0 / 3.0 * bond, bond * (radius**2) / 12.0 + rolling)
-    zeta = 0.0 if law.rolling is None else law.rolling.damping_ratio
-    dt = config.shear_dt_fraction * 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
-    steps = (config.final_axial_strain + 0.5 * config.shear_ramp_strain) / (config.strain_rate * dt)
+    steps, _ = config.shear_steps_estimate()
     kind = "cuda" if wp.get_device(device).is_cuda else "cpu"
     return steps, steps * config.particle_count / SHEAR_RATE_ESTIMATE[kind]
 

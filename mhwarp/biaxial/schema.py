@@ -10,7 +10,6 @@ import math
 import tomllib
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import SceneError
 from ..physics.bonds import G_MAX
@@ -132,8 +131,7 @@ def check_reachable(config: BiaxialConfig):
     bonded contacts (the exact check runs again at bonding)."""
     if config.bonding_saturation == 0.0:
         return
-    d = np.linspace(config.diameter_min, config.diameter_max, 64)
-    mean_r2 = float(np.mean((d / 2) ** 2))
+    mean_r2 = config.grain_sizes()[3]  # of the disks the scene makes (its gradation, when given)
     e = config.target_void_ratio
     solid = config.particle_count * math.pi * mean_r2
     area = solid * (1 + e)
