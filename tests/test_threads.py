@@ -14,6 +14,15 @@ from mhwarp.engine.threads import available_cores, resolve_threads, split
 from test_batch import BOTTOM, LEFT, RIGHT, TOP, assert_same, at_one_dt, box_specimen, loaded
 
 THREADS = (1, 2, 3)
+# (threads, how the threaded replays run): spinning graphs and lock-woken launches, which
+# the threads choose between by the machine's load (engine/threads.py, may_spin)
+RUNS = ((1, None), (2, "spin"), (2, "lock"), (3, "spin"), (3, "lock"))
+
+
+def set_mode(sim, mode):
+    if mode is not None:
+        sim.solver._pool.mode = mode
+    return sim
 
 
 @pytest.fixture
@@ -59,14 +68,16 @@ def specimen(threads, formation="parallel", rolling=False, half_pairs=None, capa
 @pytest.mark.parametrize("formation, rolling, half_pairs, capacity", [
     ("parallel", False, None, 12), ("takeover", True, None, 3), ("parallel", True, False, 12)])
 def test_any_thread_count_gives_the_bits_of_one(cpu_only, formation, rolling, half_pairs, capacity):
-    """300 steps at 1, 2 and 3 threads: every disk, wall, bond and contact quantity equal to
+    """300 steps at 1, 2 and 3 threads (both ways of replaying): every disk, wall, bond and contact quantity equal to
     the bit. Cases: parallel bonds (the CPU's half pairs); takeover bonds with rolling
     resistance from 3 neighbour slots (the rows grow while threaded); the GPU's both-sided
     evaluation on the CPU (half_pairs=False)."""
-    sims = [specimen(t, formation, rolling, half_pairs, capacity) for t in THREADS]
+    sims = [set_mode(specimen(t, formation, rolling, half_pairs, capacity), mode) for t, mode in RUNS]
     for sim in sims:
         sim.run(300)
-    assert [s.threads for s in sims] == list(THREADS)
+    assert [s.threads for s in sims] == [t for t, _ in RUNS]
+    assert [sims[k].solver._pool.spun > 0 for k in (1, 3)] == [True, True]
+    assert [sims[k].solver._pool.locked > 0 for k in (2, 4)] == [True, True]
     reference = sims[0]
     broken = int(np.sum(~reference.bond_state().intact))
     assert 0 < broken < 0.8 * reference.model.bond_count, "the test would not see both breaks and intact bonds"
@@ -84,11 +95,12 @@ def test_a_batch_gives_the_bits_of_one_thread(cpu_only):
     """A batch of two specimens (their own walls and servo limits), 250 steps in the batch at
     1, 2 and 3 threads: every member equal to the bit."""
     batches = []
-    for threads in THREADS:
+    for threads, mode in RUNS:
         scenes = [box_specimen(1, 90, 0.08, 0.6, "mixed"), box_specimen(2, 140, 0.1, 0.45, "mixed")]
         scenes[0].walls.servo_max_speed = 0.9
         sims = at_one_dt([loaded(mhwarp.Simulation(s, device="cpu", threads=1)) for s in scenes], 50)
         batch = Batch(sims, threads=threads)
+        set_mode(batch.sim, mode)
         assert batch.sim.threads == threads
         batch.sim.run(250)
         batches.append(batch)
@@ -100,11 +112,11 @@ def test_a_batch_gives_the_bits_of_one_thread(cpu_only):
 
 def test_the_first_non_finite_state_is_reported_alike(cpu_only):
     """A disk set far inside another makes a non-finite state (an infinite velocity): the
-    step, the disk and what was non-finite are the same on 1 and 3 threads (the status
+    step, the disk and what was non-finite are the same on 1 and 3 threads (both ways) (the status
     flags of each thread's range are merged, not raced)."""
     reports = []
-    for threads in (1, 3):
-        sim = specimen(threads)
+    for threads, mode in ((1, None), (3, "spin"), (3, "lock")):
+        sim = set_mode(specimen(threads), mode)
         sim.run(20)
         velocity = sim.state().velocity
         velocity[[181, 100]] = np.inf  # in the ranges of the second and third of 3 threads
@@ -112,7 +124,7 @@ def test_the_first_non_finite_state_is_reported_alike(cpu_only):
         with pytest.raises(mhwarp.NonFiniteStateError) as caught:
             sim.run(10)
         reports.append(str(caught.value))
-    assert reports[0] == reports[1]
+    assert reports[0] == reports[1] == reports[2]
     assert "disk 100" in reports[0]
 
 

@@ -29,12 +29,15 @@ arguments, the rebuild as a branch the host decides from the rebuild flag) and r
 
 from __future__ import annotations
 
+import functools
 import os
+import platform
 import threading
 
 import numpy as np
 import warp as wp
 
+from ..kernels import sync
 from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATUS_DEEP_OVERLAP, STATUS_MAX_COUNT,
                        STATUS_OVERFLOW, STATUS_SIZE)
 
@@ -44,6 +47,9 @@ RAISED = [STATUS_OVERFLOW, STATUS_MAX_COUNT, STATUS_CELL_MAX]
 LOWERED = [STATUS_BAD_STEP, STATUS_BAD_INDEX, STATUS_DEEP_OVERLAP]
 
 _pools: dict[int, "Workers"] = {}
+
+# spinning barriers inside captured graphs need a store order that x86-64 gives (kernels/sync.py)
+SPIN = platform.machine().lower() in ("x86_64", "amd64")
 
 
 class Workers:
@@ -131,6 +137,23 @@ def split(length: int, parts: int):
     return ranges
 
 
+def running_elsewhere() -> int:
+    """Tasks of the machine running now besides the calling thread (/proc/loadavg; 0 where
+    it cannot be read)."""
+    try:
+        with open("/proc/loadavg") as f:
+            return max(0, int(f.read().split()[3].split("/")[0]) - 1)
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+class Recorded:
+    """A run of launches to replay: its body, and the forms made of it so far."""
+
+    def __init__(self, body):
+        self.body, self.graphs, self.program = body, None, None
+
+
 class Threads:
     """Launches on ``count`` CPU threads (this one and ``count - 1`` pool workers) against
     the status array ``status``."""
@@ -144,6 +167,11 @@ class Threads:
         self._private_views = [self.private[k * STATUS_SIZE:(k + 1) * STATUS_SIZE] for k in range(self.count)]
         self._private_host = self.private.numpy().reshape(self.count, STATUS_SIZE)  # (the same memory)
         self._recording = None
+        self._capturing = None  # the thread whose graph is being captured
+        self.mode = "auto"  # or "spin", "lock": how replays run (tests set it)
+        self.spun = self.locked = 0  # replays run each way
+        self.arrivals = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
+        self.spins = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
 
     # -- launches ---------------------------------------------------------------------------
     def launch(self, kernel, dim, inputs, ranged=False, reports=False, bounded=False):
@@ -152,6 +180,9 @@ class Threads:
         its end as the last two); ``reports``: its status (the first input) takes
         largest/smallest values with atomics, so each range writes a private copy."""
         ranged = ranged or bounded
+        if self._capturing is not None:
+            self._capture_launch(kernel, dim, inputs, ranged, reports, bounded)
+            return
         if ranged and isinstance(dim, int) and dim > 1:
             ranges = split(dim, self.count)
             private = reports and len(ranges) > 1
@@ -172,6 +203,12 @@ class Threads:
 
     def branch(self, flag, body):
         """The launches of ``body()``, run when ``flag[0]`` is non-zero at that point."""
+        if self._capturing is not None:
+            def body_after_all_tested():
+                self._barrier()  # every thread has read the flag before the body may clear it
+                body()
+            wp.capture_if(flag, on_true=body_after_all_tested)
+            return
         if self._recording is None:
             if flag.numpy()[0] != 0:
                 body()
@@ -186,19 +223,88 @@ class Threads:
         self._recording.append(("branch", flag.numpy(), inner))
 
     def record(self, body):
-        """The launches of ``body()``, recorded (not run) for ``replay``."""
-        if self._recording is not None:
+        """The launches of ``body()``, for ``replay`` (captured or listed when first needed:
+        the Solver drops a recording whenever what its launches read would change)."""
+        if self._recording is not None or self._capturing is not None:
             raise RuntimeError("a recording is already under way")
-        self._recording = []
-        try:
-            body()
-            return self._recording
-        finally:
-            self._recording = None
+        return Recorded(body)
 
-    def replay(self, program):
-        for operation in program:
+    def replay(self, recorded):
+        """Run a recording: as one captured graph a thread, the threads meeting at spinning
+        barriers, when every thread has a core to itself now (``may_spin``); else launch by
+        launch, the threads woken through locks. Both give the same bits."""
+        if self.may_spin():
+            if recorded.graphs is None:
+                recorded.graphs = self._capture_graphs(recorded.body)
+            self.spun += 1
+            self.pool.run([functools.partial(wp.capture_launch, graph) for graph in recorded.graphs])
+            return
+        if recorded.program is None:
+            self._recording = []
+            try:
+                recorded.body()
+                recorded.program = self._recording
+            finally:
+                self._recording = None
+        self.locked += 1
+        for operation in recorded.program:
             self._run(operation)
+
+    def may_spin(self):
+        """Spinning threads need a core each: a spinning thread whose partner waits for a
+        core holds its own until the scheduler's slice ends (milliseconds a barrier). So
+        spin only on x86-64 (kernels/sync.py), within this process's cores, and while the
+        tasks running now besides this thread leave a core to each of ours."""
+        if self.mode != "auto":
+            return self.mode == "spin"
+        if not SPIN or self.count > available_cores():
+            return False
+        return running_elsewhere() + self.count <= available_cores()
+
+    def _capture_graphs(self, body):
+        graphs = []
+        for k in range(self.count):
+            self._capturing = k
+            try:
+                with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
+                    body()
+            finally:
+                self._capturing = None
+            graphs.append(capture.graph)
+        return graphs
+
+    # -- captured graphs, one a thread ------------------------------------------------------
+    def _barrier(self):
+        wp.launch(sync.spin_barrier, dim=1, device=self.device,
+                  inputs=[self.arrivals, self.spins, self._capturing, self.count])
+
+    def _capture_launch(self, kernel, dim, inputs, ranged, reports, bounded):
+        """Thread ``_capturing``'s part of a launch, then the barrier: its range of a ranged
+        launch (a private status where the kernel reports, merged by thread 0 after all are
+        done), or the whole launch on thread 0."""
+        k = self._capturing
+        if ranged and isinstance(dim, int) and dim > 1:
+            ranges = split(dim, self.count)
+            private = reports and len(ranges) > 1
+            if k < len(ranges):
+                start, stop = ranges[k]
+                status = inputs[0]
+                if private:
+                    status = self._private_views[k]
+                    wp.launch(sync.copy_status, dim=STATUS_SIZE, inputs=[inputs[0], status], device=self.device)
+                wp.launch(kernel, dim=stop - start, device=self.device,
+                          inputs=[status] + list(inputs[1:]) + ([start, stop] if bounded else [start]))
+            self._barrier()
+            if private:
+                if k == 0:
+                    wp.launch(sync.merge_status, dim=1, inputs=[inputs[0], self.private, len(ranges)],
+                              device=self.device)
+                self._barrier()
+            return
+        if k == 0:
+            extra = ([0, dim] if bounded else [0]) if ranged else []
+            wp.launch(kernel, dim=dim, device=self.device, inputs=list(inputs) + extra)
+        self._barrier()
 
     def _run(self, operation):
         kind = operation[0]
