@@ -91,13 +91,9 @@ def cmd_resume(args):
     from .biaxial.pipeline import resume
     from .simulation import Simulation
 
-    from .io.checkpoint import _open
+    from .io.checkpoint import read_extra
     _quiet_warp()
-    f = _open(args.checkpoint)  # one line, not a traceback, for a missing or broken file
-    try:
-        extra = json.loads(f["extra"].attrs["json"])
-    finally:
-        f.close()
+    extra = read_extra(args.checkpoint)  # checksums verified first: one line for a missing or broken file
     if extra.get("pipeline") == "biaxial":
         summary = resume(args.checkpoint, device=args.device, threads=args.threads)
         print(json.dumps(summary.get("results", {}), indent=2), file=sys.stderr)

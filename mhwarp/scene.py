@@ -26,7 +26,7 @@ def _finite_array(name, value, shape_tail, dtype=np.float64):
         expected = "(N" + "".join(f", {s}" for s in shape_tail) + ")"
         raise SceneError(name, f"has shape {array.shape}, expected {expected}", f"give an array of shape {expected}")
     if not np.all(np.isfinite(array)):
-        bad = int(np.argwhere(~np.isfinite(array.reshape(len(array), -1)).any(axis=1))[0, 0])
+        bad = int(np.argwhere((~np.isfinite(array.reshape(len(array), -1))).any(axis=1))[0, 0])
         raise SceneError(name, f"entry {bad} is not finite", "give finite values")
     return array
 

@@ -348,3 +348,67 @@ def test_values_at_the_edge_of_floats_are_refused_by_check(tmp_path, capsys, tex
     code, err = run(["check", str(scene)], capsys)
     assert code == 2 and field in err and "Fix:" in err and "Traceback" not in err, err
     assert err.count("\n") == 1
+
+
+def restamp_all(path):
+    """Remake every checksum of a checkpoint (a crafted file)."""
+    import h5py
+
+    from mhwarp.io.checkpoint import _attrs_checksum, _checksum
+    with h5py.File(path, "r+") as f:
+        f.visititems(lambda name, obj: obj.attrs.__setitem__("crc32", _checksum(obj[()]))
+                     if isinstance(obj, h5py.Dataset) else None)
+        f.attrs["attrs_crc32"] = _attrs_checksum(f)
+
+
+def edit_extra(change):
+    def edit(f):
+        import json
+        extra = json.loads(f["extra"].attrs["json"])
+        f["extra"].attrs["json"] = json.dumps(change(extra))
+    return edit
+
+
+def flip_extra_bit(f):
+    text = bytearray(f["extra"].attrs["json"].encode())
+    text[0] ^= 0x04  # '{' becomes a character no JSON starts with
+    f["extra"].attrs["json"] = text.decode()
+
+
+def nan_position(f):
+    data = f["scene"]["position"][()]
+    data[3, 0] = np.nan
+    f["scene"]["position"][...] = data
+
+
+def retype(f):
+    data = f["state"]["bond_intact"][()]
+    del f["state"]["bond_intact"]
+    f["state"].create_dataset("bond_intact", data=data.view(np.uint8))  # the same bytes, another type
+    f["state"]["bond_intact"].attrs["crc32"] = __import__("zlib").crc32(data.tobytes())  # a bytes-only CRC
+
+
+@pytest.mark.parametrize("edit, restamp, message", [
+    (flip_extra_bit, False, "fail their checksum"),  # was a JSONDecodeError traceback: parsed before verified
+    (edit_extra(lambda e: [1, 2]), True, "/extra is not a JSON object"),
+    (edit_extra(lambda e: dict(e, records={"step": [0], "q": [float("nan")]})), True,
+     "records.q is not a list of finite numbers"),
+    (edit_extra(lambda e: dict(e, stage=7)), True, "stage = 7 is not one of"),
+    (edit_extra(lambda e: dict(e, records=[1])), True, "records is not a JSON object"),
+    (nan_position, True, "'position': entry 3 is not finite"),
+    (retype, False, "fail their checksum"),  # the checksum covers the dtype and shape, not the bytes alone
+])
+def test_checkpoint_contents_are_verified_before_use(finished_run, tmp_path, capsys, edit, restamp, message):
+    import shutil
+
+    import h5py
+    out, device = finished_run
+    path = tmp_path / "bond.h5"
+    shutil.copy(out / "checkpoints" / "bond.h5", path)
+    with h5py.File(path, "r+") as f:
+        edit(f)
+    if restamp:
+        restamp_all(path)
+    code, err = run(["resume", str(path), "--device", device], capsys)
+    assert code == 2 and message in err and "Traceback" not in err, err
+    assert err.count("\n") == 1

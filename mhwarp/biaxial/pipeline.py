@@ -5,12 +5,13 @@ into one run folder, with a checkpoint after each stage (and inside the shear) f
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 from ..errors import SceneError
-from ..io.checkpoint import CheckpointError
+from ..io.checkpoint import CheckpointError, read_extra
 from ..io.files import atomic_file
 from ..io.triggers import OnEvent
 from ..io.writers import Writer, fire
@@ -230,18 +231,15 @@ class Pipeline:
 def other_runs_checkpoints(folder, path, config):
     """Names of the checkpoints in ``folder``/checkpoints (``path`` aside) whose run config
     differs from ``config`` (a dict, as stored)."""
-    import h5py
-
     foreign = []
     for other in sorted((Path(folder) / "checkpoints").glob("*.h5")):
         if other.resolve() == Path(path).resolve():
             continue
         try:
-            with h5py.File(other, "r") as f:
-                theirs = dict(json.loads(f["extra"].attrs["json"]).get("config", {}))
-        except (OSError, KeyError, ValueError):
+            theirs = read_extra(other).get("config", {})
+        except CheckpointError:
             continue  # not a readable checkpoint: resume does not use it
-        if theirs and normalized(theirs) != normalized(config):
+        if isinstance(theirs, dict) and theirs and normalized(theirs) != normalized(config):
             foreign.append(other.name)
     return foreign
 
@@ -265,6 +263,76 @@ def normalized(stored):
         return known
 
 
+# what each stage's resume state holds (its checkpoints inside the stage), by key: the type
+# of the value; mhwarp.biaxial.stages reads them on resume
+PROGRESS_KEYS = {
+    "generate": {"layers_done": int, "top_target": float, "layers": list, "rng": dict},
+    "consolidate": {"attempt": int, "friction": float, "levels": list, "steps": int, "final": bool,
+                    "starts": list},
+    "shear": {"width0": float, "height0": float, "start_step": int, "ramp_step": int},
+}
+
+
+def _finite(value):
+    """True when every number inside ``value`` (nested lists and dicts) is finite."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return True
+    if isinstance(value, (int, float)):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return False
+
+
+def check_extra(extra, path, step_count):
+    """Refuse a pipeline checkpoint's /extra that its stages cannot use (a crafted file whose
+    checksums were remade): its stage, config, records, summary and resume state, by type and
+    finiteness, before anything of it is used."""
+    def bad(what):
+        raise CheckpointError(f"checkpoint {path} is inconsistent: /extra {what}")
+
+    stage = extra.get("stage")
+    if stage not in STAGE_TYPES:
+        bad(f"stage = {short(stage)} is not one of {', '.join(STAGE_TYPES)}")
+    if not isinstance(extra.get("finished", True), bool):
+        bad("finished is not true/false")
+    for key in ("config", "summary", "records"):
+        if not isinstance(extra.get(key), dict):
+            bad(f"{key} is not a JSON object")
+    if not isinstance(extra["summary"].get("warnings", []), list):
+        bad("summary.warnings is not a list")
+    records = extra["records"]
+    lengths = set()
+    for name, values in records.items():
+        if not isinstance(values, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   for v in values) or not _finite(values):
+            bad(f"records.{str(name)[:40]} is not a list of finite numbers")
+        lengths.add(len(values))
+    if len(lengths) > 1:
+        bad("records are lists of different lengths")
+    if any(not isinstance(s, int) or not 0 <= s <= step_count for s in records.get("step", [])):
+        bad(f"records.step holds steps outside [0, {step_count}]")
+    progress = extra.get("progress")
+    if progress is None:
+        return
+    if not isinstance(progress, dict) or not _finite(progress):
+        bad("progress is not a JSON object of finite values")
+    for key, kind in PROGRESS_KEYS[stage].items():
+        value = progress.get(key)
+        ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
+        if kind is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok:
+            bad(f"progress.{key} = {short(value, 40)} is not a {kind.__name__}")
+    if stage == "shear":
+        if not (progress["width0"] > 0 and progress["height0"] > 0):
+            bad("progress holds a box of no size")
+        if not 0 <= progress["start_step"] <= step_count:
+            bad(f"progress.start_step outside [0, {step_count}]")
+
+
 def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
     """(pipeline, sim, extra): the run a stage checkpoint holds, in the run folder that holds
     the checkpoint, with its records and summary (``threads``: as for a Pipeline)."""
@@ -272,6 +340,7 @@ def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
     extra = sim.checkpoint_extra
     if extra.get("pipeline") != "biaxial":
         raise CheckpointError(f"{checkpoint_path} is not a biaxial pipeline checkpoint")
+    check_extra(extra, checkpoint_path, sim.step_count)
     stored = without_removed(extra["config"])
     try:
         config = BiaxialConfig(**stored)

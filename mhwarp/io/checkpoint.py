@@ -17,10 +17,11 @@ import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 5  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
+FORMAT_VERSION = 6  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
 # 4: the engine split (control group, contact law sub-models and their history slots, accumulated time);
-# 5: bonds inside the force gather (bond power laws instead of per-bond properties, no bond_force)
-READ_VERSIONS = (4, 5)
+# 5: bonds inside the force gather (bond power laws instead of per-bond properties, no bond_force);
+# 6: a dataset's CRC-32 covers its dtype and shape too (the same bytes read as another type or shape fail)
+READ_VERSIONS = (4, 5, 6)
 # what a version-4 file lacks, rebuilt from its scene; and its status array's retired last slot
 ADDED_IN_5 = {"bond_power_laws"}
 STATUS_SLOTS_4 = 9
@@ -107,8 +108,11 @@ def save(sim, path, extra=None):
     return path
 
 
-def _checksum(data):
-    return zlib.crc32(np.ascontiguousarray(data).tobytes()) & 0xFFFFFFFF
+def _checksum(data, version=FORMAT_VERSION):
+    """CRC-32 of a dataset: its dtype, shape and bytes (before version 6: the bytes alone)."""
+    data = np.ascontiguousarray(data)
+    crc = 0 if version < 6 else zlib.crc32(f"{data.dtype.str}{data.shape}".encode())
+    return zlib.crc32(data.tobytes(), crc) & 0xFFFFFFFF
 
 
 def _attrs_checksum(f):
@@ -133,14 +137,16 @@ def _stamp_checksum(name, obj):
 
 
 def verify_checksums(f, path):
-    """Every dataset's CRC-32 against the one stamped when it was written."""
+    """Every dataset's CRC-32 against the one stamped when it was written, and the CRC-32
+    of every attribute (settings, scene, /extra): before anything of the file is used."""
     import h5py
 
     bad = []
+    version = int(f.attrs["format_version"])
 
     def check(name, obj):
         if isinstance(obj, h5py.Dataset):
-            if "crc32" not in obj.attrs or int(obj.attrs["crc32"]) != _checksum(obj[()]):
+            if "crc32" not in obj.attrs or int(obj.attrs["crc32"]) != _checksum(obj[()], version):
                 bad.append(name)
 
     f.visititems(check)
@@ -260,6 +266,26 @@ def _open(path):
         f.close()
         raise
     return f
+
+
+def read_extra(path):
+    """The /extra dict of checkpoint ``path``, read after its checksums are verified (a
+    flipped bit is 'corrupt', not a JSON error); refused unless it is a JSON object."""
+    path = Path(path)
+    f = _open(path)
+    try:
+        try:
+            verify_checksums(f, path)
+            extra = json.loads(f["extra"].attrs["json"])
+        except CheckpointError:
+            raise
+        except (OSError, RuntimeError, ValueError, KeyError, TypeError) as error:
+            raise CheckpointError(f"checkpoint {path} is corrupt: {error}") from None
+    finally:
+        f.close()
+    if not isinstance(extra, dict):
+        raise CheckpointError(f"checkpoint {path} is inconsistent: /extra is not a JSON object")
+    return extra
 
 
 def load(path, simulation_class, device=None, precision=None, half_pairs=None, threads=None):
@@ -391,9 +417,11 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
                 for spec in settings["writers"]:
                     sim.add_writer(writer_from_spec(spec), resume=True)
             extra = json.loads(f["extra"].attrs["json"])
+            if not isinstance(extra, dict):
+                raise CheckpointError(f"checkpoint {path} is inconsistent: /extra is not a JSON object")
         except CheckpointError:
             raise
-        except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError) as error:
+        except (KeyError, OSError, ValueError, TypeError, RuntimeError, AttributeError, IndexError) as error:
             raise CheckpointError(f"checkpoint {path} is truncated or corrupt: {error}") from None
     finally:
         f.close()
