@@ -147,6 +147,15 @@ def running_elsewhere() -> int:
         return 0
 
 
+def barrier_mode() -> str:
+    """MHWARP_THREAD_BARRIERS: "auto" (default: spin while every thread has a core to
+    itself), "spin" (always: a machine or a share of it held for this run alone) or "lock"."""
+    mode = os.environ.get("MHWARP_THREAD_BARRIERS", "auto").strip().lower() or "auto"
+    if mode not in ("auto", "spin", "lock"):
+        raise ValueError(f"MHWARP_THREAD_BARRIERS = {mode!r}: use auto, spin or lock")
+    return mode
+
+
 class Recorded:
     """A run of launches to replay: its body, and the forms made of it so far."""
 
@@ -168,7 +177,8 @@ class Threads:
         self._private_host = self.private.numpy().reshape(self.count, STATUS_SIZE)  # (the same memory)
         self._recording = None
         self._capturing = None  # the thread whose graph is being captured
-        self.mode = "auto"  # or "spin", "lock": how replays run (tests set it)
+        # how replays run: "auto", or "spin" / "lock" always (MHWARP_THREAD_BARRIERS; tests set it)
+        self.mode = barrier_mode()
         self.spun = self.locked = 0  # replays run each way
         self.arrivals = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
         self.spins = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
@@ -256,7 +266,7 @@ class Threads:
         spin only on x86-64 (kernels/sync.py), within this process's cores, and while the
         tasks running now besides this thread leave a core to each of ours."""
         if self.mode != "auto":
-            return self.mode == "spin"
+            return self.mode == "spin" and SPIN
         if not SPIN or self.count > available_cores():
             return False
         return running_elsewhere() + self.count <= available_cores()
