@@ -19,9 +19,7 @@ def summarize_run(records):
     eps_v = np.asarray(records["volumetric_strain"])
     peak = int(np.argmax(q))
     late = eps_a >= eps_a[0] + 0.9 * (eps_a[-1] - eps_a[0])
-    # dilatancy from a least-squares slope over a window of ~0.5 % axial strain
-    window = max(3, min(len(eps_a) // 2, int(round(0.005 / max(np.median(np.diff(eps_a)), 1e-12)))))
-    slopes = [np.polyfit(eps_a[i:i + window], eps_v[i:i + window], 1)[0] for i in range(0, len(eps_a) - window + 1)]
+    slopes = dilatancy_slopes(eps_a, eps_v)
     sigma3 = np.asarray(records["sigma3"])
     return {"peak_q": float(q[peak]), "axial_strain_at_peak": float(eps_a[peak]),
             "sigma1_at_peak": float(np.asarray(records["sigma1"])[peak]), "sigma3_at_peak": float(sigma3[peak]),
@@ -32,6 +30,29 @@ def summarize_run(records):
 
 
 BREAK_MODES = ("tension", "compression", "shear", "rolling")
+
+
+def dilatancy_slopes(eps_a, eps_v, span=0.005):
+    """Least-squares slopes d(eps_v)/d(eps_a) over windows of about ``span`` axial strain,
+    one from each record: a window holds w = round(span / h) record spacings' worth of
+    strain, h the median spacing of the later half of the records (the regular records:
+    the shear's start is recorded more densely, and its extra records must not shrink
+    the windows elsewhere); only whole windows. With evenly spaced records, w records."""
+    eps_a, eps_v = np.asarray(eps_a, float), np.asarray(eps_v, float)
+    if len(eps_a) < 3:
+        return []
+    later = np.diff(eps_a[len(eps_a) // 2:]) if len(eps_a) >= 6 else np.diff(eps_a)
+    h = max(float(np.median(later)) if len(later) else 0.0, 1e-12)
+    w = max(3, min(len(eps_a) // 2, int(round(span / h))))
+    reach = (w - 0.5) * h  # the strain a window of w evenly spaced records covers, and half a spacing
+    slopes = []
+    for i in range(len(eps_a)):
+        if eps_a[-1] - eps_a[i] < (w - 1.5) * h:
+            break  # not a whole window
+        stop = int(np.searchsorted(eps_a, eps_a[i] + reach, side="right"))
+        if stop - i >= 3:
+            slopes.append(np.polyfit(eps_a[i:stop], eps_v[i:stop], 1)[0])
+    return slopes
 
 
 def run_observables(records):

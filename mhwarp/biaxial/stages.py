@@ -21,11 +21,13 @@ from ..errors import SceneError, StageError
 from ..io.triggers import Increment
 from ..io.writers import Writer, fire
 from ..physics.bonds import BREAK_MODE_NAMES, Bonds, beta_for_saturation, bonding_saturation
+from ..progress import Progress
 from ..simulation import Simulation
 from .specimen import generate, layer_void_ratios, void_ratio
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
 BROKEN_LABELS = [BREAK_MODE_NAMES[k] for k in (1, 2, 3, 4)]  # tension, compression, shear, rolling
+DENSE_RECORDS = 10  # record intervals at the start of the shear recorded ten times as often
 
 
 def compression_wave_speed(scene):
@@ -425,6 +427,21 @@ class Bond(Stage):
         return nxt
 
 
+def mean_coordination(count, contacts, bonds=None):
+    """Mean coordination numbers of ``count`` disks (docs/outputs.md): ``coordination_contacts``
+    = 2 C / N over the C touching disk-disk contacts (wall contacts not counted),
+    ``coordination_bonds`` = 2 B / N over the B intact bonds, ``coordination`` = 2 P / N over
+    the P pairs that touch or are bonded, each pair once (a bonded pair that also touches
+    counts once: the mean degree of a planar graph, below 6 by Euler's formula)."""
+    from ..io.vtk import neighbour_pairs
+
+    touching = len(contacts.pairs) if contacts is not None else 0
+    intact = int(np.count_nonzero(bonds.intact)) if bonds is not None and len(bonds.pairs) else 0
+    pairs = len(neighbour_pairs(count, contacts, bonds))
+    return {"coordination_contacts": 2 * touching / count, "coordination_bonds": 2 * intact / count,
+            "coordination": 2 * pairs / count}
+
+
 class Shear(Stage):
     """Top and bottom walls driven at ``strain_rate`` (ramped over ``shear_ramp_strain``),
     lateral walls servo-held at ``confining_stress``, to ``final_axial_strain``. Records
@@ -545,19 +562,16 @@ class Shear(Stage):
                "volumetric_strain": eps_a + eps_l, "sigma1": axial, "sigma3": lateral, "q": axial - lateral,
                "p": 0.5 * (axial + lateral), "kinetic_energy": sim.kinetic_energy(),
                "unbalanced_force_ratio": sim.unbalanced_force_ratio(contacts), "inertial_number": inertial,
-               "coordination_contacts": 2 * len(contacts.pairs) / n, "width": width, "height": height}
+               "width": width, "height": height, **mean_coordination(n, contacts, bonds)}
         if bonds is not None:
             b = bonds
             row["intact_bonds"] = float(np.count_nonzero(b.intact))
             for mode, label in enumerate(BROKEN_LABELS, start=1):
                 row[f"broken_{label}"] = float(np.count_nonzero(b.break_mode == mode))
-            row["coordination_bonds"] = 2 * row["intact_bonds"] / n
-            row["coordination_contacts"] += row["coordination_bonds"]
         else:
             row["intact_bonds"] = 0.0
             for label in BROKEN_LABELS:
                 row[f"broken_{label}"] = 0.0
-            row["coordination_bonds"] = 0.0
         return row
 
 
@@ -597,10 +611,17 @@ class ShearRun:
             pipeline.summary["shear_start_step"] = sim.step_count
         self.wave_speed = compression_wave_speed(sim.scene)
         self.record_steps = max(1, round(c.record_every_strain / (c.strain_rate * sim.dt)))
+        # the first DENSE_RECORDS intervals are recorded ten times as often: the initial
+        # modulus and the ramp rest on more than two points
+        self.dense_steps = DENSE_RECORDS * self.record_steps
+        self.dense_record_steps = max(1, self.record_steps // 10)
         # the ramp applies half its strain: half a ramp more reaches final_axial_strain
         self.total_steps = round((c.final_axial_strain + 0.5 * c.shear_ramp_strain) / (c.strain_rate * sim.dt))
         self.writers = Shear.writers(pipeline, progress, checkpoints=not batched)
         self.records = 0
+        self.timer = Progress(self.total_steps, self.steps_done)
+        self.logged_percent = math.floor(100 * pipeline.records["axial_strain"][-1]) \
+            if pipeline.records.get("axial_strain") else -1
         if resume is None:
             fire(self.writers, sim, "stage_start")  # the frame at 0 % axial strain of a shear that starts
 
@@ -613,7 +634,10 @@ class ShearRun:
         return self.steps_done >= self.total_steps
 
     def next_chunk(self):
-        return min(self.record_steps, self.total_steps - self.steps_done)
+        done = self.steps_done
+        if done < self.dense_steps:
+            return min(self.dense_record_steps, self.dense_steps - done, self.total_steps - done)
+        return min(self.record_steps, self.total_steps - done)
 
     def record(self):
         sim, records = self.sim, self.pipeline.records
@@ -622,9 +646,12 @@ class ShearRun:
             records.setdefault(name, []).append(value)
         fire(self.writers, sim, "record")
         self.records += 1
-        if self.records % 10 == 0 or self.done:
+        percent = math.floor(100 * row["axial_strain"])
+        if percent > self.logged_percent or self.done:  # a line per 1 % of axial strain
+            self.logged_percent = percent
             Shear().log(self.pipeline, f"axial strain {row['axial_strain']:.2%}  q = {row['q'] / 1e6:.3f} MPa  "
-                        f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}")
+                        f"eps_v = {row['volumetric_strain']:.2%}  intact bonds {int(row['intact_bonds'])}  "
+                        f"{self.timer.line(self.steps_done)}")
 
     def finish(self, seconds=None):
         """The final frame and the shear's summary; ``seconds``: the time the shear took
@@ -725,7 +752,7 @@ class BatchedShear:
 UNITS = {"step": "1", "time": "s", "axial_strain": "1", "lateral_strain": "1", "volumetric_strain": "1",
          "sigma1": "Pa", "sigma3": "Pa", "q": "Pa", "p": "Pa", "kinetic_energy": "J/m",
          "unbalanced_force_ratio": "1", "inertial_number": "1", "coordination_contacts": "1",
-         "coordination_bonds": "1", "width": "m", "height": "m", "intact_bonds": "1",
+         "coordination_bonds": "1", "coordination": "1", "width": "m", "height": "m", "intact_bonds": "1",
          **{f"broken_{label}": "1" for label in BROKEN_LABELS}}
 
 STAGE_TYPES = {stage.name: stage for stage in (Generate(), Consolidate(), Bond(), Shear())}

@@ -45,7 +45,10 @@ from .files import atomic_file
 SERIES = ("particles", "bonds", "contacts", "breaks", "walls")
 MODE_NAMES = [BREAK_MODE_NAMES[k] for k in sorted(BREAK_MODE_NAMES)]  # index = break_mode
 UNITS = {"Points": "m", "radius": "m", "velocity": "m/s", "angular_velocity": "rad/s", "displacement": "m",
-         "rotation": "rad", "intact_bonds": "1", "bond": "1", "i": "1", "j": "1", "normal_force": "N/m",
+         "rotation": "rad", "intact_bonds": "1", "id": "1", "mass": "kg/m", "torque": "N m/m", "contacts": "1",
+         "coordination": "1", "stress": "Pa", "mean_stress": "Pa", "deviator_stress": "Pa",
+         "non_affine_displacement": "m", "overlap": "m", "contact_point": "m",
+         "bond": "1", "i": "1", "j": "1", "normal_force": "N/m",
          "shear_force": "N/m", "moment": "N m/m", "rolling_moment": "N m/m", "break_step": "1", "break_time": "s",
          "break_axial_strain": "1", "break_mode": "1 (see break_mode_names)", "wall": "1", "position": "m",
          "force": "N/m", "step": "1", "time": "s", "TimeValue": "s", "axial_strain": "1", "lateral_strain": "1",
@@ -183,22 +186,136 @@ def intact_bonds_per_disk(count, bonds):
     return per_disk
 
 
-def particle_polydata(state, radius, intact_bonds, reference=None, precision="mixed"):
-    """Disks as points. ``reference``: (position (N,2), angle (N,)) that ``displacement``
-    and ``rotation`` are measured from (None: no displacement, rotation = angle)."""
+def non_affine_displacement(position0, displacement):
+    """The displacement (N, 2) minus its best affine fit over the disks, u ~ c + G (X - X0)
+    by least squares (X the reference positions, X0 their mean): what a homogeneous strain
+    of the whole specimen does not explain, the shear band's slip."""
+    position0 = np.asarray(position0, dtype=np.float64)
+    displacement = np.asarray(displacement, dtype=np.float64)
+    if len(position0) < 3:
+        return displacement - displacement.mean(axis=0) if len(position0) else displacement
+    x = position0 - position0.mean(axis=0)
+    design = np.column_stack([np.ones(len(x)), x])
+    coefficients = np.linalg.lstsq(design, displacement, rcond=None)[0]
+    return displacement - design @ coefficients
+
+
+def interaction_forces(position, radius, contacts=None, bonds=None):
+    """The disk-disk interactions of a frame, each pair once: (a, b, lever_a, lever_b,
+    normal, force_on_b) with ``lever`` the distance [m] from the disk's centre to the
+    contact point along ``normal`` (unit, a to b), ``force_on_b`` [N/m] = F_n n + F_s
+    perp(n) (``force_on_a`` its opposite): the touching contacts and the intact bonds."""
+    position = np.asarray(position, dtype=np.float64)
+    radius = np.asarray(radius, dtype=np.float64)
+    parts = []
+    if contacts is not None and len(contacts.pairs):
+        parts.append((np.asarray(contacts.pairs), np.asarray(contacts.normal_force, dtype=np.float64),
+                      np.asarray(contacts.shear_force, dtype=np.float64)))
+    if bonds is not None and len(bonds.pairs) and np.any(bonds.intact):
+        keep = np.asarray(bonds.intact, dtype=bool)
+        parts.append((np.asarray(bonds.pairs)[keep], np.asarray(bonds.normal_force, dtype=np.float64)[keep],
+                      np.asarray(bonds.shear_force, dtype=np.float64)[keep]))
+    if not parts:
+        empty = np.zeros(0)
+        return np.zeros(0, int), np.zeros(0, int), empty, empty, np.zeros((0, 2)), np.zeros((0, 2))
+    pairs = np.concatenate([p[0] for p in parts]).reshape(-1, 2).astype(np.int64)
+    normal_force = np.concatenate([p[1] for p in parts])
+    shear_force = np.concatenate([p[2] for p in parts])
+    a, b = pairs[:, 0], pairs[:, 1]
+    branch = position[b] - position[a]
+    distance = np.linalg.norm(branch, axis=1)
+    normal = branch / np.maximum(distance, 1e-300)[:, None]
+    tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
+    # the contact point divides the centre distance in the ratio of the radii (where
+    # a bond's break is placed, and the middle of the overlap for equal disks)
+    lever_a = distance * radius[a] / (radius[a] + radius[b])
+    force_on_b = normal_force[:, None] * normal + shear_force[:, None] * tangent
+    return a, b, lever_a, distance - lever_a, normal, force_on_b
+
+
+def disk_stress(position, radius, contacts=None, bonds=None):
+    """Love-Weber stress of every disk [Pa] (N, 2, 2), 2D, per unit thickness, compression
+    positive: sigma = -(1 / (pi R^2)) sum_c l_c (x) f_c over the disk's contacts and intact
+    bonds, l_c the vector from the centre to the contact point and f_c the force on the
+    disk there (wall contacts are not included). sum_p sigma_p pi R_p^2 over the disks, over
+    the specimen's area, is the specimen's static average stress."""
+    count = len(radius)
+    stress = np.zeros((count, 2, 2))
+    a, b, lever_a, lever_b, normal, force_on_b = interaction_forces(position, radius, contacts, bonds)
+    if len(a):
+        # on a: lever +l_a n, force -f; on b: lever -l_b n, force +f; both give +l n (x) f
+        dyad = normal[:, :, None] * force_on_b[:, None, :]
+        np.add.at(stress, a, lever_a[:, None, None] * dyad)
+        np.add.at(stress, b, lever_b[:, None, None] * dyad)
+    return stress / (np.pi * np.asarray(radius, dtype=np.float64) ** 2)[:, None, None]
+
+
+def neighbour_pairs(count, contacts=None, bonds=None):
+    """The distinct pairs (P, 2), i < j, that touch (``contacts``) or are joined by an
+    intact bond (``bonds``): a bonded pair that also touches is one pair."""
+    keys = []
+    if contacts is not None and len(contacts.pairs):
+        keys.append(np.sort(np.asarray(contacts.pairs, dtype=np.int64).reshape(-1, 2), axis=1))
+    if bonds is not None and len(bonds.pairs):
+        keys.append(np.sort(np.asarray(bonds.pairs, dtype=np.int64).reshape(-1, 2)[np.asarray(bonds.intact, bool)],
+                            axis=1))
+    if not keys:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.concatenate(keys)
+    unique = np.unique(pairs[:, 0] * count + pairs[:, 1])
+    return np.stack([unique // count, unique % count], axis=1)
+
+
+def coordination_per_disk(count, contacts=None, bonds=None):
+    """(contacts, coordination) of every disk: its touching disk-disk contacts, and its
+    neighbours that it touches or is bonded to (each neighbour once: a bonded pair that also
+    touches counts once)."""
+    touching = np.zeros(count, dtype=np.int64)
+    if contacts is not None and len(contacts.pairs):
+        np.add.at(touching, np.asarray(contacts.pairs, dtype=np.int64).ravel(), 1)
+    neighbours = np.zeros(count, dtype=np.int64)
+    np.add.at(neighbours, neighbour_pairs(count, contacts, bonds).ravel(), 1)
+    return touching, neighbours
+
+
+def particle_polydata(state, radius, intact_bonds, reference=None, precision="mixed", mass=None, contacts=None,
+                      bonds=None):
+    """Disks as points. ``reference``: (position (N,2), angle (N,)) that ``displacement``,
+    ``non_affine_displacement`` and ``rotation`` are measured from (None: no displacement,
+    rotation = angle); ``mass`` [kg/m]; ``contacts``, ``bonds``: for the per-disk stress and
+    coordination (None: not written)."""
     fdt, pdt = dtypes(precision)
     mesh = PolyData(state.position, dtype=pdt)
     d = mesh.point_data
+    d["id"] = np.arange(len(radius), dtype=np.int32)
     d["radius"] = np.asarray(radius, dtype=fdt)
+    if mass is not None:
+        d["mass"] = np.asarray(mass, dtype=fdt)
     d["velocity"] = _vec3(state.velocity, fdt)
     d["angular_velocity"] = np.asarray(state.angular_velocity, dtype=fdt)
+    if getattr(state, "force", None) is not None:
+        d["force"] = _vec3(state.force, fdt)
+        d["torque"] = np.asarray(state.torque, dtype=fdt)
     angle = np.asarray(getattr(state, "angle", np.zeros(len(radius))), dtype=np.float64)
     if reference is not None:
         position0, angle0 = reference
-        d["displacement"] = _vec3(np.asarray(state.position, dtype=np.float64) - position0, fdt)
+        displacement = np.asarray(state.position, dtype=np.float64) - position0
+        d["displacement"] = _vec3(displacement, fdt)
+        d["non_affine_displacement"] = _vec3(non_affine_displacement(position0, displacement), fdt)
         angle = angle - angle0
     d["rotation"] = angle.astype(fdt)
     d["intact_bonds"] = np.minimum(intact_bonds, 255).astype(np.uint8)
+    if contacts is not None:
+        touching, neighbours = coordination_per_disk(len(radius), contacts, bonds)
+        d["contacts"] = np.minimum(touching, 255).astype(np.uint8)
+        d["coordination"] = np.minimum(neighbours, 255).astype(np.uint8)
+        stress = disk_stress(state.position, radius, contacts, bonds)
+        tensor = np.zeros((len(radius), 9), dtype=fdt)  # xx xy xz yx yy yz zx zy zz
+        tensor[:, [0, 1, 3, 4]] = stress.reshape(-1, 4)
+        d["stress"] = tensor
+        sxx, syy, sxy = stress[:, 0, 0], stress[:, 1, 1], 0.5 * (stress[:, 0, 1] + stress[:, 1, 0])
+        d["mean_stress"] = (0.5 * (sxx + syy)).astype(fdt)
+        d["deviator_stress"] = (2.0 * np.sqrt(0.25 * (sxx - syy) ** 2 + sxy**2)).astype(fdt)
     return mesh
 
 
@@ -211,15 +328,25 @@ def bond_polydata(state, bonds, precision="mixed"):
     mesh.cell_data["normal_force"] = bonds.normal_force[keep].astype(fdt)
     mesh.cell_data["shear_force"] = bonds.shear_force[keep].astype(fdt)
     mesh.cell_data["moment"] = bonds.moment[keep].astype(fdt)
+    mesh.cell_data["force"] = _vec3(interaction_forces(state.position, np.ones(len(state.position)), None,
+                                                       bonds)[5], fdt)
     return mesh
 
 
-def contact_polydata(state, contacts, precision="mixed"):
-    """Touching contacts as lines between their disks' centres (the force chains)."""
+def contact_polydata(state, contacts, precision="mixed", radius=None):
+    """Touching contacts as lines between their disks' centres (the force chains), with
+    the force vector on j, and (given ``radius``) the overlap and the contact point."""
     fdt = dtypes(precision)[0]
     mesh = PolyData(state.position, lines=contacts.pairs, dtype=fdt)
     mesh.cell_data["normal_force"] = np.asarray(contacts.normal_force, dtype=fdt)
     mesh.cell_data["shear_force"] = np.asarray(contacts.shear_force, dtype=fdt)
+    if radius is not None:
+        a, b, lever_a, _, normal, force_on_b = interaction_forces(state.position, radius, contacts)
+        mesh.cell_data["force"] = _vec3(force_on_b, fdt)
+        position = np.asarray(state.position, dtype=np.float64)
+        distance = np.linalg.norm(position[b] - position[a], axis=1) if len(a) else np.zeros(0)
+        mesh.cell_data["overlap"] = (np.asarray(radius)[a] + np.asarray(radius)[b] - distance).astype(fdt)
+        mesh.cell_data["contact_point"] = _vec3(position[a] + lever_a[:, None] * normal, fdt)
     if getattr(contacts, "rolling_moment", None) is not None:
         mesh.cell_data["rolling_moment"] = np.asarray(contacts.rolling_moment, dtype=fdt)
     return mesh
@@ -231,19 +358,22 @@ def _broken_in_order(bonds):
 
 
 def breaks_polydata(bonds, state=None, break_strain=None, precision="mixed"):
-    """The broken bonds as points, in the order they broke: at the current midpoint of
-    their pair when ``state`` is given, else where they broke. ``break_strain``: the axial
-    strain at each bond's break (B,), NaN where intact, written instead of the break time;
-    None: the break time."""
+    """The broken bonds in the order they broke: with ``state``, as lines between the
+    current centres of their pair (two points a break, so that the frame holds only the
+    broken bonds); without, as points where they broke (the crack map). ``break_strain``:
+    the axial strain at each bond's break (B,), NaN where intact, written instead of the
+    break time; None: the break time."""
     fdt = dtypes(precision)[0]
     order = _broken_in_order(bonds)
     i, j = bonds.pairs[order, 0], bonds.pairs[order, 1]
     if state is None:
-        points = bonds.break_position[order]
+        mesh = PolyData(bonds.break_position[order], dtype=dtypes(precision)[1])
+        d = mesh.point_data
     else:
-        points = 0.5 * (state.position[i] + state.position[j]) if len(order) else np.zeros((0, 2))
-    mesh = PolyData(points, dtype=fdt if state is not None else dtypes(precision)[1])
-    d = mesh.point_data
+        position = np.asarray(state.position)
+        points = np.stack([position[i], position[j]], axis=1).reshape(-1, 2) if len(order) else np.zeros((0, 2))
+        mesh = PolyData(points, lines=np.arange(2 * len(order)).reshape(-1, 2), dtype=fdt)
+        d = mesh.cell_data
     d["bond"] = order.astype(np.int32)
     d["i"], d["j"] = i.astype(np.int32), j.astype(np.int32)
     step = bonds.break_step[order]
@@ -351,15 +481,15 @@ class VTKSeries:
                     self.entries[name] = read_pvd(self.dir / f"{name}.pvd")
 
     def meshes(self, step, time, state, radius, bonds, contacts=None, walls=None, reference=None, fields=None,
-               units=None, break_strain=None):
+               units=None, break_strain=None, mass=None):
         p = self.precision
         meshes = {"particles": particle_polydata(state, radius, intact_bonds_per_disk(len(radius), bonds),
-                                                 reference, p)}
+                                                 reference, p, mass=mass, contacts=contacts, bonds=bonds)}
         if bonds is not None:
             meshes["bonds"] = bond_polydata(state, bonds, p)
             meshes["breaks"] = breaks_polydata(bonds, state, break_strain, p)
         if contacts is not None:
-            meshes["contacts"] = contact_polydata(state, contacts, p)
+            meshes["contacts"] = contact_polydata(state, contacts, p, radius=radius)
         if walls is not None and len(walls.position):
             meshes["walls"] = wall_polydata(walls, state, radius, p)
         data, all_units = frame_fields(step, time, fields, units)
@@ -368,15 +498,16 @@ class VTKSeries:
         return meshes
 
     def write(self, step, time, state, radius, bonds, contacts=None, walls=None, reference=None, fields=None,
-              units=None, break_strain=None):
+              units=None, break_strain=None, mass=None):
         """One frame of every series at ``step``, ``time`` [s]. ``bonds``, ``contacts``
         (pairs, normal_force, shear_force, rolling_moment or None), ``walls`` (normal,
         position, force, velocity): None leaves their series out; ``reference``: (position,
         angle) for displacement and rotation; ``fields``: values of the frame (field data)
-        with their ``units``; ``break_strain``: axial strain at each bond's break."""
+        with their ``units``; ``break_strain``: axial strain at each bond's break; ``mass``
+        [kg/m] of the disks."""
         started = _time.perf_counter()
         meshes = self.meshes(step, time, state, radius, bonds, contacts, walls, reference, fields, units,
-                             break_strain)
+                             break_strain, mass)
         if self.format == "pvd":
             for name, mesh in meshes.items():
                 relative = f"{name}/frame_{step:09d}.vtp"
@@ -414,4 +545,5 @@ class VTKSeries:
             walls = SimpleNamespace(normal=np.asarray(sim.scene.walls.normal), position=w.position, force=w.force,
                                     velocity=w.velocity)
         return self.write(sim.step_count if step is None else step, sim.time if time is None else time, sim.state(),
-                          sim.scene.radius, bonds, contacts, walls, reference, fields, units, break_strain)
+                          sim.scene.radius, bonds, contacts, walls, reference, fields, units, break_strain,
+                          sim.scene.mass)
