@@ -119,7 +119,18 @@ def cmd_check(args):
 
 def cmd_default(args):
     from .biaxial.schema import DEFAULT_SCENE
-    sys.stdout.write(DEFAULT_SCENE)
+    try:
+        sys.stdout.write(DEFAULT_SCENE)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as error:  # `mhwarp default > /dev/full`: said in one line, not at exit as a traceback
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
+        print(f"mhwarp default: the scene could not be written to standard output ({error.strerror or error})",
+              file=sys.stderr)
+        return 1
     return 0
 
 

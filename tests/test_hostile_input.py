@@ -412,3 +412,165 @@ def test_checkpoint_contents_are_verified_before_use(finished_run, tmp_path, cap
     code, err = run(["resume", str(path), "--device", device], capsys)
     assert code == 2 and message in err and "Traceback" not in err, err
     assert err.count("\n") == 1
+
+
+def test_a_run_stopped_at_its_very_end_is_finished_by_resume(finished_run, tmp_path, capsys):
+    """The last stage's checkpoint is written (finished) before results.h5, summary.json,
+    the plots and the last stage frame: a stop in between left a run resume refused
+    ('nothing to resume'). Resume now writes what is missing, and only then refuses."""
+    import shutil
+
+    import h5py
+    out, device = finished_run
+    copy = tmp_path / "stopped"
+    shutil.copytree(out, copy)
+    summary = (copy / "summary.json").read_text()
+    for name in ("summary.json", "stress_strain.png", "broken_bonds.png"):
+        (copy / name).unlink(missing_ok=True)
+    with h5py.File(copy / "results.h5", "r+") as f:  # as a shear checkpoint's rewrite leaves it
+        f.attrs["status"] = "running"
+    stages_pvd = copy / "vtk-stages" / "particles.pvd"
+    frames = stages_pvd.read_text().count("<DataSet")
+    assert main(["resume", str(copy / "checkpoints" / "shear.h5"), "--device", device]) == 0
+    with h5py.File(copy / "results.h5", "r") as f:
+        assert f.attrs["status"] == "complete"
+        assert int(f["particles/all/position/step"][0]) == __import__("json").loads(summary)["shear_start_step"]
+    assert (copy / "summary.json").exists() and (copy / "stress_strain.png").exists()
+    assert stages_pvd.read_text().count("<DataSet") == frames  # the last stage frame once
+    code, err = run(["resume", str(copy / "checkpoints" / "shear.h5"), "--device", device], capsys)
+    assert code == 2 and "the run is complete" in err
+
+
+def kill_after_the_first_shear_checkpoint(monkeypatch, at_strain):
+    """Ctrl-C as the first shear frame beyond ``at_strain`` is written."""
+    from mhwarp.io.vtk import VTKSeries
+    original = VTKSeries.write_sim
+
+    def write_sim(self, sim, **kwargs):
+        if self.dir.name == "vtk" and (kwargs.get("fields") or {}).get("axial_strain", 0.0) > at_strain:
+            raise KeyboardInterrupt
+        return original(self, sim, **kwargs)
+    monkeypatch.setattr(VTKSeries, "write_sim", write_sim)
+
+
+def test_a_resumed_shear_writes_each_frame_once_and_keeps_its_start(tmp_path, capsys, monkeypatch, device):
+    """Frames written after the checkpoint are written again by the resume: one .pvd entry
+    each, times increasing (they were duplicated); results.h5 lost (killed while it was
+    written after the first shear checkpoint) gets the shear's start snapshot back from the
+    checkpoint before the shear; .partial files a kill left are removed."""
+    import xml.etree.ElementTree as ET
+
+    import h5py
+    scene = tmp_path / "small.toml"
+    # checkpoints at 0.0006 and 0.0012, frames every 0.0002: two frames (0.0008, 0.0010)
+    # written after the first checkpoint when the run is stopped at the frame of 0.0012
+    scene.write_text(SMALL_SCENE.replace("checkpoint_every_strain = 0.0004", "checkpoint_every_strain = 0.0006"))
+    out = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        kill_after_the_first_shear_checkpoint(patch, at_strain=0.00105)
+        code, err = run(["run", str(scene), "--particles", "40", "--final-strain", "0.0016", "--device", device,
+                         "--output", str(out)], capsys)
+    assert code == 130 and err.split("Resume with: mhwarp resume ")[1].strip().endswith("shear.h5")
+    (out / "results.h5").unlink()  # lost while it was being rewritten
+    (out / ".results.h5.partial").write_bytes(b"half")
+    (out / "checkpoints" / ".shear.h5.partial").write_bytes(b"half")
+    assert main(["resume", str(out / "checkpoints" / "shear.h5"), "--device", device]) == 0
+    for pvd in (out / "vtk").glob("*.pvd"):
+        entries = [(float(d.get("timestep")), d.get("file")) for d in ET.parse(pvd).getroot().iter("DataSet")]
+        names = [name for _, name in entries]
+        assert len(names) == len(set(names)), pvd.name
+        assert all(a[0] < b[0] for a, b in zip(entries, entries[1:])), pvd.name
+        assert sorted(names) == sorted(f"{pvd.stem}/{p.name}" for p in (out / "vtk" / pvd.stem).glob("*.vtp"))
+    summary = __import__("json").loads((out / "summary.json").read_text())
+    with h5py.File(out / "results.h5", "r") as f:
+        steps = f["particles/all/position/step"][()]
+    assert steps[0] == summary["shear_start_step"] and len(steps) == 2
+    assert not list(out.rglob("*.partial"))
+
+
+def test_a_run_folder_belongs_to_one_process(finished_run, tmp_path, capsys):
+    """A folder locked by a live process is refused to run and resume, before any work; a
+    lock file left by a dead process is taken over."""
+    import shutil
+    import subprocess
+    import sys
+    out, device = finished_run
+    copy = tmp_path / "held"
+    shutil.copytree(out, copy)
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, os, sys, time\n"
+        f"fd = os.open({str(copy / '.mhwarp.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
+        "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode())\n"
+        "print('held', flush=True); time.sleep(120)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        before = sorted(p.name for p in copy.iterdir())
+        scene = tmp_path / "small.toml"
+        scene.write_text(SMALL_SCENE)
+        code, err = run(["run", str(scene), "--particles", "40", "--output", str(copy), "--overwrite", "--device",
+                         device], capsys)
+        assert code == 2 and f"in use by another mhwarp process (pid {holder.pid}" in err and "Traceback" not in err
+        code, err = run(["resume", str(copy / "checkpoints" / "bond.h5"), "--device", device], capsys)
+        assert code == 2 and f"pid {holder.pid}" in err
+        assert sorted(p.name for p in copy.iterdir()) == before  # --overwrite removed nothing
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder is dead: its lock file (with its pid) is stale and taken over
+    assert (copy / ".mhwarp.lock").read_text().strip() == str(holder.pid)
+    (copy / "summary.json").unlink()
+    assert main(["resume", str(copy / "checkpoints" / "shear.h5"), "--device", device]) == 0
+
+
+def test_resume_into_a_folder_it_cannot_write_is_one_line(finished_run, monkeypatch, capsys):
+    import mhwarp.io.files as files
+    out, device = finished_run
+
+    def read_only(folder):
+        raise PermissionError(13, "Permission denied")
+    monkeypatch.setattr(files, "hold_run_folder", read_only)
+    code, err = run(["resume", str(out / "checkpoints" / "bond.h5"), "--device", device], capsys)
+    assert code == 2 and "cannot be written (Permission denied)" in err and "copy the run folder" in err
+
+
+def test_view_of_a_read_only_run_writes_its_script_elsewhere(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from mhwarp import view
+    original = Path.write_text
+
+    def write_text(self, *args, **kwargs):
+        if self.parent == tmp_path:
+            raise PermissionError(13, "Permission denied", str(self))
+        return original(self, *args, **kwargs)
+    monkeypatch.setattr(Path, "write_text", write_text)
+    script = view.write_script(tmp_path)
+    assert script.exists() and script.parent != tmp_path and str(tmp_path) in script.read_text()
+
+
+@pytest.mark.parametrize("output", ["..", "{cwd}", "{long}"])
+def test_outputs_that_are_not_a_run_folder_are_refused_before_work(tmp_path, monkeypatch, capsys, output):
+    monkeypatch.chdir(tmp_path)
+    long = "/".join(["d" * 200] * 20)  # 4,019 characters: its outputs would pass PATH_MAX
+    code, err = run(["run", "--output", output.format(cwd=tmp_path, long=long)], capsys)
+    assert code == 2 and "--output" in err and "Traceback" not in err, err
+    assert ("not a folder of its own" in err) if output != "{long}" else ("shorter folder path" in err)
+    assert not (tmp_path / ("d" * 200)).exists()
+
+
+def test_check_of_a_pipe_or_a_device_is_refused(tmp_path, capsys):
+    import os
+    fifo = tmp_path / "scene.fifo"
+    os.mkfifo(fifo)
+    for path in (fifo, "/dev/zero"):
+        code, err = run(["check", str(path)], capsys)  # a FIFO blocked the read, /dev/zero never ended it
+        assert code == 2 and "not a regular file" in err
+
+
+def test_default_onto_a_full_device_is_one_line(monkeypatch, capsys):
+    import sys
+    full = open("/dev/full", "w")
+    monkeypatch.setattr(sys, "stdout", full)
+    code = main(["default"])
+    err = capsys.readouterr().err
+    assert code == 1 and "No space left on device" in err and "Traceback" not in err

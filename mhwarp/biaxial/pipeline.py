@@ -21,8 +21,41 @@ from .stages import STAGE_TYPES, UNITS
 
 
 # what a run writes into its folder (mhwarp.io, Pipeline.write_results, plot_run)
-RUN_OUTPUTS = ("results.h5", "summary.json", "stress_strain.png", "broken_bonds.png", "checkpoints", "vtk",
-               "vtk-stages")
+RUN_OUTPUTS = ("results.h5", "results.csv", "summary.json", "stress_strain.png", "broken_bonds.png", "checkpoints",
+               "vtk", "vtk-stages")
+
+
+# the longest path a run writes inside its folder (a stage frame's temporary file)
+LONGEST_OUTPUT = "vtk-stages/contacts/.frame_000000000.vtp.partial"
+
+
+def held_folder(folder, role):
+    """hold_run_folder(folder) (mhwarp.io.files: one process per run folder), its refusals
+    as one line: ``role`` '--output' for a new run, 'resume' for one resumed there."""
+    import contextlib
+
+    from ..io.files import FolderBusy, hold_run_folder
+
+    @contextlib.contextmanager
+    def held():
+        try:
+            lock = hold_run_folder(folder)
+            lock.__enter__()
+        except FolderBusy as error:
+            if role == "--output":
+                raise SceneError("--output", str(error), "give another folder, or wait for that run") from None
+            raise CheckpointError(f"cannot resume: {error}") from None
+        except OSError as error:
+            if role == "--output":
+                raise SceneError("--output", f"{short(str(folder))} cannot be written ({error.strerror or error})",
+                                 "give a folder you can write to") from None
+            raise CheckpointError(f"cannot resume into {short(str(folder))}: it cannot be written "
+                                  f"({error.strerror or error}); resume writes next to its checkpoint: copy the run "
+                                  "folder to a place you can write and resume the copy") from None
+        with contextlib.ExitStack() as stack:
+            stack.push(lock)
+            yield
+    return held()
 
 
 def claim_output_folder(folder, overwrite=False):
@@ -30,9 +63,44 @@ def claim_output_folder(folder, overwrite=False):
     results overwritten, VTK series appended), or with ``overwrite`` remove those outputs."""
     import shutil
 
+    folder = check_output_folder(folder)
+    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
+    if not found:
+        return
+    if not overwrite:
+        raise SceneError("--output", f"{folder} holds the outputs of another run ({', '.join(found)})",
+                         "give a new folder, resume that run with `mhwarp resume`, or pass --overwrite to replace it")
+    for name in found:
+        path = folder / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
+def check_output_folder(folder):
+    """``folder`` (a Path) made and probed as a place the run can write (created if
+    missing). The current folder and those above it are refused (removing their outputs
+    would reach into what is not the run's), as is a path whose outputs would exceed the
+    system's length limit."""
+    import os
+
     folder = Path(folder)
     if str(folder) in ("", "."):
         raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
+    try:
+        here, there = Path.cwd().resolve(), folder.resolve()
+    except OSError as error:
+        raise SceneError("--output", f"{short(str(folder))} cannot be resolved ({error.strerror or error})",
+                         "give a folder you can write to") from None
+    if there == here or there in here.parents:
+        raise SceneError("--output", f"{short(str(folder))} is the current folder or one above it, not a folder of "
+                         "its own", "give a new folder name")
+    try:
+        limit = os.pathconf(next(p for p in (there, *there.parents) if p.exists()), "PC_PATH_MAX")
+    except (OSError, ValueError, StopIteration):
+        limit = 4096
+    length = len(os.fsencode(there / LONGEST_OUTPUT))
+    if length >= limit:
+        raise SceneError("--output", f"a path of {len(os.fsencode(there)):,} bytes makes the run's outputs "
+                         f"{length:,} bytes long, beyond the system's {limit:,}", "give a shorter folder path")
     try:  # a place that cannot be written (read-only, name too long) is found now, not after the stages
         if folder.exists() and not folder.is_dir():
             raise SceneError("--output", f"{folder} is a file", "give a folder name")
@@ -43,15 +111,31 @@ def claim_output_folder(folder, overwrite=False):
     except OSError as error:
         raise SceneError("--output", f"{short(str(folder))} cannot be written ({error.strerror or error})",
                          "give a folder you can write to") from None
-    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
-    if not found:
-        return
-    if not overwrite:
-        raise SceneError("--output", f"{folder} holds the outputs of another run ({', '.join(found)})",
-                         "give a new folder, resume that run with `mhwarp resume`, or pass --overwrite to replace it")
-    for name in found:
-        path = folder / name
-        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    return folder
+
+
+def prune_series(folder, keep):
+    """Drop the frames of the .pvd series in ``folder`` whose step (frame_<step>.vtp) fails
+    ``keep(step)``: their entries and files (a resumed run writes them again)."""
+    import re
+
+    from ..io.vtk import read_pvd, write_pvd
+
+    for pvd in sorted(Path(folder).glob("*.pvd")):
+        try:
+            entries = read_pvd(pvd)
+        except Exception:  # noqa: BLE001 (an unreadable collection is rewritten from what follows)
+            entries = []
+        kept, seen = [], set()
+        for t, name in entries:
+            match = re.search(r"frame_(\d+)\.vt", name or "")
+            if match and keep(int(match.group(1))) and name not in seen:
+                kept.append((t, name))
+                seen.add(name)
+            elif match and not keep(int(match.group(1))):
+                (pvd.parent / name).unlink(missing_ok=True)
+        if kept != entries:
+            write_pvd(pvd, kept)
 
 
 # memory of a run per disk: the peak resident memory of `mhwarp run` grew by 1.25 kB a disk
@@ -131,7 +215,8 @@ class Pipeline:
         from ..io.vtk import VTKSeries
 
         folder = self.output_dir / "vtk-stages"
-        series = VTKSeries(folder, resume=(folder / "particles.pvd").exists(), precision=self.config.precision)
+        series = VTKSeries(folder, resume=(folder / "particles.pvd").exists(), precision=self.config.precision,
+                           every_series=True)  # bonds and breaks at every stage, empty before the bonds
         # each stage runs its own Simulation from step 0: the series is ordered (and its
         # files named) by the stage's index, the stage's own step and time kept as fields
         index = list(self.config.stages).index(self.stage)
@@ -155,10 +240,16 @@ class Pipeline:
         run's outputs unless ``overwrite``, which removes them first. ``until``: stop before
         the stage of that name (its checkpoint before it written; ``self.sim`` the state
         there) and return the summary so far."""
-        if start == 0 and resume is None:
+        new = start == 0 and resume is None
+        if new:
             check_fits(self.config, self.device)
-            claim_output_folder(self.output_dir, overwrite)
-        self.output_dir.mkdir(parents=True, exist_ok=True)
+            check_output_folder(self.output_dir)  # writable, of its own
+        with held_folder(self.output_dir, "--output" if new else "resume"):
+            if new:
+                claim_output_folder(self.output_dir, overwrite)  # now that no other process writes here
+            return self._run(start, sim, resume, until)
+
+    def _run(self, start, sim, resume, until):
         started = time.perf_counter()
         names = self.config.stages
         for index in range(start, len(names)):
@@ -173,6 +264,71 @@ class Pipeline:
             sim = stage.run(self, sim, resume if index == start else None)
             self.stage = stage.name
             fire(self.writers, sim, "stage_end")
+        return self.finish(sim, time.perf_counter() - started)
+
+    def is_complete(self):
+        """Whether the run folder holds the results of a finished run."""
+        import h5py
+
+        if not (self.output_dir / "summary.json").exists():
+            return False
+        try:
+            with h5py.File(self.output_dir / "results.h5", "r") as f:
+                return f.attrs.get("status") == "complete"
+        except OSError:
+            return False
+
+    def forget_after(self, index, sim, inside):
+        """Before a resume after stage ``index`` (``inside``: within it, at ``sim``): what
+        the run wrote later than the checkpoint goes, so that nothing is written twice or
+        stands beside results it does not describe: summary.json and the plots, VTK frames
+        (files and .pvd entries) after the checkpoint's step, stage frames of later stages.
+        A shear resumed inside gets its start snapshot back into results.h5 from the stage
+        checkpoint before it when results.h5 lost it (killed while writing it)."""
+        for name in ("summary.json", "stress_strain.png", "broken_bonds.png"):
+            (self.output_dir / name).unlink(missing_ok=True)
+        keep_stage = index - 1 if inside else index
+        prune_series(self.output_dir / "vtk-stages", lambda step: step <= keep_stage)
+        if inside and self.config.stages[index] == "shear":
+            prune_series(self.output_dir / "vtk", lambda step: step <= sim.step_count)
+            if self.shear_start_frame(from_results=True) is None:
+                self.shear_start = self.shear_start_frame()
+                if self.shear_start is not None:
+                    from ..io.results import snapshot
+                    self.shear_end = snapshot(sim)
+                    self.write_results(status="running")
+
+    def shear_start_frame(self, from_results=False):
+        """The disks at the start of the shear: frame 0 of results.h5 when it is that step,
+        else (unless ``from_results``) the end of the stage before the shear, from its
+        checkpoint; None when neither holds it."""
+        from ..io.results import read_particle_frame, snapshot
+
+        start_step = self.summary.get("shear_start_step")
+        frame = read_particle_frame(self.output_dir / "results.h5", 0)
+        if frame is not None and frame["step"] == start_step:
+            return frame
+        stages = list(self.config.stages)
+        if from_results or "shear" not in stages or stages.index("shear") == 0:
+            return None
+        before = self.output_dir / "checkpoints" / f"{stages[stages.index('shear') - 1]}.h5"
+        try:
+            sim = Simulation.from_checkpoint(before, device=self.device, threads=self.threads)
+        except CheckpointError:
+            return None
+        return snapshot(sim).frame if sim.step_count == start_step else None
+
+    def complete(self, sim):
+        """Finish a run whose last stage ended (its checkpoint written) but whose results,
+        summary, plots or last stage frame were not: what a stop at the very end left out."""
+        from ..io.results import snapshot
+
+        started = time.perf_counter()
+        self.stage = self.config.stages[-1]
+        self.stage_frame(sim)
+        if "shear" in self.config.stages:
+            self.shear_start = self.shear_start_frame()
+            self.shear_end = snapshot(sim)
         return self.finish(sim, time.perf_counter() - started)
 
     def finish(self, sim, seconds):
@@ -361,15 +517,33 @@ def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
     return pipeline, sim, extra
 
 
+def run_folder(checkpoint_path):
+    """The run folder of a stage checkpoint: <run>/checkpoints/<stage>.h5 gives <run>."""
+    path = Path(checkpoint_path).resolve()
+    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
 def resume(checkpoint_path, device=None, log="stderr", threads=None):
-    """Continue a pipeline from a stage checkpoint (after that stage, or inside it)."""
-    pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log, threads=threads)
-    config = pipeline.config
-    if extra["stage"] not in config.stages:
-        raise CheckpointError(f"{checkpoint_path}: stage {extra['stage']!r} is not one of the run's stages")
-    index = config.stages.index(extra["stage"])
-    if not extra.get("finished", True) and extra.get("progress"):
-        return pipeline.run(start=index, sim=sim, resume=extra["progress"])
-    if index + 1 == len(config.stages):
-        raise CheckpointError(f"{checkpoint_path}: the run finished its last stage; nothing to resume")
-    return pipeline.run(start=index + 1, sim=sim)
+    """Continue a pipeline from a stage checkpoint (after that stage, or inside it); from
+    the last stage's, finish what the run had not written (results, summary, plots). The run
+    folder is this process's meanwhile (held_folder)."""
+    from ..io.checkpoint import _open
+
+    _open(checkpoint_path).close()  # a missing or broken file is named before the folder is locked
+    with held_folder(run_folder(checkpoint_path), "resume"):
+        pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log, threads=threads)
+        config = pipeline.config
+        if extra["stage"] not in config.stages:
+            raise CheckpointError(f"{checkpoint_path}: stage {extra['stage']!r} is not one of the run's stages")
+        index = config.stages.index(extra["stage"])
+        inside = not extra.get("finished", True) and bool(extra.get("progress"))
+        last = index + 1 == len(config.stages) and not inside
+        if last and pipeline.is_complete():
+            raise CheckpointError(f"{checkpoint_path}: the run is complete (results.h5 and summary.json written): "
+                                  "nothing to resume; `mhwarp run ... --overwrite` runs it again")
+        pipeline.forget_after(index, sim, inside)
+        if inside:
+            return pipeline.run(start=index, sim=sim, resume=extra["progress"])
+        if last:
+            return pipeline.complete(sim)
+        return pipeline.run(start=index + 1, sim=sim)

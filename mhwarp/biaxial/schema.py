@@ -106,6 +106,9 @@ def config_from_toml(text: str, source="scene", **overrides) -> BiaxialConfig:
     return config
 
 
+MAX_SCENE_BYTES = 64 * 2**20  # a scene is a few kB; a table of a gradation a few MB at most
+
+
 def load_scene(path=None, **overrides) -> BiaxialConfig:
     """The config of a TOML scene file, or of the embedded default scene when path is None."""
     if path is None:
@@ -115,8 +118,16 @@ def load_scene(path=None, **overrides) -> BiaxialConfig:
         raise SceneError(str(path), "does not exist", "give the path of a .toml scene file")
     if path.is_dir():
         raise SceneError(str(path), "is a folder", "give the path of a .toml scene file")
+    if not path.is_file():  # a FIFO would block the read, a device (/dev/zero) never end it
+        raise SceneError(str(path), "is not a regular file (a pipe or a device)", "give the path of a .toml scene "
+                         "file; to read a scene from a pipe, write it to a file first")
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_SCENE_BYTES + 1)
+        if len(data) > MAX_SCENE_BYTES:
+            raise SceneError(str(path), f"is larger than {MAX_SCENE_BYTES // 2**20} MB, not a scene file",
+                             "give a TOML scene file (see `mhwarp default`)")
+        text = data.decode("utf-8")
     except (UnicodeDecodeError, OSError) as error:
         raise SceneError(str(path), f"cannot be read as UTF-8 text ({type(error).__name__})",
                          "give a TOML scene file (see `mhwarp default`)") from None

@@ -31,3 +31,67 @@ def atomic_file(path: Path):
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+LOCK_NAME = ".mhwarp.lock"
+_held = {}  # folder (resolved) -> [file descriptor, depth]: this process's run folders
+
+
+class FolderBusy(RuntimeError):
+    """A run folder is held by another process (its lock file names the pid)."""
+
+
+@contextlib.contextmanager
+def hold_run_folder(folder):
+    """The run folder ``folder`` belongs to this process while the block runs: a lock file
+    ``.mhwarp.lock`` with the pid, locked with flock (the kernel lets go of it when the
+    process dies, however it dies: SIGKILL, out of memory). A lock file whose process is
+    gone (stale: its pid dead, no flock) is taken over; one held by a live process raises
+    FolderBusy naming its pid. Re-entrant within a
+    process. Taking the lock removes the ``.partial`` files a killed writer left (nobody
+    else writes in the folder now). OSError where the folder cannot be written."""
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = str(folder.resolve())
+    if key in _held:
+        _held[key][1] += 1
+        try:
+            yield
+        finally:
+            _held[key][1] -= 1
+        return
+    path = folder / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        text = os.pread(fd, 64, 0).decode(errors="replace").strip()
+        os.close(fd)
+        who = f"pid {text}" if text.isdigit() else "a process"
+        raise FolderBusy(f"{folder} is in use by another mhwarp process ({who}, lock file {LOCK_NAME}): wait for "
+                         "it to end, or give another folder") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        _held[key] = [fd, 1]
+        for partial in folder.rglob(".*.partial"):  # left by a writer that was killed
+            partial.unlink(missing_ok=True)
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
+        yield
+    finally:
+        # the file stays (removing it would let a process that opened it meanwhile lock a
+        # file no longer in the folder); emptied, it names no one
+        _held.pop(key, None)
+        try:
+            os.ftruncate(fd, 0)
+        except OSError:
+            pass
+        os.close(fd)  # and the flock with it
