@@ -47,14 +47,15 @@ def cmd_run(args):
 
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
-    from .biaxial.pipeline import check_fits, claim_output_folder, estimate_shear
+    from .biaxial.pipeline import check_fits, check_room, claim_output_folder, estimate_shear
     check_fits(config, args.device)  # before anything is computed
+    if not args.overwrite:
+        claim_output_folder(args.output)
+        check_room(config, args.output)
     if "shear" in config.stages:
         steps, seconds = estimate_shear(config, args.device)
         print(f"mhwarp run: the shear stage will take about {steps:,.0f} steps, {seconds / 60:.0f} min here "
               f"(estimated)", file=sys.stderr)
-    if not args.overwrite:
-        claim_output_folder(args.output)
     _quiet_warp()
     bonds = f"S_Hb = {config.bonding_saturation:.0%}" if "bond" in config.stages else "no bonds"
     print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
@@ -260,6 +261,10 @@ def _main(argv=None):
     if args.command is None:
         parser.print_help()
         return 2
+    problem = _environment_problem(args.command)
+    if problem:
+        print(f"mhwarp: {problem}", file=sys.stderr)
+        return 2
     from .errors import SceneError
     if getattr(args, "device", None):
         from .simulation import resolve_device
@@ -294,6 +299,73 @@ def _main(argv=None):
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except (OSError, RuntimeError) as error:
+        message = _write_failure(error)
+        if message is None:
+            raise
+        # a write that failed (full disk, quota, read-only): its temporary file is gone, the
+        # run's checkpoints are as they were
+        print(f"mhwarp: {message}. {_resume_hint(args)}", file=sys.stderr)
+        return 1
+
+
+def _environment_problem(command):
+    """What of the environment would fail a run only after its work, found before it: a
+    Warp kernel cache that cannot be written (kernels compile into it), an MPLBACKEND that
+    matplotlib refuses (the plots at the end). None when there is nothing to say."""
+    import os
+    from pathlib import Path
+
+    if command not in ("run", "resume", "campaign"):
+        return None
+    backend = os.environ.get("MPLBACKEND")
+    if backend:
+        try:
+            import matplotlib  # noqa: F401  (reads MPLBACKEND on import)
+            from matplotlib import rcsetup
+            rcsetup.validate_backend(backend)  # where matplotlib was imported before MPLBACKEND was set
+        except ValueError:
+            return (f"MPLBACKEND={backend[:40]!r} is not a matplotlib backend (the run's plots would fail at its "
+                    "end). Fix: unset MPLBACKEND, or set it to Agg")
+        except ImportError:
+            pass  # no matplotlib: the run writes no plots
+    import warp as wp
+    folder = wp.config.kernel_cache_dir
+    if folder is None and os.environ.get("WARP_CACHE_PATH"):
+        folder = os.path.join(os.path.realpath(os.environ["WARP_CACHE_PATH"]), wp.config.version)
+    if folder is None and sys.platform.startswith("linux"):  # Warp's default (appdirs) on Linux
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+        folder = os.path.join(base, "warp", wp.config.version)
+    if folder is None:
+        return None
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe = Path(folder) / f".mhwarp-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        return (f"Warp's kernel cache {folder[:200]} cannot be written ({error.strerror or error}): the kernels "
+                "compile into it. Fix: set WARP_CACHE_PATH to a folder you can write")
+    return None
+
+
+def _write_failure(error):
+    """One line for an output that could not be written (OSError, or h5py's RuntimeError
+    that carries the errno), None for any other error."""
+    import errno
+
+    full = (errno.ENOSPC, errno.EDQUOT)
+    if isinstance(error, OSError) and error.errno is not None:
+        where = f" ({error.filename})" if error.filename else ""
+        text = error.strerror or str(error)
+        if error.errno in full:
+            return f"{text}{where}: free space on that disk, then resume"
+        if error.errno in (errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO):
+            return f"an output could not be written: {text}{where}"
+        return None
+    if isinstance(error, RuntimeError) and "errno = 28" in str(error):  # h5py, a full disk
+        return "No space left on device (writing HDF5): free space on that disk, then resume"
+    return None
 
 
 def _resume_hint(args):

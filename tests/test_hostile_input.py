@@ -574,3 +574,58 @@ def test_default_onto_a_full_device_is_one_line(monkeypatch, capsys):
     code = main(["default"])
     err = capsys.readouterr().err
     assert code == 1 and "No space left on device" in err and "Traceback" not in err
+
+
+def test_a_disk_too_small_for_the_run_is_refused_before_any_work(tmp_path, monkeypatch, capsys, device):
+    import mhwarp.io.files as files
+    monkeypatch.setattr(files, "free_bytes", lambda folder: 1_000_000)  # a 1 MB disk
+    scene = tmp_path / "small.toml"
+    scene.write_text(SMALL_SCENE)
+    code, err = run(["run", str(scene), "--particles", "200", "--device", device, "--output", str(tmp_path / "r")],
+                    capsys)
+    assert code == 2 and "--output" in err and "1 MB free" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "r" / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("fill", ["before_results", "inside_a_write"])
+def test_a_disk_that_fills_during_a_resume_is_one_line(finished_run, tmp_path, monkeypatch, capsys, fill):
+    """The disk fills: one line and the way on (was ~600 lines of h5py tracebacks, then a
+    segfault); no temporary file left, no old summary beside a results.h5 'running'; a
+    resume once there is room finishes the run."""
+    import errno
+    import shutil
+
+    import mhwarp.io.files as files
+    out, device = finished_run
+    copy = tmp_path / "full"
+    shutil.copytree(out, copy)
+    with monkeypatch.context() as patch:
+        if fill == "before_results":  # room for the first shear checkpoint, none for results.h5 after it
+            calls = []
+            patch.setattr(files, "free_bytes", lambda folder: calls.append(folder) or (10**12 if len(calls) < 2
+                                                                                         else 1000))
+        else:  # the disk fills inside a write (an HDF5 file, a frame): the rename never comes
+            def full(tmp, final):
+                raise OSError(errno.ENOSPC, "No space left on device", str(tmp))
+            patch.setattr(files, "replace_atomically", full)
+        code, err = run(["resume", str(copy / "checkpoints" / "bond.h5"), "--device", device], capsys)
+    said = [line for line in err.splitlines() if line.startswith("mhwarp:")]  # besides the stage's progress
+    assert code == 1 and len(said) == 1 and ("No space left on device" in said[0] or "is full" in said[0]), err
+    assert "Resume with: mhwarp resume" in said[0] and "Traceback" not in err
+    assert not list(copy.rglob("*.partial")) and not (copy / "summary.json").exists()
+    hint = err.split("Resume with: mhwarp resume ")[1].strip()
+    assert main(["resume", hint, "--device", device]) == 0
+    assert (copy / "summary.json").exists()
+
+
+@pytest.mark.parametrize("variable", ["WARP_CACHE_PATH", "MPLBACKEND"])
+def test_an_environment_that_would_fail_the_end_of_a_run_is_refused_first(tmp_path, monkeypatch, capsys, variable):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv(variable, str(blocker / "cache") if variable == "WARP_CACHE_PATH" else "banana")
+    if variable == "WARP_CACHE_PATH":
+        import warp as wp
+        monkeypatch.setattr(wp.config, "kernel_cache_dir", None)
+    code, err = run(["run", "--output", str(tmp_path / "r")], capsys)
+    assert code == 2 and variable in err and "Fix:" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "r").exists()

@@ -138,6 +138,16 @@ def prune_series(folder, keep):
             write_pvd(pvd, kept)
 
 
+def check_room(config, folder):
+    """Refuse, before any work, a run whose outputs the disk of ``folder`` cannot hold."""
+    from ..io.files import DiskFull
+
+    try:
+        Pipeline(config, folder, log=None).ensure_space("the run's checkpoints, results and VTK frames", total=True)
+    except DiskFull as error:
+        raise SceneError("--output", str(error), "free space on that disk or give a folder on another") from None
+
+
 # memory of a run per disk: the peak resident memory of `mhwarp run` grew by 1.25 kB a disk
 # from 300 to 6,000 disks on the CPU (247 to 254 MB); device arrays are 300-1,100 B a disk on
 # GPUs (benchmarks/results/throughput-*); assumed three times that, for large-N overheads
@@ -232,7 +242,38 @@ class Pipeline:
         extra = {"pipeline": "biaxial", "stage": stage, "finished": finished, "config": self.config.to_dict(),
                  "summary": self.summary, "records": self.records, "progress": None if finished else progress,
                  "output_dir": str(self.output_dir)}
+        self.ensure_space(f"checkpoints/{stage}.h5 and the outputs until the next one")
         sim.save_checkpoint(path, extra=extra)
+
+    def output_sizes(self):
+        """Bytes (checkpoint, results.h5, one VTK frame of every series) this run's outputs
+        take: the largest written so far, else per disk as a 200-disk run writes them
+        (checkpoints 0.9 kB a disk, frames 0.2 kB a disk), with room to spare."""
+        def largest(paths):
+            sizes = [p.stat().st_size for p in paths if p.is_file()]
+            return max(sizes) if sizes else 0
+
+        n, folder = self.config.particle_count, self.output_dir
+        checkpoint = max(largest((folder / "checkpoints").glob("*.h5")), 1000 * n + 65536)
+        results = max(largest([folder / "results.h5"]), 300 * n + 65536)
+        frame = max(largest((folder / "vtk" / "particles").glob("*.vtp")) * 5, 250 * n + 16384)
+        return checkpoint, results, frame
+
+    def ensure_space(self, what, total=False):
+        """Refuse to write on a disk too full for it (DiskFull, one line), before h5py meets
+        the full disk mid-write. ``total``: room for the whole run (checked before a new run
+        starts), else for a checkpoint, results.h5 and the frames until the next checkpoint."""
+        from ..io.files import ensure_space
+
+        c = self.config
+        checkpoint, results, frame = self.output_sizes()
+        if total:
+            frames = (c.final_axial_strain / c.frame_every_strain + 2) * ("shear" in c.stages) + len(c.stages)
+            needed = len(c.stages) * checkpoint + 2 * results + frames * frame * c.output_vtk
+        else:
+            frames = c.checkpoint_every_strain / c.frame_every_strain + 2
+            needed = 2 * checkpoint + 2 * results + frames * frame * c.output_vtk
+        ensure_space(self.output_dir, needed, what)
 
     def run(self, start=0, sim=None, resume=None, overwrite=False, until=None):
         """Run the scene's stages from index ``start`` (``resume``: the state a checkpoint
@@ -247,6 +288,7 @@ class Pipeline:
         with held_folder(self.output_dir, "--output" if new else "resume"):
             if new:
                 claim_output_folder(self.output_dir, overwrite)  # now that no other process writes here
+                check_room(self.config, self.output_dir)
             return self._run(start, sim, resume, until)
 
     def _run(self, start, sim, resume, until):
@@ -354,6 +396,7 @@ class Pipeline:
         from .settings import SETTINGS
 
         c = self.config
+        self.ensure_space("results.h5" + (", summary.json and the plots" if status == "complete" else ""))
         parameters = dict(c.to_dict(), summary=json.dumps(self.summary, default=str))
         device = self.summary.get("device") or (None if sim is None else str(sim.device))
         results = Results(self.output_dir / "results.h5", parameters, provenance(device, c.seed),

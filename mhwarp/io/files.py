@@ -7,7 +7,9 @@ file too (only a hard kill can leave a hidden ``.name.partial``)."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import shutil
 from pathlib import Path
 
 
@@ -95,3 +97,28 @@ def hold_run_folder(folder):
         except OSError:
             pass
         os.close(fd)  # and the flock with it
+
+
+class DiskFull(OSError):
+    """Too little free space for the next output (checked before it is written: an HDF5
+    write that meets a full disk fails deep inside the library, and can crash it)."""
+
+    def __init__(self, message):
+        super().__init__(errno.ENOSPC, message)
+
+    def __str__(self):
+        return self.strerror
+
+
+def free_bytes(folder):
+    """Bytes free to this user on the file system of ``folder``."""
+    return shutil.disk_usage(folder).free
+
+
+def ensure_space(folder, needed, what):
+    """Raise DiskFull unless the file system of ``folder`` has ``needed`` bytes free for
+    ``what`` (named in the message)."""
+    free = free_bytes(folder)
+    if free < needed:
+        raise DiskFull(f"the disk of {folder} is full for {what}: {free / 1e6:.3g} MB free, about "
+                       f"{needed / 1e6:.3g} MB needed")
