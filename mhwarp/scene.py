@@ -7,6 +7,8 @@ PFC2D], stresses [Pa]. Every field is validated when set; errors name the field 
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from .errors import SceneError
@@ -17,10 +19,40 @@ from .physics.laws import ContactLaw, LinearContact  # noqa: F401  (the scene's 
 PRECISIONS = ("float32", "mixed", "float64")
 
 
+KIND_NAMES = {"b": "true/false", "c": "complex", "U": "text", "S": "text", "O": "non-numeric", "M": "date",
+              "m": "time-span", "V": "structured"}
+
+
+def _real_values(name, value):
+    """``value`` as a numpy array of real numbers (ints or floats), refused when it holds
+    booleans, complex numbers, text or objects (numpy would silently cast them: True as 1,
+    "1e-3" as 0.001, 1+2j dropping its imaginary part)."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as error:
+        raise SceneError(name, f"cannot be read as numbers ({error})", "give an array of numbers") from None
+    if raw.dtype.kind not in "iuf":
+        what = KIND_NAMES.get(raw.dtype.kind, raw.dtype.kind)
+        raise SceneError(name, f"holds {what} values, not real numbers", "give real numbers (floats or ints)")
+    return raw
+
+
+def _real(name, value, unit=""):
+    """A real number (int or float, not bool, not text), finite, as a float."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SceneError(name, f"{str(value)[:40]!r} is not a number", f"give a number{' in ' + unit if unit else ''}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise SceneError(name, f"{value!r} is not finite", "give a finite number")
+    return value
+
+
 def _finite_array(name, value, shape_tail, dtype=np.float64):
     try:
-        array = np.array(value, dtype=dtype)
-    except (TypeError, ValueError) as error:
+        array = _real_values(name, value).astype(dtype)
+    except (TypeError, ValueError, OverflowError) as error:
+        if isinstance(error, SceneError):
+            raise
         raise SceneError(name, f"cannot be read as numbers ({error})", "give an array of numbers") from None
     if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
         expected = "(N" + "".join(f", {s}" for s in shape_tail) + ")"
@@ -32,14 +64,21 @@ def _finite_array(name, value, shape_tail, dtype=np.float64):
 
 
 def _positive(name, value, unit, allow_zero=False):
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise SceneError(name, f"{value!r} is not a number", f"give a number in {unit}") from None
-    if not np.isfinite(value) or value < 0.0 or (value == 0.0 and not allow_zero):
+    value = _real(name, value, unit)
+    if value < 0.0 or (value == 0.0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise SceneError(name, f"{value:g} {unit} is not {bound}", f"give a value {bound} in {unit}")
     return value
+
+
+def _broadcast(name, value, count):
+    """A scalar or (count,) array of real numbers as (count,)."""
+    raw = _real_values(name, value)
+    try:
+        return np.broadcast_to(raw, (count,))
+    except ValueError:
+        raise SceneError(name, f"has shape {raw.shape}, expected one value or ({count},)",
+                         f"give one value or one per entry ({count})") from None
 
 
 BOX_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))  # Walls.box: left, right, bottom, top
@@ -62,11 +101,11 @@ class Walls:
             raise SceneError("walls.normal", "a normal is zero", "give unit inward normals")
         self.normal = normal / lengths[:, None]
         count = len(self.normal)
-        self.position = _finite_array("walls.position", np.broadcast_to(np.asarray(position, float), (count,)), ())
+        self.position = _finite_array("walls.position", _broadcast("walls.position", position, count), ())
         self.stiffness = np.array([_positive("walls.stiffness", s, "N/m")
-                                   for s in np.broadcast_to(np.asarray(stiffness, float), (count,))])
+                                   for s in _broadcast("walls.stiffness", stiffness, count).astype(float)])
         self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
-                                  for f in np.broadcast_to(np.asarray(friction, float), (count,))])
+                                  for f in _broadcast("walls.friction", friction, count).astype(float)])
         self.velocity = np.zeros(count)
         # a speed ramp under way (Simulation.set_wall_velocity): speed aimed at [m/s],
         # progress (1: at speed) and its rate [1/s]
@@ -148,10 +187,19 @@ class Scene:
             bad = int(np.argmax(self.radius <= 0.0))
             raise SceneError("radius", f"disk {bad} has radius {self.radius[bad]:g} m <= 0",
                              "give positive radii in metres")
-        density = np.broadcast_to(np.asarray(density, dtype=np.float64), (count,)).copy()
+        density = _broadcast("density", density, count).astype(np.float64)
         if not np.all(np.isfinite(density)) or np.any(density <= 0.0):
             raise SceneError("density", "a density is not positive", "give the grain density in kg/m^3, e.g. 2650")
         self.density = density
+        # what the disks imply: a mass and inertia that float64 holds (a radius of 1e-200 m
+        # gives a mass of 0, one of 1e200 m an infinite one)
+        inertia = 0.5 * density * np.pi * self.radius**4
+        bad = ~(np.isfinite(inertia) & (inertia > 0.0))
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise SceneError("radius", f"disk {k} (radius {self.radius[k]:g} m, density {density[k]:g} kg/m^3) has a "
+                             "mass or moment of inertia of 0 or infinity in float64", "give radii in metres, e.g. "
+                             "0.003, and densities in kg/m^3, e.g. 2650")
         self.velocity = np.zeros((count, 2)) if velocity is None else _finite_array("velocity", velocity, (2,))
         self.angular_velocity = (np.zeros(count) if angular_velocity is None
                                  else _finite_array("angular_velocity", angular_velocity, ()))
@@ -160,12 +208,12 @@ class Scene:
             if len(getattr(self, name)) != count:
                 raise SceneError(name, f"has {len(getattr(self, name))} entries for {count} disks",
                                  "give one entry per disk")
-        if precision not in PRECISIONS:
+        if not isinstance(precision, str) or precision not in PRECISIONS:
             raise SceneError("precision", f"{precision!r} is not one of {PRECISIONS}",
                              "use 'mixed' (default), 'float32' or 'float64'")
         self.precision = precision
         self.gravity = _finite_array("gravity", [gravity], (2,))[0]
-        if not 0.0 <= float(local_damping) < 1.0:
+        if not 0.0 <= _real("local_damping", local_damping) < 1.0:
             raise SceneError("local_damping", f"{local_damping} is outside [0, 1)",
                              "give Cundall's alpha, 0 (off) to 0.7 (PFC's quasi-static default)")
         self.local_damping = float(local_damping)

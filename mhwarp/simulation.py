@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 import sys
 import time as _time
 from pathlib import Path
@@ -22,7 +24,7 @@ from .engine.model import Model
 from .engine.observe import Observer
 from .engine.solver import Solver, resolve_device
 from .engine.timestep import critical_time_step
-from .errors import NonFiniteStateError
+from .errors import NonFiniteStateError, SceneError
 from .io import checkpoint
 from .io.writers import fire
 from .physics.bonds import Bonds
@@ -61,6 +63,48 @@ def scene_parameters(scene, contact=None):
     return params
 
 
+def _time_step(name, value):
+    """A time step [s]: a positive finite real number (not bool, not text)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0.0 < float(value) < math.inf):
+        raise SceneError(name, f"{str(value)[:40]!r} is not a positive number of seconds",
+                         "give a time step in s, e.g. 1e-8, or None for half the critical step")
+    return float(value)
+
+
+def check_arguments(scene, **arguments):
+    """The arguments of a Simulation, refused as the command line refuses a scene file's
+    values: a wrong type is named, not coerced (dt="1e-8", graph_steps=1.5, use_graph="no")."""
+    from .scene import Scene
+
+    if not isinstance(scene, Scene):
+        raise SceneError("scene", f"is a {type(scene).__name__}, not an mhwarp.Scene", "give mhwarp.Scene(...)")
+    a = arguments
+    if a["dt"] is not None:
+        _time_step("dt", a["dt"])
+    for name in ("skin", "max_initial_overlap"):
+        value = a[name]
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < math.inf:
+            raise SceneError(name, f"{str(value)[:40]!r} is not a number >= 0", "give a number >= 0 or None for "
+                             "the default")
+    for name in ("graph_steps", "neighbor_capacity", "cell_capacity"):
+        value = a[name]
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise SceneError(name, f"{str(value)[:40]!r} is not a whole number >= 1", "give an int >= 1")
+    for name in ("allow_unstable", "use_graph", "specialize"):
+        if not isinstance(a[name], (bool, np.bool_)):
+            raise SceneError(name, f"{str(a[name])[:40]!r} is not True or False", "give True or False")
+    if a["rebuild"] not in ("skin", "always"):
+        raise SceneError("rebuild", f"{str(a['rebuild'])[:40]!r} is not 'skin' or 'always'", "give 'skin' "
+                         "(default) or 'always'")
+    seed = a["seed"]
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
+        raise SceneError("seed", f"{str(seed)[:40]!r} is not an integer >= 0", "give an int >= 0 or None")
+    if a["parameters"] is not None and not isinstance(a["parameters"], dict):
+        raise SceneError("parameters", f"is a {type(a['parameters']).__name__}, not a dict", "give a dict or None")
+
+
 class Simulation:
     """Run a scene on a device.
 
@@ -85,6 +129,10 @@ class Simulation:
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
                  specialize=True, output_dir=None, writers=None, seed=None, parameters=None, half_pairs=None,
                  threads=None, _resume=False):
+        check_arguments(scene, dt=dt, skin=skin, rebuild=rebuild, allow_unstable=allow_unstable,
+                        graph_steps=graph_steps, neighbor_capacity=neighbor_capacity, cell_capacity=cell_capacity,
+                        use_graph=use_graph, max_initial_overlap=max_initial_overlap, specialize=specialize,
+                        seed=seed, parameters=parameters)
         self.scene = scene
         self.device = resolve_device(device)
         critical_dt, reason = critical_time_step(scene)
@@ -206,6 +254,7 @@ class Simulation:
     def set_dt(self, dt, allow_unstable=False):
         """Change the time step [s] (checked against the critical step like at creation);
         the simulated time reached so far is kept."""
+        _time_step("dt", dt)
         self.control.set_dt(dt, self.step_count, allow_unstable)
 
     def set_wall_velocity(self, wall, speed, ramp_time=0.0):
@@ -291,9 +340,12 @@ class Simulation:
     def run(self, steps, progress=None):
         """Advance ``steps`` steps, running the writers whose triggers fire. ``progress``:
         None (a line on stderr for long runs at a terminal), True or False."""
+        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
+            raise ValueError(f"steps = {str(steps)[:40]!r} is not a whole number of steps >= 0: give an int, "
+                             "e.g. 1000")
         steps = int(steps)
-        if steps < 0:
-            raise ValueError(f"steps = {steps} must be >= 0")
+        if progress is not None and not isinstance(progress, bool):
+            raise ValueError(f"progress = {str(progress)[:40]!r}: give None, True or False")
         show = progress if progress is not None else steps >= 20 * self.graph_steps and sys.stderr.isatty()
         target = self.step_count + steps
         self.checkpoint_extra["target_step"] = target  # `mhwarp resume` finishes this run

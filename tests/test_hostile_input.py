@@ -629,3 +629,47 @@ def test_an_environment_that_would_fail_the_end_of_a_run_is_refused_first(tmp_pa
     code, err = run(["run", "--output", str(tmp_path / "r")], capsys)
     assert code == 2 and variable in err and "Fix:" in err and err.count("\n") == 1, err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(density=True), "'density': holds true/false values"),
+    (dict(density="2650"), "'density': holds text values"),
+    (dict(position=np.array([[0.0, 0.0], [0.01, 0.0]]) + 0j), "'position': holds complex values"),
+    (dict(velocity=[["1", "0"], ["0", "0"]]), "'velocity': holds text values"),
+    (dict(radius=np.array([1e-200, 0.003])), "'radius': disk 0"),  # a mass of 0 in float64
+    (dict(local_damping="0.5"), "'local_damping': '0.5' is not a number"),
+    (dict(position=np.array([[0.0, np.nan], [0.01, 0.0]])), "'position': entry 0 is not finite"),
+])
+def test_api_scene_arrays_are_real_numbers(change, field):
+    """The Python API refuses what the command line refuses: numpy no longer casts True,
+    "2650" or 1+2j into a scene."""
+    import mhwarp
+    arguments = dict(position=np.array([[0.0, 0.0], [0.01, 0.0]]), radius=np.array([0.003, 0.003]))
+    arguments.update(change)
+    with pytest.raises(mhwarp.SceneError, match=__import__("re").escape(field)):
+        mhwarp.Scene(**arguments)
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(dt="1e-8"), "'dt': '1e-8' is not a positive number"), (dict(dt=True), "'dt'"),
+    (dict(dt=-1e-8), "'dt'"), (dict(graph_steps=1.5), "'graph_steps'"), (dict(use_graph="no"), "'use_graph'"),
+    (dict(seed=-3), "'seed'"), (dict(rebuild="never"), "'rebuild'"), (dict(skin="0.1"), "'skin'"),
+])
+def test_api_simulation_arguments_are_refused_by_name(change, field):
+    import mhwarp
+    scene = mhwarp.Scene(position=np.array([[0.0, 0.0], [0.01, 0.0]]), radius=np.array([0.003, 0.003]))
+    with pytest.raises(mhwarp.SceneError, match=__import__("re").escape(field)):
+        mhwarp.Simulation(scene, device="cpu", **change)
+
+
+def test_api_run_takes_whole_steps_and_set_dt_a_number():
+    import mhwarp
+    scene = mhwarp.Scene(position=np.array([[0.0, 0.0], [0.01, 0.0]]), radius=np.array([0.003, 0.003]))
+    sim = mhwarp.Simulation(scene, device="cpu")
+    for steps in (1.5, True, "10", -1):
+        with pytest.raises(ValueError, match="whole number of steps"):
+            sim.run(steps)
+    with pytest.raises(mhwarp.SceneError, match="'dt'"):
+        sim.set_dt("1e-8")
+    sim.run(np.int64(2))
+    assert sim.step_count == 2
