@@ -36,9 +36,14 @@ def add_threads_option(p):
                         "the same results to the bit for any N; ignored on a GPU")
 
 
-def _quiet_warp():
+def _quiet_warp(device=None):
+    """Warp's log at warnings; on the CPU (``device`` None or 'cpu') without the line Warp
+    prints where no CUDA driver is found ("Could not find or load the NVIDIA CUDA driver")."""
     import warp as wp
     wp.config.log_level = wp.LOG_WARNING
+    if device is None or str(device).startswith("cpu"):
+        from .progress import without_cuda_driver_line
+        without_cuda_driver_line(wp.init)
 
 
 def cmd_run(args):
@@ -156,6 +161,11 @@ def cmd_view(args):
     return view(args.output, screenshot=args.screenshot, frame=args.frame, show=args.show)
 
 
+def cmd_export(args):
+    from .io.export import export
+    return export(args.output, csv=args.csv, time=args.time)
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
     """Warnings (an extrapolating hydrate state, an ignored setting) as one line, no source."""
     print(f"mhwarp: warning: {message}", file=sys.stderr)
@@ -253,9 +263,17 @@ def _main(argv=None):
     view.add_argument("output", nargs="?", default="mhwarp-out")
     view.add_argument("--screenshot", help="draw a frame to this PNG (pvpython where installed, else matplotlib)")
     view.add_argument("--frame", type=int, default=-1, help="frame of the screenshot (default -1, the last)")
-    view.add_argument("--show", default="failure", choices=["failure", "force_chains", "displacement"],
-                      help="what the screenshot shows (default failure)")
+    view.add_argument("--show", default="failure", choices=["failure", "non_affine", "force_chains", "displacement"],
+                      help="what the screenshot shows (default failure: disks by signed rotation, broken bonds)")
     view.set_defaults(func=cmd_view)
+
+    export = sub.add_parser("export", help="a run's records as CSV; its VTK series with axial strain as their time")
+    export.add_argument("output", nargs="?", default="mhwarp-out", help="a run folder (default mhwarp-out)")
+    export.add_argument("--csv", metavar="PATH", help="where the CSV goes (default results.csv beside results.h5)")
+    export.add_argument("--time", choices=["time", "strain"], default="time",
+                        help="strain: also write vtk/<series>_strain.pvd, the series with the frames' axial strain "
+                             "as their time (ParaView's time then reads as strain)")
+    export.set_defaults(func=cmd_export)
 
     args = parser.parse_args(argv)
     if args.command is None:
@@ -268,7 +286,7 @@ def _main(argv=None):
     from .errors import SceneError
     if getattr(args, "device", None):
         from .simulation import resolve_device
-        _quiet_warp()
+        _quiet_warp(args.device)
         try:
             resolve_device(args.device)
         except ValueError as error:

@@ -39,3 +39,30 @@ class Progress:
         left = self.remaining(done)
         eta = "ETA unknown" if left is None else f"ETA {duration(left)}"
         return f"elapsed {duration(self.elapsed())}, {eta}"
+
+
+CUDA_DRIVER_LINE = "Could not find or load the NVIDIA CUDA driver"
+
+
+def without_cuda_driver_line(function):
+    """``function()`` (warp.init) with the standard error of the process caught (Warp's
+    native code writes to file descriptor 2), then written on without the line that
+    says no CUDA driver was found: noise for a run on the CPU."""
+    import os
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            return function()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            caught.seek(0)
+            for line in caught.read().decode(errors="replace").splitlines(keepends=True):
+                if CUDA_DRIVER_LINE not in line:
+                    sys.stderr.write(line)
+            sys.stderr.flush()

@@ -134,8 +134,10 @@ def plot_run(records, output_dir, title=""):
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
+    from ..view import MODE_COLOURS, MODE_LABELS  # the views' palette, by break_mode
     for mode in ("tension", "compression", "shear", "rolling"):
-        ax.plot(eps_a, records.get(f"broken_{mode}", np.zeros_like(eps_a)), label=mode)
+        ax.plot(eps_a, records.get(f"broken_{mode}", np.zeros_like(eps_a)), label=mode,
+                color=MODE_COLOURS[MODE_LABELS.index(mode)])
     ax.set_xlabel("axial strain [%]")
     ax.set_ylabel("broken bonds")
     ax.set_title(title)

@@ -245,6 +245,8 @@ class Results:
                     g["time"].attrs["unit"] = "s"
                 if self.breaks is not None:
                     self._write_breaks(f)
+        if self.series:
+            write_csv(self.series, self.path.with_suffix(".csv"))
 
     def _write_parameters(self, f):
         params = f.create_group("parameters")
@@ -305,6 +307,48 @@ class Results:
         d = f.create_dataset("breaks", data=table)
         d.attrs["mode_names"] = json.dumps(BREAK_MODE_NAMES)
         d.attrs["units"] = "time s, x m, y m" + (", axial_strain 1" if self.break_strain is not None else "")
+
+
+def write_csv(series, path):
+    """The records (``series``: name -> {step, time, value, unit}, as Results keeps them) as
+    CSV: a header row of "name [unit]", then one row per recorded step, in step order:
+    ``step``, ``time [s]``, the strains and stresses, then every other observable in
+    alphabetical order (a vector one column per component, ``name_0`` ...); an observable
+    not recorded at a step is left empty there."""
+    import csv
+
+    steps = sorted({int(s) for entry in series.values() for s in entry["step"]})
+    row_of = {step: k for k, step in enumerate(steps)}
+    times = np.full(len(steps), np.nan)
+    columns, header = [], ["step", "time [s]"]
+    first = ("axial_strain", "lateral_strain", "volumetric_strain", "sigma1", "sigma3", "q", "p")
+    names = [n for n in first if n in series] + sorted(n for n in series if n not in first)
+    for name in names:
+        entry = series[name]
+        values = np.asarray(entry["value"], dtype=np.float64)
+        values = values.reshape(len(values), -1)
+        rows = [row_of[int(s)] for s in entry["step"]]
+        times[rows] = entry["time"]
+        for component in range(values.shape[1]):
+            column = np.full(len(steps), np.nan)
+            column[rows] = values[:, component]
+            columns.append(column)
+            header.append(f"{name if values.shape[1] == 1 else f'{name}_{component}'} [{entry['unit']}]")
+    with atomic_file(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(header)
+            for k, step in enumerate(steps):
+                writer.writerow([step, repr(float(times[k]))]
+                                + ["" if np.isnan(c[k]) else repr(float(c[k])) for c in columns])
+    return path
+
+
+def export_csv(results_path, csv_path=None):
+    """The records of a results file (results.h5, run.h5) as CSV beside it (or at
+    ``csv_path``): for files written before mhwarp wrote the CSV itself."""
+    results_path = Path(results_path)
+    return write_csv(read_series(results_path), Path(csv_path) if csv_path else results_path.with_suffix(".csv"))
 
 
 def read_series(path):

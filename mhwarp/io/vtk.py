@@ -8,16 +8,19 @@ float32 where the state is float32 (positions stay float64 in 'mixed').
 
 Layout of ``output_dir`` (one ``<name>.pvd`` collection + ``<name>/frame_<step, 9
 digits>.vtp`` per series):
-- ``particles``: disks as points (vertex cells) with ``radius``, ``velocity``,
-  ``angular_velocity``, ``displacement`` and ``rotation`` since the reference state (the
-  start of the run, or of the shear stage), ``intact_bonds``;
+- ``particles``: disks as points (vertex cells) with ``id``, ``radius``, ``mass``,
+  ``velocity``, ``angular_velocity``, ``force``, ``torque``, ``displacement``,
+  ``non_affine_displacement`` and ``rotation`` since the reference state (the start of the
+  run, or of the shear stage), ``intact_bonds``, ``contacts``, ``coordination`` and the
+  per-disk Love ``stress`` with its ``mean_stress`` and ``deviator_stress``;
 - ``bonds``: the intact bonds only, as lines between the disk centres, with ``bond``
-  (index), ``normal_force`` (compression +), ``shear_force``, ``moment``;
-- ``contacts``: one line per touching contact with ``normal_force``, ``shear_force`` (and
-  ``rolling_moment`` with rolling resistance): the force chains;
-- ``breaks``: the bonds broken so far, as points at the current midpoint of their pair,
-  with ``bond``, ``i``, ``j``, ``break_step``, ``break_axial_strain`` (pipeline runs; else
-  ``break_time``), ``break_mode``;
+  (index), ``normal_force`` (compression +), ``shear_force``, ``moment``, ``force``;
+- ``contacts``: one line per touching contact with ``normal_force``, ``shear_force``,
+  ``force``, ``overlap``, ``contact_point`` (and ``rolling_moment`` with rolling
+  resistance): the force chains;
+- ``breaks``: the bonds broken so far, as lines between the current centres of their
+  pair, with ``bond``, ``i``, ``j``, ``break_step``, ``break_axial_strain`` (pipeline runs;
+  else ``break_time``), ``break_mode``;
 - ``walls``: each wall {x: n.x = position} as a line segment across the specimen, with
   ``wall``, ``position``, ``force``, ``velocity``;
 - ``breaks.vtp``: every broken bond at the place where it broke (a static crack map);
@@ -323,7 +326,8 @@ def bond_polydata(state, bonds, precision="mixed"):
     """The intact bonds as lines between their disks' centres."""
     fdt = dtypes(precision)[0]
     keep = np.nonzero(bonds.intact)[0]
-    mesh = PolyData(state.position, lines=bonds.pairs[keep], dtype=fdt)
+    # no intact bond: no points either (readers such as pyvista give cell-less points vertices)
+    mesh = PolyData(state.position if len(keep) else np.zeros((0, 2)), lines=bonds.pairs[keep], dtype=fdt)
     mesh.cell_data["bond"] = keep.astype(np.int32)
     mesh.cell_data["normal_force"] = bonds.normal_force[keep].astype(fdt)
     mesh.cell_data["shear_force"] = bonds.shear_force[keep].astype(fdt)
@@ -459,18 +463,30 @@ def read_pvd(path: Path):
     return [(float(d.get("timestep")), d.get("file")) for d in ET.parse(path).getroot().iter("DataSet")]
 
 
+def no_bonds():
+    """An empty bond state (the arrays of Simulation.bond_state, of length 0)."""
+    empty = np.zeros(0)
+    return SimpleNamespace(pairs=np.zeros((0, 2), dtype=np.int64), intact=np.zeros(0, dtype=bool),
+                           break_step=np.zeros(0, dtype=np.int64), break_time=empty, break_position=np.zeros((0, 2)),
+                           break_mode=np.zeros(0, dtype=np.int32), normal_force=empty, shear_force=empty, moment=empty)
+
+
 class VTKSeries:
     """Writes the frames of the five series (particles, bonds, contacts, breaks, walls)
     and keeps their .pvd collections (or VTKHDF files) current. ``precision``: of the
     simulation state (float32 arrays unless 'float64'); ``compress``: zlib."""
 
-    def __init__(self, output_dir, vtk_format="pvd", resume=False, precision="mixed", compress=True):
+    def __init__(self, output_dir, vtk_format="pvd", resume=False, precision="mixed", compress=True,
+                 every_series=False):
         if vtk_format not in ("pvd", "vtkhdf"):
             raise ValueError(f"vtk_format = {vtk_format!r}: use 'pvd' (ParaView 5.11+) or 'vtkhdf' (5.12+)")
         self.dir = Path(output_dir)
         self.format = vtk_format
         self.precision = precision
         self.compress = compress
+        # every series gets every frame (empty bonds and breaks before there are bonds), so
+        # that ParaView shows no series' frame at a time step it does not belong to
+        self.every_series = every_series
         self.entries = {name: [] for name in SERIES}
         self.seconds = 0.0  # time spent writing the last frame [s]
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -483,6 +499,8 @@ class VTKSeries:
     def meshes(self, step, time, state, radius, bonds, contacts=None, walls=None, reference=None, fields=None,
                units=None, break_strain=None, mass=None):
         p = self.precision
+        if bonds is None and self.every_series:
+            bonds = no_bonds()
         meshes = {"particles": particle_polydata(state, radius, intact_bonds_per_disk(len(radius), bonds),
                                                  reference, p, mass=mass, contacts=contacts, bonds=bonds)}
         if bonds is not None:
