@@ -101,13 +101,14 @@ def test_resume_writes_next_to_the_checkpoint_it_was_given(finished_run, tmp_pat
 def tamper(path, group, name, change, restamp):
     import h5py
 
-    from mhwarp.io.checkpoint import _checksum
+    from mhwarp.io.checkpoint import _attrs_checksum, _checksum
     with h5py.File(path, "r+") as f:
         data = f[group][name][()]
         data = change(data)
         f[group][name][...] = data
-        if restamp:  # a crafted file: its checksum made to match
+        if restamp:  # a crafted file: its checksums made to match (the dataset's, the layout's)
             f[group][name].attrs["crc32"] = _checksum(f[group][name][()])
+            f.attrs["attrs_crc32"] = _attrs_checksum(f)
 
 
 @pytest.mark.parametrize("group, name, change, restamp, message", [
@@ -388,6 +389,12 @@ def retype(f):
     f["state"]["bond_intact"].attrs["crc32"] = __import__("zlib").crc32(data.tobytes())  # a bytes-only CRC
 
 
+def swap_ends(f):
+    f["model"].move("bond_a", "bond_swap")
+    f["model"].move("bond_b", "bond_a")
+    f["model"].move("bond_swap", "bond_b")
+
+
 @pytest.mark.parametrize("edit, restamp, message", [
     (flip_extra_bit, False, "fail their checksum"),  # was a JSONDecodeError traceback: parsed before verified
     (edit_extra(lambda e: [1, 2]), True, "/extra is not a JSON object"),
@@ -397,6 +404,7 @@ def retype(f):
     (edit_extra(lambda e: dict(e, records=[1])), True, "records is not a JSON object"),
     (nan_position, True, "'position': entry 3 is not finite"),
     (retype, False, "fail their checksum"),  # the checksum covers the dtype and shape, not the bytes alone
+    (swap_ends, False, "fail their checksum"),  # each keeps its own CRC: the layout's CRC covers where it is
 ])
 def test_checkpoint_contents_are_verified_before_use(finished_run, tmp_path, capsys, edit, restamp, message):
     import shutil

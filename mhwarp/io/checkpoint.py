@@ -17,11 +17,13 @@ import numpy as np
 import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 6  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
+FORMAT_VERSION = 7  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
 # 4: the engine split (control group, contact law sub-models and their history slots, accumulated time);
 # 5: bonds inside the force gather (bond power laws instead of per-bond properties, no bond_force);
-# 6: a dataset's CRC-32 covers its dtype and shape too (the same bytes read as another type or shape fail)
-READ_VERSIONS = (4, 5, 6)
+# 6: a dataset's CRC-32 covers its dtype and shape too (the same bytes read as another type or shape fail);
+# 7: the attribute CRC-32 covers the layout (each dataset's path, dtype, shape and CRC-32: no swapped,
+#    moved, added or dropped dataset passes)
+READ_VERSIONS = (4, 5, 6, 7)
 # what a version-4 file lacks, rebuilt from its scene; and its status array's retired last slot
 ADDED_IN_5 = {"bond_power_laws"}
 STATUS_SLOTS_4 = 9
@@ -116,14 +118,18 @@ def _checksum(data, version=FORMAT_VERSION):
 
 
 def _attrs_checksum(f):
-    """CRC-32 of every attribute of the file (settings, scene, extra) but this one."""
+    """CRC-32 of every attribute of the file (settings, scene, extra) but this one, and
+    (version 7) of the layout: each dataset's path, dtype, shape and stamped CRC-32."""
     import h5py
 
     parts = []
+    layout = int(f.attrs.get("format_version", FORMAT_VERSION)) >= 7
 
     def collect(name, obj):
         if isinstance(obj, (h5py.Group, h5py.File)):
             parts.append((name, sorted((k, str(v)) for k, v in obj.attrs.items() if k != "attrs_crc32")))
+        elif layout and isinstance(obj, h5py.Dataset):
+            parts.append((name, [obj.dtype.str, list(obj.shape), str(obj.attrs.get("crc32"))]))
 
     collect("/", f)
     f.visititems(collect)
