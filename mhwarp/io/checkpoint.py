@@ -152,7 +152,11 @@ def verify_checksums(f, path):
 
     def check(name, obj):
         if isinstance(obj, h5py.Dataset):
-            if "crc32" not in obj.attrs or int(obj.attrs["crc32"]) != _checksum(obj[()], version):
+            data = obj[()]
+            # a file of an earlier version carries its version's CRCs, or today's where a
+            # dataset was written anew (a layout converted by hand)
+            accepted = {_checksum(data, version), _checksum(data)}
+            if "crc32" not in obj.attrs or int(obj.attrs["crc32"]) not in accepted:
                 bad.append(name)
 
     f.visititems(check)
