@@ -280,6 +280,14 @@ def report(cache, results_dir, device):
         lines.append(f"| {e['axis']} | {e['value']} | {e['reference']} | {e['pressure'] / 1e6:g} | {n} | "
                      f"{e['seconds']:.0f} | {' | '.join(cells)} | {e['strain_at_peak']['change']:+.2%} +- "
                      f"{e['strain_at_peak']['se']:.2%} | {e['verdict']} | {e['seeds_needed'] or '-'} |")
+    lines += ["", "## Verdict per observable (tolerance; seeds that would resolve an open one)", "",
+              "| axis | value | reference | sigma3 [MPa] | "
+              + " | ".join(f"{k} ({TOLERANCE[k]:.0%})" for k in TOLERANCE) + " |", "|" + "---|" * (4 + len(TOLERANCE))]
+    for e in table:
+        cells = [e[k]["verdict"] + (f" ({e[k]['seeds_needed']})" if e[k]["verdict"] == "not resolved"
+                                    and e[k]["seeds_needed"] else "") for k in TOLERANCE]
+        lines.append(f"| {e['axis']} | {e['value']} | {e['reference']} | {e['pressure'] / 1e6:g} | "
+                     + " | ".join(cells) + " |")
     lines += ["", "## Ensembles: mean +- standard deviation [min, max] over the seeds", "",
               "| axis | value | sigma3 [MPa] | seeds | peak q [MPa] | strain at peak | q(10%) [MPa] | q(15%) [MPa] | "
               "q(10-15%) [MPa] | max dilatancy |", "|" + "---|" * 10]
