@@ -11,7 +11,8 @@ values jittered by 1 % relative, so that no copy compresses against another) wri
 with the writer directly, no simulation. VTKHDF: the bytes that each frame after the first adds
 to the file. Prints a markdown table and writes JSON next to this file
 (results/postprocessing-io-cpu.json).
-``images``: the PNGs of docs/img from RUN_DIR with pvpython, the break-mode colours kept
+``images``: the PNGs of docs/img from RUN_DIR with pvpython (failure at 3 % and 15 %,
+signed rotation, force chains, displacement at 15 %), the views' colours kept
 exact when the picture is reduced to a palette.
 """
 
@@ -208,29 +209,36 @@ def table(result):
 
 
 def images(run_dir):
+    """The pictures of docs/outputs.md: the failure view (non-affine displacement, broken
+    bonds) at 3 % and at the end (15 %), and the signed rotation, force chains and
+    displacement at the end."""
+    import pyvista as pv
     from PIL import Image
 
-    from mhwarp.view import MODE_COLOURS, view
+    from mhwarp import view as views
+    from mhwarp.io.vtk import read_pvd
 
     out = HERE.parent / "docs" / "img"
     out.mkdir(parents=True, exist_ok=True)
-    palette = [c for colour in MODE_COLOURS for c in (int(colour[k:k + 2], 16) for k in (1, 3, 5))]
-    from mhwarp.io.vtk import read_pvd
-    entries = read_pvd(Path(run_dir) / "vtk" / "particles.pvd")
-    one_percent = min(range(len(entries)), key=lambda k: abs(k * 0.005 - 0.01))
-    for name, show, frame in (("pp-failure-1pc", "failure", one_percent), ("pp-failure-15pc", "failure", -1),
+    exact = views.MODE_COLOURS + views.DIVERGING + views.BEYOND + views.COMPRESSION + views.TENSION
+    palette = [c for colour in exact for c in (int(colour[k:k + 2], 16) for k in (1, 3, 5))]
+    folder = Path(run_dir) / "vtk"
+    strains = [float(pv.read(folder / f).field_data["axial_strain"][0]) for _, f in read_pvd(folder / "particles.pvd")]
+    three = min(range(len(strains)), key=lambda k: abs(strains[k] - 0.03))
+    for name, show, frame in (("pp-failure-3pc", "failure", three), ("pp-failure-15pc", "failure", -1),
+                              ("pp-rotation-15pc", "rotation", -1),
                               ("pp-force-chains-15pc", "force_chains", -1),
                               ("pp-displacement-15pc", "displacement", -1)):
         raw = Path(tempfile.gettempdir()) / f"{name}.png"
-        if view(run_dir, screenshot=raw, frame=frame, show=show, renderer="paraview") != 0:
+        if views.view(run_dir, screenshot=raw, frame=frame, show=show, renderer="paraview") != 0:
             raise SystemExit(f"pvpython could not draw {name}")
         picture = Image.open(raw).convert("RGB")
-        adaptive = picture.quantize(colors=250, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+        adaptive = picture.quantize(colors=256 - len(exact), method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
         fixed = Image.new("P", (1, 1))
-        colours = palette + adaptive.getpalette()[: 3 * (256 - len(MODE_COLOURS))]
+        colours = palette + adaptive.getpalette()[: 3 * (256 - len(exact))]
         fixed.putpalette(colours + [0] * (768 - len(colours)))
         picture.quantize(palette=fixed, dither=Image.Dither.NONE).save(out / f"{name}.png", optimize=True)
-        print(f"wrote {out / name}.png", file=sys.stderr)
+        print(f"wrote {out / name}.png (frame {frame}, axial strain {strains[frame]:.2%})", file=sys.stderr)
 
 
 def main():

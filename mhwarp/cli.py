@@ -263,8 +263,9 @@ def _main(argv=None):
     view.add_argument("output", nargs="?", default="mhwarp-out")
     view.add_argument("--screenshot", help="draw a frame to this PNG (pvpython where installed, else matplotlib)")
     view.add_argument("--frame", type=int, default=-1, help="frame of the screenshot (default -1, the last)")
-    view.add_argument("--show", default="failure", choices=["failure", "non_affine", "force_chains", "displacement"],
-                      help="what the screenshot shows (default failure: disks by signed rotation, broken bonds)")
+    view.add_argument("--show", default="failure", choices=["failure", "rotation", "force_chains", "displacement"],
+                      help="what the screenshot shows (default failure: disks by non-affine displacement, broken "
+                           "bonds)")
     view.set_defaults(func=cmd_view)
 
     export = sub.add_parser("export", help="a run's records as CSV; its VTK series with axial strain as their time")

@@ -27,12 +27,12 @@ COMPRESSION = ["#fdd49e", "#b30000"]          # contact compression: zero, top
 TENSION = ["#c6dbef", "#08519c"]              # bond tension: zero, top
 PLAIN_DISK = "#dedad0"                        # the disks under the force chains
 CLIP_PERCENTILE = 98                          # colour ranges end at this percentile of |value|
-SHOWS = ("failure", "non_affine", "force_chains", "displacement")
+SHOWS = ("failure", "rotation", "force_chains", "displacement")
 
 PARAVIEW_SCRIPT = r'''# Written by `mhwarp view`: a ParaView (5.11 or later) view of the mhwarp run in FOLDER.
 #   GUI:         paraview --script=THIS_FILE
 #   picture:     pvpython THIS_FILE --screenshot out.png [--frame -1]
-#                [--show failure|non_affine|force_chains|displacement]
+#                [--show failure|rotation|force_chains|displacement]
 #                (headless: `mhwarp view --screenshot` starts Xvfb for it; by hand: xvfb-run -a pvpython ...,
 #                or pvpython --force-offscreen-rendering ... with an EGL or OSMesa build of ParaView)
 # Disks are Point Gaussian "Plain circle" splats of their radius (exact circles), coloured by
@@ -61,7 +61,7 @@ CLIP_PERCENTILE = @CLIP_PERCENTILE@
 parser = argparse.ArgumentParser()
 parser.add_argument("--screenshot")
 parser.add_argument("--frame", type=int, default=-1)
-parser.add_argument("--show", default="failure", choices=["failure", "non_affine", "force_chains", "displacement"])
+parser.add_argument("--show", default="failure", choices=["failure", "rotation", "force_chains", "displacement"])
 parser.add_argument("--width", type=int, default=0)
 args, _ = parser.parse_known_args(sys.argv[1:])
 
@@ -120,16 +120,16 @@ def point_values(name):
 
 
 show = args.show
-if show == "failure" and point_values("rotation") is None:
-    show = "displacement"
-if show == "non_affine" and point_values("non_affine_displacement") is None:
+if show == "failure" and point_values("non_affine_displacement") is None:
+    show = "rotation"  # a run written before the non-affine displacement
+if show == "rotation" and point_values("rotation") is None:
     show = "displacement"
 disk_source, signed = particles, False
-if show == "failure":
+if show == "failure":  # the band: what a homogeneous strain of the specimen does not explain
+    colour_by, title = "non_affine_displacement", "non-affine displacement since the start [m]"
+elif show == "rotation":
     colour_by, signed = "rotation", True
     title = "rotation since the start [rad]"
-elif show == "non_affine":
-    colour_by, title = "non_affine_displacement", "non-affine displacement since the start [m]"
 elif show in ("displacement", "force_chains"):
     colour_by, title = "displacement", "displacement since the start [m]"
 values = point_values(colour_by)
@@ -153,6 +153,7 @@ elif signed:  # diverging: clockwise blue, counter-clockwise red, still disks gr
 else:
     disk_lut.RGBPoints = [0.0] + rgb(SEQUENTIAL[0]) + [top] + rgb(SEQUENTIAL[1])
 disk_lut.VectorMode = "Magnitude"
+setattrs(disk_lut, ColorSpace="Diverging" if signed else "Lab")  # a sequential map not through white
 disk_lut.RescaleOnVisibilityChange = 0
 setattrs(disk_lut, AutomaticRescaleRangeMode="Never")
 disk_lut.RescaleTransferFunction(-top if signed else 0.0, top)
@@ -246,6 +247,7 @@ if show == "force_chains":
         ColorBy(band_display, ("CELLS", "normal_force"))
         setattrs(band_display, Position=[0.0, 0.0, depth * lift])
     force_lut.RGBPoints = points  # after ColorBy, which fits the map to the data
+    setattrs(force_lut, ColorSpace="Lab")
     band_display.SetScalarBarVisibility(view, True)
     bars.append((GetScalarBar(force_lut, view),
                  "normal force [N/m]: contacts in compression (+),\nbonds in tension (-); width by force,\n"
@@ -258,18 +260,13 @@ import builtins  # noqa: E402
 max, min, abs, sum, all, any, round = (builtins.max, builtins.min, builtins.abs, builtins.sum, builtins.all,
                                        builtins.any, builtins.round)
 
-if breaks is not None and show in ("failure", "non_affine"):
+if breaks is not None and show in ("failure", "rotation"):
     breaks.UpdatePipeline(time)
     as_lines = servermanager.Fetch(breaks).GetCellData().GetArray("break_mode") is not None
-    if as_lines:  # a dark outline under each break's line, so that it shows over any disk colour
-        outline = Show(PassArrays(registrationName="break_outlines", Input=breaks), view)
-        outline.ColorArrayName = ["CELLS", ""]
-        outline.AmbientColor = outline.DiffuseColor = [0.0, 0.0, 0.0]
-        setattrs(outline, LineWidth=4.0, Position=[0.0, 0.0, 1.5 * lift])
     break_display = Show(breaks, view)
-    if as_lines:  # each break a line between the centres of its two disks
+    if as_lines:  # each break a thin line between the centres of its two disks
         ColorBy(break_display, ("CELLS", "break_mode"))
-        setattrs(break_display, LineWidth=2.0)
+        setattrs(break_display, LineWidth=1.5)
     else:  # an older run: breaks as points at the midpoint of their pair
         break_display.SetRepresentationType("Point Gaussian")
         setattrs(break_display, ShaderPreset="Plain circle", ScaleByArray=0, GaussianRadius=0.3 * radius_mean)
@@ -569,17 +566,18 @@ def _read_frame(folder, name, frame):
 
 
 def disk_colouring(point_data, show):
-    """(values, label, signed) the disks are coloured by in view ``show``: the signed
-    rotation (failure), |non-affine displacement|, |displacement|; None where absent."""
+    """(values, label, signed) the disks are coloured by in view ``show``: |non-affine
+    displacement| (failure), the signed rotation (rotation), |displacement|; None where
+    absent."""
     import numpy as np
 
     def norm(name):
         return np.linalg.norm(np.asarray(point_data[name], dtype=float), axis=1)
 
-    if show == "failure" and "rotation" in point_data:
-        return np.asarray(point_data["rotation"], dtype=float), "rotation since the start [rad]", True
-    if show == "non_affine" and "non_affine_displacement" in point_data:
+    if show == "failure" and "non_affine_displacement" in point_data:
         return norm("non_affine_displacement"), "non-affine displacement since the start [m]", False
+    if show in ("failure", "rotation") and "rotation" in point_data:
+        return np.asarray(point_data["rotation"], dtype=float), "rotation since the start [rad]", True
     if "displacement" in point_data:
         return norm("displacement"), "displacement since the start [m]", False
     return None, "", False
@@ -598,10 +596,11 @@ def clip_range(values, signed):
 
 def picture(folder, path, frame=-1, show="failure"):
     """Draw one frame (default the last) with matplotlib, as the ParaView script does:
-    disks as circles of their radius coloured by signed rotation on a diverging map
-    (failure), by non-affine displacement or displacement, the colour range clipped at the
-    CLIP_PERCENTILE and the clip marked on the colour bar; broken bonds as lines by mode;
-    or force chains as lines of width by force (contacts in compression, bonds in tension)."""
+    disks as circles of their radius coloured by |non-affine displacement| (failure), by
+    signed rotation on a diverging map (rotation) or by |displacement|, the colour range
+    clipped at the CLIP_PERCENTILE and the clip marked on the colour bar; broken bonds as
+    lines by mode; or force chains as lines of width by force (contacts in compression,
+    bonds in tension)."""
     import numpy as np
     from matplotlib.collections import EllipseCollection, LineCollection
     from matplotlib.colors import LinearSegmentedColormap
@@ -655,14 +654,13 @@ def picture(folder, path, frame=-1, show="failure"):
             bar.set_label(f"{what}: normal force [N/m]; width by force, clipped at {top:.3g}", fontsize=8)
             bar.ax.tick_params(labelsize=7)
             handles.append(Line2D([], [], color=colours[1], lw=2, label=what))
-    elif show in ("failure", "non_affine"):
+    elif show in ("failure", "rotation"):
         breaks = _read_frame(folder, "breaks", frame)
         if breaks is not None:
             if breaks[4] is not None:  # each break a line between its two disks' centres
                 modes = np.asarray(breaks[3]["break_mode"], dtype=int)
                 segments = breaks[1][breaks[4]]
-                ax.add_collection(LineCollection(segments, colors="black", linewidths=1.6, zorder=3))
-                ax.add_collection(LineCollection(segments, colors=[MODE_COLOURS[m] for m in modes], linewidths=0.8,
+                ax.add_collection(LineCollection(segments, colors=[MODE_COLOURS[m] for m in modes], linewidths=0.6,
                                                  zorder=3))
             else:  # an older run: breaks as points at the midpoint of their pair
                 modes = np.asarray(breaks[2]["break_mode"], dtype=int) if len(breaks[1]) else np.zeros(0, int)

@@ -680,7 +680,7 @@ def test_pvpython_views_of_every_kind(pipeline_run, tmp_path):
     import mhwarp.view as view
 
     matplotlib_image = pytest.importorskip("matplotlib.image")
-    for show in ("failure", "non_affine", "force_chains", "displacement"):
+    for show in ("failure", "rotation", "force_chains", "displacement"):
         png = tmp_path / f"{show}.png"
         code = view.view(pipeline_run[0], screenshot=png, renderer="paraview", show=show)
         if code != 0 and not view.has_display() and shutil.which("Xvfb") is None:
@@ -693,7 +693,9 @@ def test_pvpython_views_of_every_kind(pipeline_run, tmp_path):
             target = tuple(int(colour[k:k + 2], 16) for k in (1, 3, 5))
             return any(max(abs(a - b) for a, b in zip(c, target)) <= 12 for c in colours)
 
-        if show == "failure":  # signed rotation: both ends of the diverging map, or beyond them
+        if show == "failure":  # the band: the top of the non-affine displacement's map, or beyond it
+            assert near(view.SEQUENTIAL[1]) or near(view.BEYOND[1]), "no disk slipped"
+        if show == "rotation":  # signed rotation: both ends of the diverging map, or beyond them
             assert near(view.DIVERGING[0]) or near(view.BEYOND[0]), "no disk rotated one way"
             assert near(view.DIVERGING[2]) or near(view.BEYOND[1]), "no disk rotated the other way"
         if show == "force_chains":
