@@ -111,7 +111,11 @@ class DiskFull(OSError):
 
 
 def free_bytes(folder):
-    """Bytes free to this user on the file system of ``folder``."""
+    """Bytes free to this user on the file system of ``folder`` (of its nearest existing
+    parent while it does not exist yet)."""
+    folder = Path(folder).absolute()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
     return shutil.disk_usage(folder).free
 
 
