@@ -27,6 +27,43 @@ import mhwarp  # noqa: E402
 from mhwarp.engine.threads import available_cores  # noqa: E402
 
 
+def sync_costs(threads, barriers=5000):
+    """Microseconds a barrier of the graphs' replay (kernels/sync.py) at ``threads`` threads
+    and one more (more threads than cores: a spinning thread waits for its partner's slice),
+    against a hand-over through the pool's locks (Workers.run of empty calls)."""
+    import functools
+    import time
+
+    from mhwarp.engine.threads import Workers
+    from mhwarp.kernels import sync
+
+    def spin(count, repeats):
+        arrivals = wp.zeros(count * sync.SLOT, dtype=wp.int64, device="cpu")
+        spins = wp.zeros(count * sync.SLOT, dtype=wp.int64, device="cpu")
+        graphs = []
+        for k in range(count):
+            with wp.ScopedCapture(device="cpu", force_module_load=True) as capture:
+                for _ in range(repeats):
+                    wp.launch(sync.spin_barrier, dim=1, inputs=[arrivals, spins, k, count], device="cpu")
+            graphs.append(capture.graph)
+        pool = Workers(count - 1)
+        pool.run([functools.partial(wp.capture_launch, g) for g in graphs])  # warm
+        started = time.perf_counter()
+        pool.run([functools.partial(wp.capture_launch, g) for g in graphs])
+        return (time.perf_counter() - started) / repeats * 1e6
+
+    pool = Workers(threads - 1)
+    calls = [lambda: None] * threads
+    for _ in range(200):
+        pool.run(calls)
+    started = time.perf_counter()
+    for _ in range(barriers):
+        pool.run(calls)
+    handover = (time.perf_counter() - started) / barriers * 1e6
+    return {"threads": threads, "barrier_us": spin(threads, barriers), "lock_handover_us": handover,
+            "oversubscribed_barrier_us": spin(threads + 1, 100), "oversubscribed_threads": threads + 1}
+
+
 def default_steps(count):
     """About 2e7 particle-steps a timing (a few seconds on one core)."""
     return int(max(100, min(4000, 2.0e7 / count)))
@@ -82,6 +119,8 @@ def main(argv=None):
     threads = args.threads or available_cores()
     if threads < 2:
         parser.error("this process may use one core: nothing to compare")
+    costs = sync_costs(threads)
+    print(costs, flush=True)
     rows = []
     for count in args.sizes:
         for bonded in (False,) if args.unbonded_only else (False, True):
@@ -104,9 +143,13 @@ def main(argv=None):
             "same steps. LAMMPS " + (f"{version} (Debian) gran/hooke/history, serial and `mpirun -np {threads}`, "
                                       "unbonded rows only (it has no hydrate bond); same packing, dt, skin and "
                                       "stiffnesses as benchmarks/lammps_compare.py." if version else "not run."))
+    note += (f" Synchronisation (this machine, {threads} threads): a spinning barrier of the replayed graphs "
+             f"{costs['barrier_us']:.2f} us, a hand-over through the pool's locks {costs['lock_handover_us']:.1f} us, "
+             f"a spinning barrier of {costs['oversubscribed_threads']} threads (more than the cores) "
+             f"{costs['oversubscribed_barrier_us']:.0f} us.")
     print(write_results(args.name, rows, columns, {"title": "One run on every core: threads against one thread "
                                                             "and against LAMMPS", "device": device_name("cpu"),
-                                                   "threads": threads, "note": note}, args.out))
+                                                   "threads": threads, "sync": costs, "note": note}, args.out))
 
 
 if __name__ == "__main__":

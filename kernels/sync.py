@@ -5,10 +5,14 @@ kernels that record largest and smallest values with atomics (Warp's CPU runs
 
 The barrier spins: each thread counts its arrivals in a slot of its own (one cache line
 apart, written by that thread only, so no read-modify-write is shared), then waits until
-every other slot has come as far. A store inside the wait (to the spin counter) keeps the
-compiler from hoisting the load of the other slots out of the loop and gives the loop a
-side effect. On x86-64 (total store order) a thread that sees another's count also sees
-every store that thread made before it; the threads module uses it only there.
+every other slot has come as far. What makes the wait see the other threads' stores rests
+on the compiler, not on the language: the store inside the wait (to the spin counter) may
+alias the slots read, since Warp passes arrays without ``restrict``, so the compiler must
+load them again on every pass (and the loop has a side effect); Warp's C++ has no volatile
+or atomic load on the CPU to say it outright. ``tests/test_threads.py`` would hang if a
+change of Warp's code generation broke this. On x86-64 (total store order) a thread that
+sees another's count also sees every store that thread made before it; the threads
+module spins only there.
 """
 
 import warp as wp
@@ -20,12 +24,14 @@ SLOT = 16  # int64 entries between two threads' slots: 128 bytes, one cache line
 
 
 @wp.kernel
-def spin_barrier(arrivals: wp.array(dtype=wp.int64), spins: wp.array(dtype=wp.int64), me: int, count: int):
-    """Thread ``me`` of ``count`` waits here until all have arrived."""
+def spin_barrier(arrivals: wp.array(dtype=wp.int64), spins: wp.array(dtype=wp.int64), abort: wp.array(dtype=wp.int64),
+                 me: int, count: int):
+    """Thread ``me`` of ``count`` waits here until all have arrived, or until ``abort[0]``
+    is set (a thread's replay failed: mhwarp.engine.threads)."""
     mine = arrivals[me * wp.static(SLOT)] + wp.int64(1)
     arrivals[me * wp.static(SLOT)] = mine
     for other in range(count):
-        while arrivals[other * wp.static(SLOT)] < mine:
+        while arrivals[other * wp.static(SLOT)] < mine and abort[0] == wp.int64(0):
             spins[me * wp.static(SLOT)] = spins[me * wp.static(SLOT)] + wp.int64(1)
 
 

@@ -143,3 +143,20 @@ def test_a_gpu_ignores_threads(device):
     if device == "cpu":
         pytest.skip("a GPU's case")
     assert resolve_threads(8, wp.get_device(device)) == 1
+
+
+def test_many_ranges_and_a_change_of_replay_on_the_way(cpu_only):
+    """8 threads (ranges of 30 disks: pairs cross several ranges) launch by launch, and 2
+    threads switching between spinning graphs and lock-woken launches every 50 steps: the
+    bits of one thread after 300 steps."""
+    reference = specimen(1)
+    reference.run(300)
+    many = set_mode(specimen(8), "lock")
+    many.run(300)
+    assert_same(many, reference)
+    switching = specimen(2)
+    for chunk in range(6):
+        set_mode(switching, ("spin", "lock")[chunk % 2])
+        switching.run(50)
+    assert switching.solver._pool.spun > 0 and switching.solver._pool.locked > 0
+    assert_same(switching, reference)

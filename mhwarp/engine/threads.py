@@ -7,24 +7,35 @@ what one thread gives, bit for bit:
 
 - **No kernel depends on the order of its threads.** Every kernel run over ranges writes
   only its own disks' (or cells') entries; the CPU's half-pair force gather, which hands
-  reactions to higher disks in index order, is split in two launches with the same bits
+  reactions to higher disks in index order, is split in three launches with the same bits
   (kernels/forces.py, ``stage``); the wall forces are summed in disk order by one thread
   (reduce.py's one-level sum); the binning of disks into cells, whose ``atomic_add`` Warp's
   CPU runs as a plain read-modify-write, runs on one thread (the neighbour rows are sorted,
   so they do not depend on the order of the cells anyway).
 - **Status flags without races.** A kernel that records a largest or smallest value in the
   status array (``atomic_max``/``atomic_min``: a row overflow, a deep overlap, the first
-  non-finite state) writes, in each range, a private copy of the status, which the host
-  merges (largest, smallest) after the launch, over the ranges up to the first that
+  non-finite state) writes, in each range, a private copy of the status, merged (largest,
+  smallest) after the launch, over the ranges up to the first that
   overflowed (one thread stops there): the values of one thread's run, so the rows grow
   to the same capacity.
 - **Reductions in a fixed order.** The wall sums run in disk order on one thread whatever
   the thread count; the energies and the unbalanced force are summed on the host
   (mhwarp.engine.observe), which threads do not touch.
 
-A run of steps is recorded once (like a captured graph: the same launches with the same
-arguments, the rebuild as a branch the host decides from the rebuild flag) and replayed;
-``Solver`` drops a recording exactly when it would drop a graph.
+A run of steps (a chunk) is recorded once and replayed (``Solver`` drops a recording
+exactly when it would drop a graph), one of two ways with the same bits, chosen per chunk
+(``may_spin``):
+
+- **Graphs that spin.** One Warp CPU graph a thread, captured from the same launches: the
+  thread's range of each (a launch on one thread: on the first), then a barrier
+  (kernels/sync.py); a reporting launch's private statuses are merged by a kernel on the
+  first thread behind a barrier; the rebuild is the graph's conditional branch, entered
+  behind a barrier so that every thread has tested the flag before the rebuild clears it.
+  The threads replay their graphs at once, a step without Python. Used only where every
+  thread has a core to itself now (a spinning thread holds its core).
+- **Launch by launch.** The launches as a list (the rebuild a branch the host decides from
+  the rebuild flag), run one at a time from the pool, woken through locks, the host
+  merging the private statuses.
 """
 
 from __future__ import annotations
@@ -47,6 +58,8 @@ RAISED = [STATUS_OVERFLOW, STATUS_MAX_COUNT, STATUS_CELL_MAX]
 LOWERED = [STATUS_BAD_STEP, STATUS_BAD_INDEX, STATUS_DEEP_OVERLAP]
 
 _pools: dict[int, "Workers"] = {}
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_pools.clear)
 
 # spinning barriers inside captured graphs need a store order that x86-64 gives (kernels/sync.py)
 SPIN = platform.machine().lower() in ("x86_64", "amd64")
@@ -78,18 +91,29 @@ class Workers:
             self._done[k].release()
 
     def run(self, calls):
-        """Run calls[0] here and calls[1:] on the workers; return when all are done."""
+        """Run calls[0] here and calls[1:] on the workers; return when all are done, even
+        when interrupted (Ctrl-C): every worker started is waited for, then the first
+        error or interrupt is raised, so no worker is left running behind the caller."""
         with self._lock:
-            workers = len(calls) - 1
-            for k in range(workers):
-                self._calls[k], self._errors[k] = calls[k + 1], None
-                self._go[k].release()
+            started, pending = 0, None
             try:
+                for k in range(len(calls) - 1):
+                    self._calls[k], self._errors[k] = calls[k + 1], None
+                    self._go[k].release()
+                    started += 1
                 calls[0]()
-            finally:
-                for k in range(workers):
-                    self._done[k].acquire()
-            for k in range(workers):
+            except BaseException as error:
+                pending = error
+            for k in range(started):
+                while True:
+                    try:
+                        self._done[k].acquire()
+                        break
+                    except BaseException as error:  # an interrupt while waiting: wait on
+                        pending = pending or error
+            if pending is not None:
+                raise pending
+            for k in range(started):
                 if self._errors[k] is not None:
                     raise self._errors[k]
 
@@ -117,7 +141,8 @@ def resolve_threads(threads, device) -> int:
 
 
 def _pool(workers: int) -> Workers:
-    """One pool of ``workers`` threads per count, shared by the simulations of a process."""
+    """One pool of ``workers`` threads per count, shared by the simulations of a process (a
+    forked child, which inherits none of the threads, makes its own)."""
     pool = _pools.get(workers)
     if pool is None:
         pool = _pools[workers] = Workers(workers)
@@ -171,7 +196,6 @@ class Threads:
         if not device.is_cpu or count < 2:
             raise ValueError("Threads: a CPU and 2 threads or more")
         self.device, self.count, self.status = device, int(count), status
-        self.pool = _pool(self.count - 1)
         self.private = wp.zeros(self.count * STATUS_SIZE, dtype=wp.int32, device=device)
         self._private_views = [self.private[k * STATUS_SIZE:(k + 1) * STATUS_SIZE] for k in range(self.count)]
         self._private_host = self.private.numpy().reshape(self.count, STATUS_SIZE)  # (the same memory)
@@ -182,6 +206,11 @@ class Threads:
         self.spun = self.locked = 0  # replays run each way
         self.arrivals = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
         self.spins = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
+        self.abort = wp.zeros(1, dtype=wp.int64, device=device)  # set when a thread's replay failed
+
+    @property
+    def pool(self) -> Workers:
+        return _pool(self.count - 1)
 
     # -- launches ---------------------------------------------------------------------------
     def launch(self, kernel, dim, inputs, ranged=False, reports=False, bounded=False):
@@ -200,12 +229,12 @@ class Threads:
                                   inputs=[self._private_views[k] if private else inputs[0]] + list(inputs[1:])
                                   + ([start, stop] if bounded else [start]))
                         for k, (start, stop) in enumerate(ranges)]
-            operation = ("launch", commands, private)
+            operation = ("launch", commands, private, inputs[0])
         else:
             extra = ([0, dim] if bounded else [0]) if ranged else []
             commands = [wp.launch(kernel, dim=dim, device=self.device, record_cmd=True,
                                   inputs=list(inputs) + extra)]
-            operation = ("launch", commands, False)
+            operation = ("launch", commands, False, inputs[0])
         if self._recording is not None:
             self._recording.append(operation)
         else:
@@ -247,7 +276,14 @@ class Threads:
             if recorded.graphs is None:
                 recorded.graphs = self._capture_graphs(recorded.body)
             self.spun += 1
-            self.pool.run([functools.partial(wp.capture_launch, graph) for graph in recorded.graphs])
+            try:
+                self.pool.run([functools.partial(self._replay_graph, graph) for graph in recorded.graphs])
+            except BaseException:
+                if self.abort.numpy()[0]:  # a replay failed: the threads have left their barriers
+                    self.abort.zero_()
+                    self.arrivals.zero_()
+                    recorded.graphs = None
+                raise
             return
         if recorded.program is None:
             self._recording = []
@@ -257,8 +293,14 @@ class Threads:
             finally:
                 self._recording = None
         self.locked += 1
-        for operation in recorded.program:
-            self._run(operation)
+        pending = None
+        for operation in recorded.program:  # an interrupt waits for the chunk's end, as in a graph
+            try:
+                self._run(operation)
+            except KeyboardInterrupt as error:
+                pending = error
+        if pending is not None:
+            raise pending
 
     def may_spin(self):
         """Spinning threads need a core each: a spinning thread whose partner waits for a
@@ -284,9 +326,18 @@ class Threads:
         return graphs
 
     # -- captured graphs, one a thread ------------------------------------------------------
+    def _replay_graph(self, graph):
+        """One thread's graph; if it fails, the others are let out of their barriers (they
+        would spin for ever) and the state is left as it is, an error raised."""
+        try:
+            wp.capture_launch(graph)
+        except BaseException:
+            self.abort.fill_(1)
+            raise
+
     def _barrier(self):
         wp.launch(sync.spin_barrier, dim=1, device=self.device,
-                  inputs=[self.arrivals, self.spins, self._capturing, self.count])
+                  inputs=[self.arrivals, self.spins, self.abort, self._capturing, self.count])
 
     def _capture_launch(self, kernel, dim, inputs, ranged, reports, bounded):
         """Thread ``_capturing``'s part of a launch, then the barrier: its range of a ranged
@@ -324,20 +375,27 @@ class Threads:
                 for inner_operation in inner:
                     self._run(inner_operation)
             return
-        _, commands, private = operation
+        _, commands, private, status = operation
         if private:
-            main = self.status.numpy()
+            main = status.numpy()
             used = self._private_host[:len(commands)]
             used[:] = main
-        if len(commands) == 1:
-            commands[0].launch()
-        else:
-            self.pool.run([command.launch for command in commands])
-        if private:
-            # one thread stops at the first disk that overflows (every later one returns at
-            # once): the ranges after the first that overflowed do not count
-            overflowed = np.flatnonzero(used[:, STATUS_OVERFLOW])
-            if overflowed.size:
-                used = used[:overflowed[0] + 1]
-            main[RAISED] = used[:, RAISED].max(axis=0)
-            main[LOWERED] = used[:, LOWERED].min(axis=0)
+        try:
+            if len(commands) == 1:
+                commands[0].launch()
+            else:
+                self.pool.run([command.launch for command in commands])
+        finally:
+            if private:
+                self._merge(used, main)
+
+    @staticmethod
+    def _merge(used, main):
+        """The ranges' private statuses ``used`` into ``main``: one thread stops at the first
+        disk that overflows (every later one returns at once), so the ranges after the first
+        that overflowed do not count (kernels/sync.py, merge_status, does the same)."""
+        overflowed = np.flatnonzero(used[:, STATUS_OVERFLOW])
+        if overflowed.size:
+            used = used[:overflowed[0] + 1]
+        main[RAISED] = used[:, RAISED].max(axis=0)
+        main[LOWERED] = used[:, LOWERED].min(axis=0)
