@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -23,8 +24,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, commit, device_name, write_results  # noqa: E402
 
 
+
+
+def tree():
+    """The commit, with '+dirty' when the working tree has changes (what a run loads)."""
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
+                           cwd=Path(__file__).parent).stdout.strip()
+    return commit() + ("+dirty" if dirty else "")
+
+
 def run(threads, work):
     folder = Path(work) / f"threads-{threads}"
+    at = tree()
     started = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "mhwarp", "run", "--threads", str(threads), "--output", str(folder),
                            "--overwrite"], capture_output=True, text=True)
@@ -33,7 +44,7 @@ def run(threads, work):
         raise SystemExit(f"mhwarp run --threads {threads} failed (rc {proc.returncode}): {proc.stderr[-2000:]}")
     summary = json.loads((folder / "summary.json").read_text())
     results = summary.get("results", {})
-    return {"threads": threads, "seconds": seconds, "peak_q": results.get("peak_q"),
+    return {"threads": threads, "commit": at, "seconds": seconds, "peak_q": results.get("peak_q"),
             "strain_at_peak": results.get("axial_strain_at_peak"), "residual_q": results.get("residual_q"),
             "broken_bonds_final": results.get("broken_bonds_final"), "total_seconds": summary.get("total_seconds")}
 
@@ -53,18 +64,20 @@ def main(argv=None):
         rows = {r["threads"]: r for r in old["rows"]}
     for threads in args.threads:
         row = run(threads, args.work)
-        row["commit"] = commit()
+        row["barriers"] = os.environ.get("MHWARP_THREAD_BARRIERS", "auto")
         print(row, flush=True)
         rows[threads] = row
         one = rows.get(1)
         for r in rows.values():
             r["of_one_thread"] = r["seconds"] / one["seconds"] if one else None
-        columns = [("threads", "threads", "{}"), ("wall time [s]", "seconds", "{:.0f}"),
+        columns = [("threads", "threads", "{}"), ("barriers", "barriers", "{}"), ("wall time [s]", "seconds", "{:.0f}"),
                    ("of one thread", "of_one_thread", "{:.2f}"), ("peak q [Pa]", "peak_q", "{:.6g}"),
                    ("axial strain at peak", "strain_at_peak", "{:.4f}"), ("commit", "commit", "{}")]
         note = ("`mhwarp run` on the embedded default scene (its seed), one process a row, run one after another; "
                 "wall time of the whole command (generation, consolidation, bonding, shear, outputs). Equal peak q "
-                "across rows: the same specimen (any thread count gives the same bits).")
+                "across rows: the same specimen (any thread count gives the same bits). On this machine, shared "
+                "with other work, each run's session had the largest CPU share (`/proc/<pid>/autogroup` nice -20), "
+                "so that its threads had the cores; barriers: MHWARP_THREAD_BARRIERS.")
         write_results(args.name, [rows[k] for k in sorted(rows)], columns,
                       {"title": "The main job's wall time against its thread count", "device": device_name("cpu"),
                        "note": note}, out)
