@@ -1,7 +1,7 @@
 """Bytes and write time of the VTK frames (docs/outputs.md), and the pictures of docs/img.
 
     python benchmarks/postprocessing_io.py sizes RUN_DIR [--frames 5] [--tiles 13]
-    python benchmarks/postprocessing_io.py images RUN_DIR
+    python benchmarks/postprocessing_io.py images RUN_DIR [--early RUN_DIR_3PC]
 
 ``sizes``: frames of the shear checkpoint of RUN_DIR (a `mhwarp run` folder, 6,000 disks
 by default) written with mhwarp.io.vtk (.pvd series and VTKHDF) and with the writer of
@@ -208,10 +208,10 @@ def table(result):
     return "\n".join(lines)
 
 
-def images(run_dir):
+def images(run_dir, early_dir=None):
     """The pictures of docs/outputs.md: the failure view (non-affine displacement, broken
-    bonds) at 3 % and at the end (15 %), and the signed rotation, force chains and
-    displacement at the end."""
+    bonds) at 3 % (of ``early_dir`` where given: a run stopped early, the default job) and at
+    the end (15 %), and the signed rotation, force chains and displacement at the end."""
     import pyvista as pv
     from PIL import Image
 
@@ -222,15 +222,20 @@ def images(run_dir):
     out.mkdir(parents=True, exist_ok=True)
     exact = views.MODE_COLOURS + views.DIVERGING + views.BEYOND + views.COMPRESSION + views.TENSION
     palette = [c for colour in exact for c in (int(colour[k:k + 2], 16) for k in (1, 3, 5))]
-    folder = Path(run_dir) / "vtk"
-    strains = [float(pv.read(folder / f).field_data["axial_strain"][0]) for _, f in read_pvd(folder / "particles.pvd")]
-    three = min(range(len(strains)), key=lambda k: abs(strains[k] - 0.03))
-    for name, show, frame in (("pp-failure-3pc", "failure", three), ("pp-failure-15pc", "failure", -1),
-                              ("pp-rotation-15pc", "rotation", -1),
-                              ("pp-force-chains-15pc", "force_chains", -1),
-                              ("pp-displacement-15pc", "displacement", -1)):
+    def strains(run):
+        folder = Path(run) / "vtk"
+        return [float(pv.read(folder / f).field_data["axial_strain"][0]) for _, f in read_pvd(folder / "particles.pvd")]
+
+    early_dir = early_dir or run_dir
+    early = strains(early_dir)
+    three = min(range(len(early)), key=lambda k: abs(early[k] - 0.03))
+    for name, show, frame, run in (("pp-failure-3pc", "failure", three, early_dir),
+                                   ("pp-failure-15pc", "failure", -1, run_dir),
+                                   ("pp-rotation-15pc", "rotation", -1, run_dir),
+                                   ("pp-force-chains-15pc", "force_chains", -1, run_dir),
+                                   ("pp-displacement-15pc", "displacement", -1, run_dir)):
         raw = Path(tempfile.gettempdir()) / f"{name}.png"
-        if views.view(run_dir, screenshot=raw, frame=frame, show=show, renderer="paraview") != 0:
+        if views.view(run, screenshot=raw, frame=frame, show=show, renderer="paraview") != 0:
             raise SystemExit(f"pvpython could not draw {name}")
         picture = Image.open(raw).convert("RGB")
         adaptive = picture.quantize(colors=256 - len(exact), method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
@@ -238,7 +243,8 @@ def images(run_dir):
         colours = palette + adaptive.getpalette()[: 3 * (256 - len(exact))]
         fixed.putpalette(colours + [0] * (768 - len(colours)))
         picture.quantize(palette=fixed, dither=Image.Dither.NONE).save(out / f"{name}.png", optimize=True)
-        print(f"wrote {out / name}.png (frame {frame}, axial strain {strains[frame]:.2%})", file=sys.stderr)
+        print(f"wrote {out / name}.png ({run}, frame {frame}, axial strain {strains(run)[frame]:.2%})",
+              file=sys.stderr)
 
 
 def main():
@@ -250,11 +256,12 @@ def main():
     s.add_argument("--tiles", type=int, default=13)
     i = sub.add_parser("images")
     i.add_argument("run_dir")
+    i.add_argument("--early", help="the run folder of the 3 %% picture (default run_dir)")
     args = parser.parse_args()
     if args.command == "sizes":
         sizes(args.run_dir, args.frames, args.tiles)
     else:
-        images(args.run_dir)
+        images(args.run_dir, args.early)
 
 
 if __name__ == "__main__":
