@@ -40,11 +40,12 @@ def sync_costs(threads, barriers=5000):
     def spin(count, repeats):
         arrivals = wp.zeros(count * sync.SLOT, dtype=wp.int64, device="cpu")
         spins = wp.zeros(count * sync.SLOT, dtype=wp.int64, device="cpu")
+        abort = wp.zeros(1, dtype=wp.int64, device="cpu")
         graphs = []
         for k in range(count):
             with wp.ScopedCapture(device="cpu", force_module_load=True) as capture:
                 for _ in range(repeats):
-                    wp.launch(sync.spin_barrier, dim=1, inputs=[arrivals, spins, k, count], device="cpu")
+                    wp.launch(sync.spin_barrier, dim=1, inputs=[arrivals, spins, abort, k, count], device="cpu")
             graphs.append(capture.graph)
         pool = Workers(count - 1)
         pool.run([functools.partial(wp.capture_launch, g) for g in graphs])  # warm
