@@ -344,7 +344,7 @@ class Simulation:
             raise ValueError(f"steps = {str(steps)[:40]!r} is not a whole number of steps >= 0: give an int, "
                              "e.g. 1000")
         steps = int(steps)
-        if progress is not None and not isinstance(progress, bool):
+        if progress is not None and not isinstance(progress, (bool, np.bool_)):
             raise ValueError(f"progress = {str(progress)[:40]!r}: give None, True or False")
         show = progress if progress is not None else steps >= 20 * self.graph_steps and sys.stderr.isatty()
         target = self.step_count + steps

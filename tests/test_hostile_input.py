@@ -509,7 +509,7 @@ def test_a_run_folder_belongs_to_one_process(finished_run, tmp_path, capsys):
         "import fcntl, os, sys, time\n"
         f"fd = os.open({str(copy / '.mhwarp.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode())\n"
-        "print('held', flush=True); time.sleep(120)\n")], stdout=subprocess.PIPE, text=True)
+        "print('held', flush=True); sys.stdin.read()\n")], stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
         before = sorted(p.name for p in copy.iterdir())
@@ -575,12 +575,19 @@ def test_check_of_a_pipe_or_a_device_is_refused(tmp_path, capsys):
         assert code == 2 and "not a regular file" in err
 
 
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="needs /dev/full (Linux)")
 def test_default_onto_a_full_device_is_one_line(monkeypatch, capsys):
+    import contextlib
     import sys
     full = open("/dev/full", "w")
-    monkeypatch.setattr(sys, "stdout", full)
-    code = main(["default"])
-    err = capsys.readouterr().err
+    try:
+        monkeypatch.setattr(sys, "stdout", full)
+        code = main(["default"])
+        err = capsys.readouterr().err
+    finally:
+        monkeypatch.undo()
+        with contextlib.suppress(OSError):
+            full.close()
     assert code == 1 and "No space left on device" in err and "Traceback" not in err
 
 
@@ -681,3 +688,22 @@ def test_api_run_takes_whole_steps_and_set_dt_a_number():
         sim.set_dt("1e-8")
     sim.run(np.int64(2))
     assert sim.step_count == 2
+
+
+def test_taking_a_run_folder_removes_only_its_own_temporary_files(tmp_path):
+    """A killed writer's .partial files of the run go when its folder is taken; those of
+    anything else under it (another run in a subfolder, a user's files) stay."""
+    from mhwarp.io.files import hold_run_folder
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "vtk" / "particles").mkdir(parents=True)
+    (run / "other" / "checkpoints").mkdir(parents=True)
+    own = [run / ".results.h5.partial", run / "checkpoints" / ".shear.h5.partial",
+           run / "vtk" / "particles" / ".frame_1.vtp.partial"]
+    foreign = [run / "other" / "checkpoints" / ".shear.h5.partial", run / "other" / ".results.h5.partial"]
+    for path in own + foreign:
+        path.write_text("x")
+    with hold_run_folder(run):
+        pass
+    assert not any(p.exists() for p in own)
+    assert all(p.exists() for p in foreign)

@@ -587,6 +587,13 @@ class ShearRun:
         self.pipeline, self.sim, self.config = pipeline, sim, c
         self.started = time.perf_counter()
         progress = resume
+        if resume is not None and pipeline.records.get("axial_strain") and "coordination" not in pipeline.records:
+            # records of a shear checkpointed before the coordination fix (coordination_contacts
+            # counted bonded contacts twice): a resumed series would mix the two meanings
+            raise StageError("this shear was checkpointed by an older mhwarp, whose records mean other things "
+                             "(coordination_contacts counted bonded contacts twice): rerun the shear from the "
+                             "stage checkpoint before it (mhwarp resume <run>/checkpoints/bond.h5, or "
+                             "consolidate.h5 without bonds)")
         if progress is None:
             width0, height0 = box_dimensions(sim)
             progress = {"width0": width0, "height0": height0, "start_step": sim.step_count}

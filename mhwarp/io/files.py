@@ -21,6 +21,20 @@ def replace_atomically(tmp: Path, final: Path):
     os.replace(tmp, final)
 
 
+def own_partials(folder):
+    """The temporary files (``.*.partial``) of the run in ``folder``: at its top level, in
+    checkpoints/ and in the VTK series' folders (vtk*/ and their series), never in a
+    folder that is not the run's (another run's, holding its own lock, or anything else)."""
+    folder = Path(folder)
+    places = [folder, folder / "checkpoints"]
+    for series in sorted(folder.glob("vtk*")):
+        if series.is_dir() and not (series / LOCK_NAME).exists():
+            places += [series] + [p for p in sorted(series.iterdir()) if p.is_dir()]
+    for place in places:
+        if place.is_dir():
+            yield from place.glob(".*.partial")
+
+
 @contextlib.contextmanager
 def atomic_file(path: Path):
     """Yield the temporary path to write ``path`` through; renamed into place when the
@@ -81,7 +95,7 @@ def hold_run_folder(folder):
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         _held[key] = [fd, 1]
-        for partial in folder.rglob(".*.partial"):  # left by a writer that was killed
+        for partial in own_partials(folder):  # left by a writer of this run that was killed
             partial.unlink(missing_ok=True)
     except BaseException:
         os.close(fd)
