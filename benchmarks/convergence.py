@@ -336,26 +336,27 @@ def figure(table, by, path, meta):
     import matplotlib.pyplot as plt
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 5))
-    markers = {"rate": "o", "dt": "s", "precision": "^", "damping": "D", "size": "v"}
-    for axis, marker in markers.items():
-        pts = [e for e in table if e["axis"] == axis]
-        if not pts:
-            continue
-        error = [max(abs(e[k]["change"]) / t for k, t in TOLERANCE.items()) for e in pts]
-        worst = [max(TOLERANCE, key=lambda k: abs(e[k]["change"]) / TOLERANCE[k]) for e in pts]
-        bars = [2 * e[k]["se"] / TOLERANCE[k] if math.isfinite(e[k]["se"]) else 0.0 for e, k in zip(pts, worst)]
-        seconds = [e["particle_steps"] for e in pts]
-        ax.errorbar(seconds, error, yerr=bars, fmt=marker, capsize=3, label=axis)
-        for e, x, y in zip(pts, seconds, error):
-            ax.annotate(f"{e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa", (x, y), fontsize=6,
-                        xytext=(3, 3), textcoords="offset points")
-    ax.axhline(1.0, color="r", ls="--", lw=0.8, label="tolerance")
-    ax.set_xscale("log")
-    ax.set_yscale("symlog", linthresh=0.1)
-    ax.set_xlabel("particle-steps of one shear at the coarser setting (the cost; seconds in the table)")
-    ax.set_ylabel("|change of the mean| / tolerance (bars: 2 SE)")
-    ax.set_title(f"ensembles, {', '.join(meta['commits'])}", fontsize=9)
-    ax.legend(fontsize=8)
+    # one row per comparison: the signed change of peak q and of q over 10-15 % in units of
+    # their tolerances, with 2 SE bars (the point values at 10 % and 15 % are in the table:
+    # their SEs of 10-20 % would swamp the axis)
+    shown = {"peak_q": ("o", "peak q"), "q_10_to_15": ("s", "q over 10-15 %")}
+    labels = []
+    for row, e in enumerate(table):
+        labels.append(f"{e['axis']} {e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa "
+                      f"({entry_n(e)} seeds)")
+        for k, (key, (marker, name)) in enumerate(shown.items()):
+            change, se = e[key]["change"] / TOLERANCE[key], e[key]["se"] / TOLERANCE[key]
+            ax.errorbar(change, row + (k - 0.5) * 0.25, xerr=2 * se if math.isfinite(se) else None, fmt=marker,
+                        color=f"C{k}", capsize=3, label=name if row == 0 else None)
+    ax.axvline(-1.0, color="r", ls="--", lw=0.8, label="tolerance (2 % peak, 5 % residual)")
+    ax.axvline(1.0, color="r", ls="--", lw=0.8)
+    ax.axvline(0.0, color="k", lw=0.5)
+    ax.set_yticks(range(len(labels)))
+    ax.set_yticklabels(labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("change of the ensemble mean / tolerance (bars: 2 SE, paired by seed)")
+    ax.set_title(f"halving each setting; runs at {', '.join(meta['commits'])}", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
     rates = by.get("rate", {})
     for i, rate in enumerate(sorted(rates, reverse=True)):
         seeds = rates[rate].get(1.0e6, {})
