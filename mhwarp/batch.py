@@ -140,7 +140,7 @@ class Batch:
     writers and output folders are not (a batch writes through its members, e.g.
     BatchedShear). ``with batch.caching():`` observes the whole batch once a step for all
     members' reads (outside it every read is fresh). threads: the batch's CPU threads, as for a
-    Simulation (None or 0: the cores this process may use; any count gives the same bits)."""
+    Simulation (None: one, 0: the cores this process may use; any count gives the same bits)."""
 
     def __init__(self, sims, dt=None, graph_steps=None, threads=None):
         sims = list(sims)

@@ -31,8 +31,8 @@ def _threads(value):
 
 def add_threads_option(p):
     """--threads on a subcommand (mhwarp.engine.threads; the results do not depend on it)."""
-    p.add_argument("--threads", type=_threads, default=0, metavar="N",
-                   help="CPU threads of one run (default 0: every core this process may use; 1: one thread); "
+    p.add_argument("--threads", type=_threads, default=1, metavar="N",
+                   help="CPU threads of one run (default 1; 0: every core this process may use); "
                         "the same results to the bit for any N; ignored on a GPU")
 
 

@@ -118,7 +118,7 @@ class Simulation:
     the smaller radius; None accepts any overlap. half_pairs: None (default) evaluates each
     pair once on the CPU (threads run in disk order) and from both sides on a GPU; False on
     the CPU runs the GPU's way (what the tests use to check it without a GPU). threads: CPU
-    threads for the steps, None or 0 (default) the cores this process may use
+    threads for the steps, None (default) one, 0 the cores this process may use
     (``os.sched_getaffinity``), 1 one thread (the captured graph); any count gives the same
     bits (mhwarp.engine.threads); ignored on a GPU.
     Outputs: ``writers`` (mhwarp.io.writers, e.g. ``standard_writers(100, 600)``) into

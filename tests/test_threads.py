@@ -128,9 +128,10 @@ def test_the_first_non_finite_state_is_reported_alike(cpu_only):
     assert "disk 100" in reports[0]
 
 
-def test_threads_resolve_to_the_cores_this_process_may_use():
+def test_threads_resolve_to_one_or_the_cores_this_process_may_use():
     cpu = wp.get_device("cpu")
-    assert resolve_threads(None, cpu) == resolve_threads(0, cpu) == available_cores()
+    assert resolve_threads(None, cpu) == 1  # one unless asked (threads gain little on small CPUs)
+    assert resolve_threads(0, cpu) == available_cores()
     assert resolve_threads(3, cpu) == 3
     for bad in (-1, 1.5, "2", True):
         with pytest.raises(ValueError):

@@ -196,7 +196,7 @@ def check_fits(config, device):
 class Pipeline:
     """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
     checkpoints/<stage>.h5, plots, and the VTK series of the shear stage. threads: the CPU
-    threads of every stage's Simulation (None or 0: the cores this process may use; the
+    threads of every stage's Simulation (None: one, 0: the cores this process may use; the
     results do not depend on it)."""
 
     def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log="stderr", threads=None):

@@ -44,7 +44,7 @@ class Solver:
     skin [m]: neighbour-list skin; rebuild: 'skin' (when a disk moved more than skin/2) or
     'always'; use_graph: capture chunks of steps; max_initial_overlap: refuse disks that
     overlap by more than this fraction of the smaller radius at the first build; threads:
-    CPU threads (mhwarp.engine.threads.resolve_threads: None or 0 the cores this process
+    CPU threads (mhwarp.engine.threads.resolve_threads: None one, 0 the cores this process
     may use; 1 the captured graph of one thread; ignored on a GPU).
     """
 

@@ -127,16 +127,20 @@ def available_cores() -> int:
 
 
 def resolve_threads(threads, device) -> int:
-    """The CPU threads a simulation on ``device`` uses: ``threads`` (1 or more), or with None
-    or 0 the cores this process may use; 1 on a GPU, where threads do not apply."""
-    if threads is None or (isinstance(threads, (int, np.integer)) and not isinstance(threads, bool)
-                           and threads == 0):
+    """The CPU threads a simulation on ``device`` uses: ``threads`` (1 or more), 0 for the
+    cores this process may use, None (the default) for one: on this project's 2-core CPU two
+    threads step a specimen 0.83-1.28 times as fast as one (docs/performance.md), slower
+    below some thousands of disks, so they are asked for, not assumed. 1 on a GPU, where
+    threads do not apply."""
+    if threads is None:
+        count = 1
+    elif isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads == 0:
         count = available_cores()
     elif isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1:
         count = int(threads)
     else:
-        raise ValueError(f"threads = {threads!r}: use a whole number >= 1, or None or 0 for the cores this process "
-                         f"may use ({available_cores()})")
+        raise ValueError(f"threads = {threads!r}: use a whole number >= 1, 0 for the cores this process may use "
+                         f"({available_cores()}), or None for one")
     return 1 if device.is_cuda else count
 
 
