@@ -16,7 +16,7 @@ from test_batch import BOTTOM, LEFT, RIGHT, TOP, assert_same, at_one_dt, box_spe
 THREADS = (1, 2, 3)
 # (threads, how the threaded replays run): spinning graphs and lock-woken launches, which
 # the threads choose between by the machine's load (engine/threads.py, may_spin)
-RUNS = ((1, None), (2, "spin"), (2, "lock"), (3, "spin"), (3, "lock"))
+RUNS = ((1, None), (2, "spin"), (2, "lock"), (3, "spin"), (3, "lock"), (2, "single"))
 
 
 def set_mode(sim, mode):
@@ -78,6 +78,7 @@ def test_any_thread_count_gives_the_bits_of_one(cpu_only, formation, rolling, ha
     assert [s.threads for s in sims] == [t for t, _ in RUNS]
     assert [sims[k].solver._pool.spun > 0 for k in (1, 3)] == [True, True]
     assert [sims[k].solver._pool.locked > 0 for k in (2, 4)] == [True, True]
+    assert sims[5].solver._pool.singled > 0 and sims[5].solver._pool.spun == 0
     reference = sims[0]
     broken = int(np.sum(~reference.bond_state().intact))
     assert 0 < broken < 0.8 * reference.model.bond_count, "the test would not see both breaks and intact bonds"
@@ -148,8 +149,8 @@ def test_a_gpu_ignores_threads(device):
 
 def test_many_ranges_and_a_change_of_replay_on_the_way(cpu_only):
     """8 threads (ranges of 30 disks: pairs cross several ranges) launch by launch, and 2
-    threads switching between spinning graphs and lock-woken launches every 50 steps: the
-    bits of one thread after 300 steps."""
+    threads switching between spinning graphs, lock-woken launches and one thread's graph
+    every 50 steps: the bits of one thread after 300 steps."""
     reference = specimen(1)
     reference.run(300)
     many = set_mode(specimen(8), "lock")
@@ -157,7 +158,8 @@ def test_many_ranges_and_a_change_of_replay_on_the_way(cpu_only):
     assert_same(many, reference)
     switching = specimen(2)
     for chunk in range(6):
-        set_mode(switching, ("spin", "lock")[chunk % 2])
+        set_mode(switching, ("spin", "lock", "single")[chunk % 3])
         switching.run(50)
-    assert switching.solver._pool.spun > 0 and switching.solver._pool.locked > 0
+    pool = switching.solver._pool
+    assert pool.spun > 0 and pool.locked > 0 and pool.singled > 0
     assert_same(switching, reference)

@@ -23,7 +23,7 @@ what one thread gives, bit for bit:
   (mhwarp.engine.observe), which threads do not touch.
 
 A run of steps (a chunk) is recorded once and replayed (``Solver`` drops a recording
-exactly when it would drop a graph), one of two ways with the same bits, chosen per chunk
+exactly when it would drop a graph), one of these ways, all with the same bits, chosen per chunk
 (``may_spin``):
 
 - **Graphs that spin.** One Warp CPU graph a thread, captured from the same launches: the
@@ -33,9 +33,13 @@ exactly when it would drop a graph), one of two ways with the same bits, chosen 
   behind a barrier so that every thread has tested the flag before the rebuild clears it.
   The threads replay their graphs at once, a step without Python. Used only where every
   thread has a core to itself now (a spinning thread holds its core).
-- **Launch by launch.** The launches as a list (the rebuild a branch the host decides from
-  the rebuild flag), run one at a time from the pool, woken through locks, the host
-  merging the private statuses.
+- **One thread's graph.** Where a core for each thread is not to be had now, the chunk is
+  captured as one graph on the calling thread, each launch over one range (the split
+  gather's one-range form has the one-pass kernel's bits): one thread's speed, not the
+  milliseconds a spinning barrier waits for a descheduled partner.
+- **Launch by launch** (mode "lock", which the tests use). The launches as a list (the
+  rebuild a branch the host decides from the rebuild flag), run one at a time from the
+  pool, woken through locks, the host merging the private statuses.
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ if hasattr(os, "register_at_fork"):
 
 # spinning barriers inside captured graphs need a store order that x86-64 gives (kernels/sync.py)
 SPIN = platform.machine().lower() in ("x86_64", "amd64")
+SINGLE = "single"  # (what _capturing holds while one thread's graph of a whole chunk is captured)
 
 
 class Workers:
@@ -178,10 +183,12 @@ def running_elsewhere() -> int:
 
 def barrier_mode() -> str:
     """MHWARP_THREAD_BARRIERS: "auto" (default: spin while every thread has a core to
-    itself), "spin" (always: a machine or a share of it held for this run alone) or "lock"."""
+    itself, else one thread's graph), "spin" (always, on x86-64: a machine or a share of it
+    held for this run alone), "single" (one thread's graph always) or "lock" (launch by
+    launch from the lock-woken pool)."""
     mode = os.environ.get("MHWARP_THREAD_BARRIERS", "auto").strip().lower() or "auto"
-    if mode not in ("auto", "spin", "lock"):
-        raise ValueError(f"MHWARP_THREAD_BARRIERS = {mode!r}: use auto, spin or lock")
+    if mode not in ("auto", "spin", "lock", "single"):
+        raise ValueError(f"MHWARP_THREAD_BARRIERS = {mode!r}: use auto, spin, lock or single")
     return mode
 
 
@@ -189,7 +196,7 @@ class Recorded:
     """A run of launches to replay: its body, and the forms made of it so far."""
 
     def __init__(self, body):
-        self.body, self.graphs, self.program = body, None, None
+        self.body, self.graphs, self.program, self.single = body, None, None, None
 
 
 class Threads:
@@ -207,7 +214,7 @@ class Threads:
         self._capturing = None  # the thread whose graph is being captured
         # how replays run: "auto", or "spin" / "lock" always (MHWARP_THREAD_BARRIERS; tests set it)
         self.mode = barrier_mode()
-        self.spun = self.locked = 0  # replays run each way
+        self.spun = self.locked = self.singled = 0  # replays run each way
         self.arrivals = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
         self.spins = wp.zeros(self.count * sync.SLOT, dtype=wp.int64, device=device)
         self.abort = wp.zeros(1, dtype=wp.int64, device=device)  # set when a thread's replay failed
@@ -246,6 +253,9 @@ class Threads:
 
     def branch(self, flag, body):
         """The launches of ``body()``, run when ``flag[0]`` is non-zero at that point."""
+        if self._capturing is SINGLE:
+            wp.capture_if(flag, on_true=body)
+            return
         if self._capturing is not None:
             def body_after_all_tested():
                 self._barrier()  # every thread has read the flag before the body may clear it
@@ -274,9 +284,17 @@ class Threads:
 
     def replay(self, recorded):
         """Run a recording: as one captured graph a thread, the threads meeting at spinning
-        barriers, when every thread has a core to itself now (``may_spin``); else launch by
-        launch, the threads woken through locks. Both give the same bits."""
-        if self.may_spin():
+        barriers, when every thread has a core to itself now (``may_spin``); else as one
+        graph on this thread alone (the launches over one range each). Mode "lock" (tests):
+        launch by launch, the threads woken through locks. All give the same bits."""
+        if self.mode == "single" or (self.mode in ("auto", "spin") and not self.may_spin()):
+            # a core for each thread is not to be had now: the chunk as one thread's graph
+            if recorded.single is None:
+                recorded.single = self._capture_single(recorded.body)
+            self.singled += 1
+            wp.capture_launch(recorded.single)
+            return
+        if self.mode != "lock":
             if recorded.graphs is None:
                 recorded.graphs = self._capture_graphs(recorded.body)
             self.spun += 1
@@ -305,6 +323,17 @@ class Threads:
                 pending = error
         if pending is not None:
             raise pending
+
+    def _capture_single(self, body):
+        """The chunk as one graph run by the calling thread: each launch over one range (the
+        split gather's one-range form, with the bits of the one-pass kernel)."""
+        self._capturing = SINGLE
+        try:
+            with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
+                body()
+        finally:
+            self._capturing = None
+        return capture.graph
 
     def may_spin(self):
         """Spinning threads need a core each: a spinning thread whose partner waits for a
@@ -348,6 +377,10 @@ class Threads:
         launch (a private status where the kernel reports, merged by thread 0 after all are
         done), or the whole launch on thread 0."""
         k = self._capturing
+        if k is SINGLE:
+            extra = ([0, dim] if bounded else [0]) if ranged else []
+            wp.launch(kernel, dim=dim, device=self.device, inputs=list(inputs) + extra)
+            return
         if ranged and isinstance(dim, int) and dim > 1:
             ranges = split(dim, self.count)
             private = reports and len(ranges) > 1
