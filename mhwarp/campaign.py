@@ -41,6 +41,9 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
     from .biaxial import Pipeline, load_scene
 
     wp.config.log_level = wp.LOG_WARNING
+    if str(device).startswith("cpu"):  # a worker process's Warp says no CUDA driver was found: noise on the CPU
+        from .progress import without_cuda_driver_line
+        without_cuda_driver_line(wp.init)
     config = load_scene(scene, **overrides)
     summary = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads).run(
         overwrite=overwrite, until=until)
