@@ -90,7 +90,8 @@ def _thread_note(args):
         return ""
     from .engine.threads import resolve_threads
     import warp as wp
-    return f" ({resolve_threads(args.threads, wp.get_device('cpu'))} threads)"
+    count = resolve_threads(args.threads, wp.get_device('cpu'))
+    return f" ({count} thread{'s' * (count > 1)})"
 
 
 def cmd_resume(args):
