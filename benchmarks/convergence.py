@@ -48,6 +48,7 @@ from common import RESULTS, commit, device_name  # noqa: E402
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
 from mhwarp.biaxial.analysis import BREAK_MODES as MODES, run_observables  # noqa: E402
 from mhwarp.biaxial.ensemble import judge, mean_difference, mohr_coulomb_fit, spread  # noqa: E402
+from mhwarp.campaign import spread_text  # noqa: E402
 from mhwarp.biaxial.schema import load_scene  # noqa: E402
 from mhwarp.biaxial.settings import SETTINGS  # noqa: E402
 from mhwarp.io.files import atomic_file  # noqa: E402
@@ -295,20 +296,21 @@ def report(cache, results_dir, device):
         if e["axis"] != "rate" and e["value"] == BASE[e["axis"]]:
             continue  # the base ensemble, listed once (with the rates)
         lines.append(f"| {e['axis']} | {e['value']} | {e['pressure'] / 1e6:g} | {len(e['seeds'])} | "
-                     f"{fmt(e['peak_q'], 1e-6)} | {fmt(e['strain_at_peak'], 100, '.2f')} % | "
-                     f"{fmt(e['q_at_10'], 1e-6)} | {fmt(e['q_at_15'], 1e-6)} | {fmt(e['q_10_to_15'], 1e-6)} | "
-                     f"{fmt(e['max_dilatancy'], 1, '.3f')} |")
+                     f"{spread_text(e['peak_q'], 1e-6)} | {spread_text(e['strain_at_peak'], 100, '.2f')} % | "
+                     f"{spread_text(e['q_at_10'], 1e-6)} | {spread_text(e['q_at_15'], 1e-6)} | "
+                     f"{spread_text(e['q_10_to_15'], 1e-6)} | "
+                     f"{spread_text(e['max_dilatancy'], 1, '.3f')} |")
     if strengths:
         lines += ["", "## Mohr-Coulomb over the pressures", "",
                   "| axis | value | c per seed [MPa] | phi per seed [deg] | pooled c +- SE [MPa] | pooled phi +- SE "
                   "[deg] | secant phi per pressure [deg] |", "|" + "---|" * 7]
         for s in strengths:
             pooled = s.get("pooled")
-            lines.append(f"| {s['axis']} | {s['value']} | {fmt(s['cohesion'], 1e-6)} | "
-                         f"{fmt(s['friction_angle'], 1, '.2f')} "
+            lines.append(f"| {s['axis']} | {s['value']} | {spread_text(s['cohesion'], 1e-6)} | "
+                         f"{spread_text(s['friction_angle'], 1, '.2f')} "
                          f"| {pooled['cohesion'] / 1e6:.3f} +- {pooled['se_cohesion'] / 1e6:.3f} | "
                          f"{pooled['friction_angle']:.2f} +- {pooled['se_friction_angle']:.2f} | "
-                         + ", ".join(f"{p} Pa: {fmt(v, 1, '.2f')}" for p, v in s["secant"].items()) + " |"
+                         + ", ".join(f"{p} Pa: {spread_text(v, 1, '.2f')}" for p, v in s["secant"].items()) + " |"
                          if pooled else f"| {s['axis']} | {s['value']} | - | - | - | - | - |")
     with atomic_file(results_dir / f"convergence-{kind}.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
@@ -318,16 +320,6 @@ def report(cache, results_dir, device):
 
 def entry_n(entry):
     return len(entry["seeds"]) if entry["paired"] else min(len(v) for v in entry["seeds"].values())
-
-
-def fmt(s, scale, spec=".3f"):
-    """'mean +- std [min, max]' of a spread, scaled."""
-    if not s["n"]:
-        return "-"
-    if s["n"] == 1:
-        return f"{s['mean'] * scale:{spec}} (one specimen)"
-    return (f"{s['mean'] * scale:{spec}} +- {s['std'] * scale:{spec}} [{s['min'] * scale:{spec}}, "
-            f"{s['max'] * scale:{spec}}]")
 
 
 def figure(table, by, path, meta):

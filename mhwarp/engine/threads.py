@@ -327,7 +327,11 @@ class Threads:
     def _capture_single(self, body):
         """The chunk as one graph run by the calling thread: each launch over one range (the
         split gather's one-range form, with the bits of the one-pass kernel)."""
-        self._capturing = SINGLE
+        return self._capture(body, SINGLE)
+
+    def _capture(self, body, who):
+        """``body``'s launches captured as ``who``'s graph (a thread index, or SINGLE)."""
+        self._capturing = who
         try:
             with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
                 body()
@@ -347,16 +351,7 @@ class Threads:
         return running_elsewhere() + self.count <= available_cores()
 
     def _capture_graphs(self, body):
-        graphs = []
-        for k in range(self.count):
-            self._capturing = k
-            try:
-                with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
-                    body()
-            finally:
-                self._capturing = None
-            graphs.append(capture.graph)
-        return graphs
+        return [self._capture(body, k) for k in range(self.count)]
 
     # -- captured graphs, one a thread ------------------------------------------------------
     def _replay_graph(self, graph):
