@@ -18,6 +18,18 @@ def reduction_group(device):
     return 64 if device.is_cuda else 4096
 
 
+@wp.func
+def wall_column(column: int, column_stride: int, row_stride: int, length: int,
+                member_start: wp.array(dtype=wp.int32), segmented: int):
+    """(first entry, entries) of wall ``column``'s per-disk values; in a batch (``segmented``)
+    wall w = 4 m + l reads column l over member m's disks only."""
+    if segmented != 0:
+        m = column // 4
+        return wp.vec2i((column - 4 * m) * column_stride + member_start[m] * row_stride,
+                        member_start[m + 1] - member_start[m])
+    return wp.vec2i(column * column_stride, length)
+
+
 @functools.cache
 def make_ordered_wall_sum(dtype, segmented=False):
     """Each wall's force and contacts from its per-disk column, in disk order, as the CPU's
@@ -33,12 +45,9 @@ def make_ordered_wall_sum(dtype, segmented=False):
         column = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        first = column * column_stride
-        n = length
-        if wp.static(segmented):
-            m = column // 4
-            first = (column - 4 * m) * column_stride + member_start[m]
-            n = member_start[m + 1] - member_start[m]
+        segment = wall_column(column, column_stride, 1, length, member_start, wp.static(int(segmented)))
+        first = segment[0]
+        n = segment[1]
         total = dtype(0.0)
         number = int(0)
         for k in range(n):
@@ -71,12 +80,9 @@ def make_column_sum(dtype, segmented=False):
         column, g = wp.tid()
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        first = column * column_stride
-        n = length
-        if wp.static(segmented):
-            m = column // 4
-            first = (column - 4 * m) * column_stride + member_start[m] * row_stride
-            n = member_start[m + 1] - member_start[m]
+        segment = wall_column(column, column_stride, row_stride, length, member_start, wp.static(int(segmented)))
+        first = segment[0]
+        n = segment[1]
         total = dtype(0.0)
         number = int(0)
         start = g * group
