@@ -707,3 +707,15 @@ def test_taking_a_run_folder_removes_only_its_own_temporary_files(tmp_path):
         pass
     assert not any(p.exists() for p in own)
     assert all(p.exists() for p in foreign)
+
+
+def test_a_shear_checkpointed_before_the_coordination_fix_is_not_resumed():
+    """Records without `coordination` (a shear checkpointed when coordination_contacts still
+    counted bonded contacts twice) are refused in one line, not continued with mixed meanings."""
+    from types import SimpleNamespace
+
+    from mhwarp.biaxial.stages import ShearRun
+    from mhwarp.errors import StageError
+    pipeline = SimpleNamespace(config=None, records={"axial_strain": [0.01], "coordination_contacts": [7.4]})
+    with pytest.raises(StageError, match="checkpointed by an older mhwarp"):
+        ShearRun(pipeline, None, resume={"width0": 0.4, "height0": 0.8, "start_step": 0})
