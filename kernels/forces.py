@@ -20,7 +20,9 @@ by ``"cross"`` (from its lower disk, which stores what it would hand over: the f
 higher disk, the shear force, the rolling moment, per neighbour slot and per bond), and
 ``"handover"`` puts into each disk's accumulator what its lower partners of earlier ranges
 hand it, in the order one thread adds them (partner by partner, a bond before a contact):
-these come before any partner of its own range. ``"range"`` is then the one-pass kernel
+these come before any partner of its own range. Both act only on the disks near a range's
+ends that have such partners (``cross_from``, ``handover_to``: kernels/windows.py); the
+others return at once (an accumulator left alone holds the zero the range kernel left). ``"range"`` is then the one-pass kernel
 over the range, reading the crossing pairs it owns from the store. A crossing pair that does
 not act stores zeros, which add nothing: a running sum that starts at +0 never becomes -0
 (x + y is -0 only if both are), and x + 0 = x for every other x. The launches take
@@ -239,9 +241,17 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         reaction_force: wp.array(dtype=vec), reaction_torque: wp.array(dtype=dtype),
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
         pair_force: wp.array(dtype=vec), pair_shear: wp.array(dtype=dtype), pair_moment: wp.array(dtype=dtype),
-        bond_force: wp.array(dtype=vec), offset: int, stop: int,
+        bond_force: wp.array(dtype=vec), cross_from: wp.array(dtype=wp.int32),
+        handover_to: wp.array(dtype=wp.int32), offset: int, stop: int,
     ):
         i = wp.tid() + offset
+        # the two launches before the range's own act near its ends only (kernels/windows.py)
+        if wp.static(cross_stage):
+            if i < cross_from[stop]:
+                return
+        if wp.static(handover_stage):
+            if i >= handover_to[offset]:
+                return
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
         zero = dtype(0.0)

@@ -163,3 +163,65 @@ def test_many_ranges_and_a_change_of_replay_on_the_way(cpu_only):
     pool = switching.solver._pool
     assert pool.spun > 0 and pool.locked > 0 and pool.singled > 0
     assert_same(switching, reference)
+
+
+def brute_windows(rows, bond_rows, n):
+    """cross_from and handover_to of kernels/windows.py by their definitions."""
+    partners = [sorted(set(r) | set(b)) for r, b in zip(rows, bond_rows)]
+    cross = [min([i for i in range(b) if partners[i] and max(partners[i]) >= b], default=b) for b in range(n + 1)]
+    hand = [max([j + 1 for j in range(a, n) if partners[j] and min(partners[j]) < a], default=a)
+            for a in range(n + 1)]
+    return np.array(cross), np.array(hand)
+
+
+@pytest.mark.parametrize("bonded", [False, True])
+def test_the_split_gathers_windows_are_those_of_their_definition(cpu_only, bonded):
+    """Random symmetric rows (some empty, some partners far away) and bond rows: the windows
+    the kernel finds in one walk are the brute-force ones for every possible boundary."""
+    from mhwarp.kernels.windows import pair_windows
+    rng = np.random.default_rng(5)
+    n, capacity = 60, 6
+    pairs = set()
+    for i in range(n):
+        for _ in range(rng.integers(0, 3)):
+            j = int(np.clip(i + rng.integers(-4, 5) + (25 if rng.random() < 0.05 else 0), 0, n - 1))
+            if j != i:
+                pairs.add((min(i, j), max(i, j)))
+    rows = [[] for _ in range(n)]
+    for a, b in pairs:
+        rows[a].append(b)
+        rows[b].append(a)
+    bond_rows = [[] for _ in range(n)]
+    if bonded:
+        for _ in range(20):
+            a, b = sorted(rng.choice(n, 2, replace=False))
+            bond_rows[a].append(b)
+            bond_rows[b].append(a)
+    rows, bond_rows = [sorted(r)[:capacity] for r in rows], [sorted(set(b)) for b in bond_rows]
+    index = np.zeros((n, capacity), np.int32)
+    for i, r in enumerate(rows):
+        index[i, :len(r)] = r
+    offset = np.concatenate([[0], np.cumsum([len(b) for b in bond_rows])]).astype(np.int32)
+    partner = np.array([j for b in bond_rows for j in b], np.int32)
+    arr = lambda x: wp.array(np.asarray(x, np.int32), dtype=wp.int32, device="cpu")  # noqa: E731
+    cross, hand = wp.zeros(n + 1, dtype=wp.int32, device="cpu"), wp.zeros(n + 1, dtype=wp.int32, device="cpu")
+    wp.launch(pair_windows, 1, [wp.zeros(8, dtype=wp.int32, device="cpu"), capacity, arr(index.ravel()),
+                                arr([len(r) for r in rows]), arr(offset if bonded else np.zeros(0)),
+                                arr(partner), cross, hand], device="cpu")
+    expected_cross, expected_hand = brute_windows(rows, bond_rows, n)
+    np.testing.assert_array_equal(cross.numpy(), expected_cross)
+    np.testing.assert_array_equal(hand.numpy(), expected_hand)
+
+
+def test_the_windows_narrow_the_launches_before_each_range(cpu_only):
+    """On the bonded lattice the launches before a range's own have work near its ends only:
+    well under half of a range (they walked all of it before)."""
+    sim = specimen(2)
+    sim.run(20)
+    solver = sim.solver
+    n = sim.model.particle_count
+    (a, b), (c, d) = split(n, 2)
+    cross_from, handover_to = solver._cross_from.numpy(), solver._handover_to.numpy()
+    assert a <= cross_from[b] <= b and c <= handover_to[c] <= d
+    assert b - cross_from[b] < 0.25 * (b - a) and handover_to[c] - c < 0.25 * (d - c)
+    assert cross_from[b] < b and handover_to[c] > c  # (pairs do cross the boundary)

@@ -23,6 +23,7 @@ from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
 from ..kernels.reduce import make_column_sum, make_ordered_wall_sum
+from ..kernels.windows import pair_windows
 from ..kernels.walls import make_wall_kernels
 from .model import INT_MAX
 from .threads import Threads, resolve_threads
@@ -58,6 +59,11 @@ class Solver:
         self.split_pairs = model.half_pairs and self._pool is not None
         if self.split_pairs:
             state.allocate_split_pairs(model)
+        # where the split gather's launches before each range's own have work: derived from
+        # the rows at every build (kernels/windows.py); "everywhere" until the first
+        windows = model.particle_count + 1 if self.split_pairs else 1
+        self._cross_from = wp.zeros(windows, dtype=wp.int32, device=self.device)
+        self._handover_to = wp.full(windows, windows, dtype=wp.int32, device=self.device)
         if rebuild not in ("skin", "always"):
             raise ValueError(f"rebuild = {rebuild!r}: use 'skin' or 'always'")
         self.rebuild_policy = rebuild
@@ -149,8 +155,16 @@ class Solver:
         c.kernels_changed = False
 
     def invalidate(self):
-        """Drop the captured graphs (arrays were reallocated)."""
+        """Drop the captured graphs (arrays were reallocated, or the rows set from the host)."""
         self._graphs = {}
+        self._find_windows()
+
+    def _find_windows(self):
+        """The split gather's windows from the rows as they are now (kernels/windows.py)."""
+        if self.split_pairs:
+            m, s = self.model, self.state
+            self._launch(pair_windows, 1, [s.status, s.capacity, s.neighbor_index, s.neighbor_count, m.bond_offset,
+                                           m.bond_partner, self._cross_from, self._handover_to])
 
     # -- launches ---------------------------------------------------------------------------
     def _launch(self, kernel, dim, inputs, ranged=False, reports=False, bounded=False):
@@ -196,6 +210,7 @@ class Solver:
             s.previous_history, m.bond_offset, m.bond_partner, m.bond_id, m.disk_member, self.member_cell_offset,
             s.neighbor_index,
             s.neighbor_count, s.neighbor_history, s.neighbor_bond, s.position_at_build], ranged=True, reports=True)
+        self._find_windows()
 
     def forces(self, dt):
         m, s, c = self.model, self.state, self.control
@@ -209,7 +224,7 @@ class Solver:
             s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque, s.pair_force, s.pair_shear,
-            s.pair_moment, s.bond_force]
+            s.pair_moment, s.bond_force, self._cross_from, self._handover_to]
         if self.split_pairs:
             self._launch(self._k_cross, m.particle_count, inputs, bounded=True)
             self._launch(self._k_handover, m.particle_count, inputs, bounded=True)
