@@ -22,10 +22,11 @@ higher disk, the shear force, the rolling moment, per neighbour slot and per bon
 hand it, in the order one thread adds them (partner by partner, a bond before a contact):
 these come before any partner of its own range. Both act only on the disks near a range's
 ends that have such partners (``cross_from``, ``handover_to``: kernels/windows.py); the
-others return at once (an accumulator left alone holds the zero the range kernel left). ``"range"`` is then the one-pass kernel
-over the range, reading the crossing pairs it owns from the store. A crossing pair that does
-not act stores zeros, which add nothing: a running sum that starts at +0 never becomes -0
-(x + y is -0 only if both are), and x + 0 = x for every other x. The launches take
+others return at once (an accumulator left alone holds the zero the range kernel left).
+``"range"`` is then the one-pass kernel over the range, reading the crossing pairs it owns
+from the store. A crossing pair that does not act stores zeros, which add nothing: a running
+sum that starts at +0 never becomes -0 (x + y is -0 only if both are), and x + 0 = x for
+every other x. The launches take
 ``offset`` and ``stop``, their range. On several threads the wall forces are left in per-disk
 columns and summed in disk order by reduce.py (``make_ordered_wall_sum``), with the bits of
 the one-pass kernel's running sums.

@@ -20,7 +20,8 @@ from . import STATUS_OVERFLOW
 
 
 @wp.kernel
-def pair_windows(status: wp.array(dtype=wp.int32), capacity: int, index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
+def pair_windows(status: wp.array(dtype=wp.int32), capacity: int, index: wp.array(dtype=wp.int32),
+                 count: wp.array(dtype=wp.int32),
                  bond_offset: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
                  cross_from: wp.array(dtype=wp.int32), handover_to: wp.array(dtype=wp.int32)):
     if status[wp.static(STATUS_OVERFLOW)] != 0:
