@@ -27,9 +27,9 @@ others return at once (an accumulator left alone holds the zero the range kernel
 from the store. A crossing pair that does not act stores zeros, which add nothing: a running
 sum that starts at +0 never becomes -0 (x + y is -0 only if both are), and x + 0 = x for
 every other x. The launches take
-``offset`` and ``stop``, their range. On several threads the wall forces are left in per-disk
-columns and summed in disk order by reduce.py (``make_ordered_wall_sum``), with the bits of
-the one-pass kernel's running sums.
+``offset`` and ``stop``, their range. On several threads each range lists the wall contacts
+it finds in disk order, and reduce.py (``make_listed_wall_sum``) sums the lists range after
+range, with the bits of the one-pass kernel's running sums.
 
 A batch of independent specimens (mhwarp.batch) reads a per-disk member index: a disk
 meets the four box walls of its member and its bonds read its member's bond laws; the
@@ -111,10 +111,12 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                      dt: dtype, inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
                      wall_friction_coef: wp.array(dtype=dtype), wall_shear: wp.array(dtype=dtype),
                      wall_particle_force: wp.array(dtype=dtype), wall_force: wp.array(dtype=dtype),
-                     wall_contacts: wp.array(dtype=wp.int32)):
+                     wall_contacts: wp.array(dtype=wp.int32), offset: int, entry_force: wp.array(dtype=dtype),
+                     entry_wall: wp.array(dtype=wp.int32), entry_count: wp.array(dtype=wp.int32)):
         """Disk i against wall w, the disk's wall ``local`` of its ``disk_walls`` (inward normal
         nw, gap n . x - wall position): the force and torque ``f``, ``tq`` plus the wall's,
-        its history and its force record (one column per local wall)."""
+        its history and its force record (one column per local wall; on the ranges of several
+        threads, an entry of the list of range ``offset``)."""
         zero = dtype(0.0)
         overlap = dtype(pdtype(ri) - gap)
         wslot = i * disk_walls + local      # friction history, per disk
@@ -143,11 +145,17 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 wall_force[w] = wall_force[w] + fn
                 if fn > zero:
                     wall_contacts[w] = wall_contacts[w] + 1
+            elif wp.static(range_stage):
+                # the range's list of wall contacts, in disk order (reduce.py, make_listed_wall_sum)
+                k = entry_count[offset]
+                entry_force[disk_walls * offset + k] = fn
+                entry_wall[disk_walls * offset + k] = w
+                entry_count[offset] = k + 1
             else:
                 # one contiguous column per wall, summed by reduce.py
                 wall_particle_force[local * particle_count + i] = fn
         else:
-            if wp.static(not walls_summed_here):
+            if wp.static(not walls_summed_here and not range_stage):
                 wall_particle_force[local * particle_count + i] = zero
             if wp.static(wall_friction):
                 for h in range(wp.static(WH)):
@@ -243,7 +251,9 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         force: wp.array(dtype=vec), torque: wp.array(dtype=dtype),
         pair_force: wp.array(dtype=vec), pair_shear: wp.array(dtype=dtype), pair_moment: wp.array(dtype=dtype),
         bond_force: wp.array(dtype=vec), cross_from: wp.array(dtype=wp.int32),
-        handover_to: wp.array(dtype=wp.int32), offset: int, stop: int,
+        handover_to: wp.array(dtype=wp.int32), entry_force: wp.array(dtype=dtype),
+        entry_wall: wp.array(dtype=wp.int32), entry_count: wp.array(dtype=wp.int32),
+        range_next: wp.array(dtype=wp.int32), offset: int, stop: int,
     ):
         i = wp.tid() + offset
         # the two launches before the range's own act near its ends only (kernels/windows.py)
@@ -432,29 +442,38 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                     for w in range(wall_count):
                         wall_force[w] = zero
                         wall_contacts[w] = 0
+            if wp.static(range_stage):
+                if i == offset:
+                    # and the range's first disk its list of wall contacts
+                    entry_count[offset] = 0
+                    range_next[offset] = stop
             if wp.static(box_walls):
                 # Walls.box: normals (1, 0), (-1, 0), (0, 1), (0, -1), so n . x is +-x or +-y
                 # exactly (the bits of the dot product) and the four walls unroll
                 base = member * 4
                 f, tq = wall_contact(i, base, 0, vec(one, zero), xi[0] - wall_position[base], ri, vi, wi, f, tq, 4,
                                      particle_count, contact_parameters, dt, inertia, wall_stiffness,
-                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
+                                     offset, entry_force, entry_wall, entry_count)
                 f, tq = wall_contact(i, base + 1, 1, vec(-one, zero), -xi[0] - wall_position[base + 1], ri, vi, wi, f,
                                      tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
-                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
+                                     offset, entry_force, entry_wall, entry_count)
                 f, tq = wall_contact(i, base + 2, 2, vec(zero, one), xi[1] - wall_position[base + 2], ri, vi, wi, f,
                                      tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
-                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
+                                     offset, entry_force, entry_wall, entry_count)
                 f, tq = wall_contact(i, base + 3, 3, vec(zero, -one), -xi[1] - wall_position[base + 3], ri, vi, wi,
                                      f, tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
-                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts)
+                                     wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
+                                     offset, entry_force, entry_wall, entry_count)
             else:
                 for w in range(wall_count):
                     nw = wall_normal[w]
                     f, tq = wall_contact(i, w, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, vi, wi, f, tq,
                                          wall_count, particle_count, contact_parameters, dt, inertia, wall_stiffness,
                                          wall_friction_coef, wall_shear, wall_particle_force, wall_force,
-                                         wall_contacts)
+                                         wall_contacts, offset, entry_force, entry_wall, entry_count)
 
         if wp.static(external):
             f = f + external_force[i]

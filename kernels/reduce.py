@@ -31,35 +31,38 @@ def wall_column(column: int, column_stride: int, row_stride: int, length: int,
 
 
 @functools.cache
-def make_ordered_wall_sum(dtype, segmented=False):
-    """Each wall's force and contacts from its per-disk column, in disk order, as the CPU's
-    one-pass half-pair kernel sums them as it finds them (kernels/forces.py): for the same
-    bits on several threads, one thread a wall (``offset``: the first wall). A disk off the
-    wall holds +0, which adds nothing to a sum that started at +0, so it is skipped.
-    ``segmented``: a batch (wall w = 4 m + l sums column l over member m's disks)."""
+def make_listed_wall_sum(dtype):
+    """Each wall's force and contacts from the lists of wall contacts that the ranges of the
+    split half-pair gather wrote (kernels/forces.py, ``stage``; mhwarp.engine.model.State):
+    range after range from disk 0, each in disk order, so the sum runs in disk order as the
+    CPU's one-pass half-pair kernel sums it as it finds the contacts, with its bits. One
+    thread a wall (``offset``: the first wall); in a batch a wall's contacts are its
+    member's disks' alone."""
 
     @wp.kernel(module="unique")
-    def ordered_wall_sum(status: wp.array(dtype=wp.int32), length: int, column_stride: int,
-                         values: wp.array(dtype=dtype), member_start: wp.array(dtype=wp.int32),
-                         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32), offset: int):
-        column = wp.tid() + offset
+    def listed_wall_sum(status: wp.array(dtype=wp.int32), particle_count: int, disk_walls: int,
+                        entry_force: wp.array(dtype=dtype), entry_wall: wp.array(dtype=wp.int32),
+                        entry_count: wp.array(dtype=wp.int32), range_next: wp.array(dtype=wp.int32),
+                        wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32), offset: int):
+        w = wp.tid() + offset
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        segment = wall_column(column, column_stride, 1, length, member_start, wp.static(int(segmented)))
-        first = segment[0]
-        n = segment[1]
         total = dtype(0.0)
         number = int(0)
-        for k in range(n):
-            value = values[first + k]
-            if value != dtype(0.0):
-                total += value
-                if value > dtype(0.0):
-                    number += 1
-        wall_force[column] = total
-        wall_contacts[column] = number
+        first = int(0)
+        while first < particle_count:
+            base = disk_walls * first
+            for k in range(entry_count[first]):
+                if entry_wall[base + k] == w:
+                    value = entry_force[base + k]
+                    total += value
+                    if value > dtype(0.0):
+                        number += 1
+            first = range_next[first]
+        wall_force[w] = total
+        wall_contacts[w] = number
 
-    return ordered_wall_sum
+    return listed_wall_sum
 
 
 @functools.cache

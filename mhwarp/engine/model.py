@@ -224,6 +224,10 @@ class State:
         self.previous_count = wp.zeros(n, dtype=wp.int32, device=device)
         self.split_pairs = False  # (allocate_split_pairs)
         self.bond_force = wp.zeros(0, dtype=vec, device=device)
+        self.wall_entry_force = wp.zeros(0, dtype=dtype, device=device)
+        self.wall_entry_wall = wp.zeros(0, dtype=wp.int32, device=device)
+        self.wall_entry_count = wp.zeros(0, dtype=wp.int32, device=device)
+        self.wall_range_next = wp.zeros(0, dtype=wp.int32, device=device)
         self.allocate_neighbors(model, capacity)
 
         walls = scene.walls
@@ -294,12 +298,15 @@ class State:
 
     def allocate_split_pairs(self, model: Model):
         """The arrays of the half-pair gather in two launches (several CPU threads): the
-        per-slot and per-bond hand-overs, and the per-disk wall columns it sums in disk order."""
+        per-slot and per-bond hand-overs, and the lists of wall contacts it sums in disk order."""
         self.split_pairs = True
         n, device = model.particle_count, model.device
         self.bond_force = wp.zeros(model.bond_count, dtype=model.vec, device=device)
-        self.wall_particle_force = wp.zeros(n * model.disk_walls if model.wall_count else 0, dtype=model.dtype,
-                                            device=device)
+        walls = n * model.disk_walls if model.wall_count else 0
+        self.wall_entry_force = wp.zeros(walls, dtype=model.dtype, device=device)
+        self.wall_entry_wall = wp.zeros(walls, dtype=wp.int32, device=device)
+        self.wall_entry_count = wp.zeros(n + 1, dtype=wp.int32, device=device)
+        self.wall_range_next = wp.zeros(n + 1, dtype=wp.int32, device=device)
         self.allocate_neighbors(model, self.capacity)
 
     def allocate_neighbors(self, model: Model, capacity: int):

@@ -22,7 +22,7 @@ from ..kernels import (STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_CELL_MAX, STATU
 from ..kernels.broadphase import make_broadphase
 from ..kernels.forces import make_particle_forces
 from ..kernels.integrate import make_fused_step, make_integrator
-from ..kernels.reduce import make_column_sum, make_ordered_wall_sum
+from ..kernels.reduce import make_column_sum, make_listed_wall_sum
 from ..kernels.windows import pair_windows
 from ..kernels.walls import make_wall_kernels
 from .model import INT_MAX
@@ -83,7 +83,7 @@ class Solver:
         self._k_end_step = make_wall_kernels(dtype, pdtype)[0]
         self._k_column_sum = make_column_sum(dtype)
         self._k_member_sum = make_column_sum(dtype, segmented=True)
-        self._k_ordered_wall_sum = make_ordered_wall_sum(dtype, segmented=m.batched)
+        self._k_listed_wall_sum = make_listed_wall_sum(dtype)
         n = m.particle_count
         # about two disks per hashed cell on average; the cell side is the largest cutoff
         grid_dim = int(min(8192, max(16, 2 ** math.ceil(math.log2(math.sqrt(n / 2) + 1)))))
@@ -224,7 +224,8 @@ class Solver:
             s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
             s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
             c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque, s.pair_force, s.pair_shear,
-            s.pair_moment, s.bond_force, self._cross_from, self._handover_to]
+            s.pair_moment, s.bond_force, self._cross_from, self._handover_to, s.wall_entry_force, s.wall_entry_wall,
+            s.wall_entry_count, s.wall_range_next]
         if self.split_pairs:
             self._launch(self._k_cross, m.particle_count, inputs, bounded=True)
             self._launch(self._k_handover, m.particle_count, inputs, bounded=True)
@@ -258,13 +259,13 @@ class Solver:
             row_stride, column_stride, first = 1, out_length, 0
 
     def _sum_walls_in_disk_order(self):
-        """The wall sums of the split half-pair gather: each wall's column (a batch's: each
-        member's part of it) in one group, in disk order, as the one-pass kernel sums them."""
+        """The wall sums of the split half-pair gather: each wall's contacts from the ranges'
+        lists, in disk order, as the one-pass kernel sums them."""
         m, s = self.model, self.state
         n = m.particle_count
-        self._launch(self._k_ordered_wall_sum, m.wall_count, [
-            s.status, n, n, s.wall_particle_force, m.member_start_device, s.wall_force, s.wall_contacts],
-            ranged=True)
+        self._launch(self._k_listed_wall_sum, m.wall_count, [
+            s.status, n, m.disk_walls, s.wall_entry_force, s.wall_entry_wall, s.wall_entry_count,
+            s.wall_range_next, s.wall_force, s.wall_contacts], ranged=True)
 
     def _wall_inputs(self):
         m, s, c = self.model, self.state, self.control

@@ -43,7 +43,8 @@ def device_arrays(obj):
 SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "disk_member",
            "member_start_device", "wall_servo_max_speed",  # (this one: the scene's walls.servo_max_speed)
            # the hand-overs of the half-pair gather on several threads, made anew every evaluation
-           "pair_force", "pair_shear", "pair_moment", "bond_force"}
+           "pair_force", "pair_shear", "pair_moment", "bond_force",
+           "wall_entry_force", "wall_entry_wall", "wall_entry_count", "wall_range_next"}
 # Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
 # wall forces that only a GPU keeps): another device's copy is not loaded.
 DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
