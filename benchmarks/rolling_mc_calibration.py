@@ -6,8 +6,9 @@ replicate specimens, against a target angle (30 degrees, the laboratory tests').
     python benchmarks/rolling_mc_calibration.py --out /tmp/mu_r      # the report alone
 
 Each mu_r is one campaign (``mhwarp campaign``: S_Hb = 0, the pressures, K seeds, the
-scene's other settings at their defaults), its folder ``<out>/out-<mu_r>`` kept as the
-cache: a value whose campaign finished is not run again. The report fits, per mu_r,
+scene's other settings at their defaults), its folder ``<out>/out-<mu_r>``; a value whose
+campaign finished is not run again, and every finished run's peak state is kept under
+results/rolling-mc-runs (with its commit and seed), which the report reads as well. The report fits, per mu_r,
 
 - the pooled Mohr-Coulomb line through every peak state (ordinary least squares of
   t = (s1 - s3)/2 on s = (s1 + s3)/2; standard errors from its residuals, which hold the
@@ -114,10 +115,27 @@ def interpolate(rows, target):
     return None
 
 
+def cached(results_dir, value, runs):
+    """Merge ``runs`` with the records kept under results/rolling-mc-runs (one JSON a run,
+    committed, so a later session goes on from them) and store the new ones there."""
+    cache = results_dir / "rolling-mc-runs"
+    cache.mkdir(parents=True, exist_ok=True)
+    for pressure, seeds in runs.items():
+        for seed, x in seeds.items():
+            path = cache / f"mu_r-{value:g}-p{pressure:g}-s{seed}.json"
+            if not path.exists():
+                path.write_text(json.dumps({"mu_r": value, "pressure": pressure, "seed": seed, **x}, indent=1))
+    merged = {}
+    for path in sorted(cache.glob(f"mu_r-{value:g}-p*-s*.json")):
+        x = json.loads(path.read_text())
+        merged.setdefault(x["pressure"], {})[x["seed"]] = x
+    return merged
+
+
 def report(out, values, results_dir, device, target, run_commit=None):
     rows = []
     for value in values:
-        runs = load(campaign_folder(out, value), run_commit)
+        runs = cached(results_dir, value, load(campaign_folder(out, value), run_commit))
         if len(runs) < 2:
             print(f"mu_r {value:g}: {sum(len(v) for v in runs.values())} runs finished, too few for a fit")
             continue
