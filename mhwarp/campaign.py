@@ -33,9 +33,11 @@ OBSERVABLES = (("peak_q", "MPa", 1e-6, ".3f"), ("axial_strain_at_peak", "%", 100
                ("broken_shear_final", "bonds", 1.0, ".0f"), ("broken_rolling_final", "bonds", 1.0, ".0f"))
 
 
-def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=None, threads=1):
+def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=None, threads=1, resume=False):
     """One biaxial run (a dask task): returns (name, summary) or raises; ``until``: stop
-    before that stage (Pipeline.run); ``threads``: the CPU threads of the run."""
+    before that stage (Pipeline.run); ``threads``: the CPU threads of the run; ``resume``:
+    a finished run in its folder is kept (its summary returned), a stopped one goes on from
+    its newest checkpoint, and a folder with neither starts afresh."""
     import warp as wp
 
     from .biaxial import Pipeline, load_scene
@@ -45,9 +47,50 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
         from .progress import without_cuda_driver_line
         without_cuda_driver_line(wp.init)
     config = load_scene(scene, **overrides)
-    summary = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads).run(
-        overwrite=overwrite, until=until)
-    return name, summary
+    pipeline = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads)
+    if resume:
+        kept = resumed(pipeline, device, threads)
+        if kept is not None:
+            return name, kept
+        overwrite = True  # (a start that wrote no checkpoint: begun again)
+    return name, pipeline.run(overwrite=overwrite, until=until)
+
+
+def resumed(pipeline, device, threads):
+    """The summary of the run in ``pipeline``'s folder, finished or resumed from its newest
+    checkpoint; None where it has no checkpoint. A run of other settings is refused."""
+    from .biaxial.pipeline import resume
+
+    folder = pipeline.output_dir
+    newest = newest_checkpoint(folder, pipeline.config)
+    if newest is None:
+        return None
+    if pipeline.is_complete():
+        return json.loads((folder / "summary.json").read_text())
+    return resume(newest, device=device, log=None, threads=threads)
+
+
+def newest_checkpoint(folder, config):
+    """The newest stage checkpoint of the run in ``folder`` (None if it has none), refused
+    in one line where it holds a run of other settings than ``config``."""
+    from .biaxial.pipeline import normalized
+    from .errors import SceneError
+    from .io.checkpoint import CheckpointError, read_extra
+
+    checkpoints = sorted((Path(folder) / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime)
+    if not checkpoints:
+        return None
+    try:
+        stored = normalized(read_extra(checkpoints[-1]).get("config", {}))
+    except CheckpointError as error:
+        raise SceneError("--resume", f"{checkpoints[-1]} cannot be read ({error})",
+                         "remove that run's folder to run it again") from None
+    wanted = config.to_dict()
+    if stored != wanted:
+        changed = sorted(k for k, v in wanted.items() if stored.get(k) != v)
+        raise SceneError("--resume", f"{folder} holds a run of other settings ({', '.join(changed[:4])})",
+                         "resume with the campaign's own options, or give a new --output")
+    return checkpoints[-1]
 
 
 def say(message, log):
@@ -139,12 +182,15 @@ def shear_batch(out, ready, device, log, threads=1):
 
 def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=None, device="cpu",
                  particle_count=None, final_axial_strain=None, log="stderr",
-                 overrides=None, run_overrides=None, overwrite=False, batched=False, seeds=None, threads=None):
+                 overrides=None, run_overrides=None, overwrite=False, batched=False, seeds=None, threads=None,
+                 resume=False):
     """Run every (S_Hb, sigma3) pair on ``seeds`` replicate specimens (default: the scene's
     run.seeds; seeds run.seed, run.seed + 1, ...); ``overrides`` apply to all runs,
     ``run_overrides`` {run name: {field: value}} to single runs; ``batched``: the shears as
     one batch (module docstring); ``workers`` x ``threads`` (CPU threads a run) share the
-    cores (share_cores). Returns (summaries, failures) by run name."""
+    cores (share_cores); ``resume``: go on with the campaign in ``output`` (finished runs kept,
+    stopped ones resumed from their newest checkpoint, the others run). Returns (summaries,
+    failures) by run name."""
     log = sys.stderr if log == "stderr" else log
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -154,8 +200,12 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
 
     out = Path(output)
     from .biaxial.pipeline import claim_output_folder
+    if resume and (overwrite or batched):
+        from .errors import SceneError
+        raise SceneError("--resume", f"goes with neither {'--overwrite' if overwrite else '--batched'}",
+                         "resume a campaign of one process a run, keeping its runs")
     for name in ("campaign.md", "campaign.h5"):
-        if (out / name).exists() and not overwrite:
+        if (out / name).exists() and not overwrite and not resume:
             from .errors import SceneError
             raise SceneError("--output", f"{out} holds another campaign ({name})",
                              "give a new folder, or pass --overwrite to replace it")
@@ -218,6 +268,9 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
             from .errors import SceneError
             raise SceneError(name, f"{value!r} is not a whole number >= 0",
                              f"give {name} N with N >= 1 (or 0 to fill the cores)")
+    if resume:  # every kept run is of these settings, before any run starts
+        for name, config in configs.items():
+            newest_checkpoint(out / name, config)
     workers, threads, chosen = share_cores(workers or None, threads or None, len(tasks), device, scheduler)
     claim_output_folder(out, overwrite)
     cluster = None
@@ -237,7 +290,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     summaries, failures = {}, {}
     try:  # the workers go down with the client, also on Ctrl-C or SIGTERM
         until = "shear" if batched else None
-        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, until, threads,
+        futures = {client.submit(run_one, name, scene, fields, str(out), device, overwrite, until, threads, resume,
                                  key=f"mhwarp-{name}", pure=False): name
                    for name, fields in tasks.items()}
         for future in as_completed(futures):

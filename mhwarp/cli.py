@@ -149,7 +149,8 @@ def cmd_campaign(args):
                                        pressures=args.pressures, scheduler=args.scheduler, workers=args.workers,
                                        device=args.device, particle_count=args.particles,
                                        final_axial_strain=args.final_strain, overwrite=args.overwrite,
-                                       batched=args.batched, seeds=args.seeds, threads=args.threads)
+                                       batched=args.batched, seeds=args.seeds, threads=args.threads,
+                                       resume=args.resume)
     if failures:
         print(f"mhwarp campaign: {len(failures)} of {len(failures) + len(summaries)} runs failed "
               f"({', '.join(sorted(failures))}); see {args.output}/campaign.md", file=sys.stderr)
@@ -242,6 +243,9 @@ def _main(argv=None):
     camp.add_argument("scene", nargs="?")
     camp.add_argument("--output", default="mhwarp-campaign")
     camp.add_argument("--overwrite", action="store_true", help="replace the outputs of earlier runs")
+    camp.add_argument("--resume", action="store_true",
+                      help="go on with the campaign in --output: finished runs are kept, stopped ones resume from "
+                           "their newest checkpoint, the others run")
     camp.add_argument("--saturations", type=float, nargs="+", default=[0.0, 0.15, 0.24, 0.41])
     camp.add_argument("--pressures", type=float, nargs="+", default=[0.5e6, 1.0e6, 2.0e6], help="Pa")
     camp.add_argument("--scheduler", help="address of an existing dask scheduler (default: a LocalCluster)")
@@ -404,9 +408,9 @@ def _resume_hint(args):
         if not started:
             return "No run had finished a stage: nothing to resume."
         if not unfinished:
-            return "Every run that started has finished; run the campaign again for the others."
+            return "Every run that started has finished; the same command with --resume runs the others."
         return ("Runs stopped with checkpoints: " + ", ".join(run.name for run in unfinished)
-                + f"; resume each with `mhwarp resume {unfinished[0]}/checkpoints/<newest>.h5`.")
+                + "; the same command with --resume goes on with them and runs the others.")
     checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime) \
         if command in ("run", "resume") else []
     if not checkpoints:

@@ -41,9 +41,48 @@ def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
         (tmp_path / name / "checkpoints").mkdir(parents=True)
     (tmp_path / "S00_p1MPa" / "summary.json").write_text("{}")
     hint = _resume_hint(args)
-    assert "S24_p1MPa" in hint and "S00_p1MPa" not in hint and "mhwarp resume" in hint
+    assert "S24_p1MPa" in hint and "S00_p1MPa" not in hint and "--resume" in hint
     (tmp_path / "S24_p1MPa" / "summary.json").write_text("{}")
     assert "has finished" in _resume_hint(args)
+
+
+def test_a_resumed_campaign_keeps_finished_runs_and_goes_on_with_the_others(tmp_path):
+    """A campaign stopped with one run finished, one in its shear (its shear checkpoint and
+    outputs removed) and one never started: --resume keeps the finished run untouched,
+    finishes the stopped one from its newest checkpoint to the bits of a run not stopped,
+    runs the third, and writes the campaign's summary; other settings are refused."""
+    import shutil
+
+    import pytest
+
+    from mhwarp.errors import SceneError
+    matrix = dict(saturations=[0.24], pressures=[0.5e6, 1.0e6, 2.0e6], workers=1, particle_count=150,
+                  final_axial_strain=0.004, log=None, overrides=SMALL)
+    reference, _ = run_campaign(None, tmp_path / "reference", **matrix)
+    out = tmp_path / "stopped"
+    shutil.copytree(tmp_path / "reference", out)
+    for name in ("campaign.md", "campaign.h5"):
+        (out / name).unlink()
+    stopped = out / "S24_p1MPa"
+    for name in ("results.h5", "results.csv", "summary.json", "stress_strain.png", "broken_bonds.png"):
+        (stopped / name).unlink()
+    (stopped / "checkpoints" / "shear.h5").unlink()  # stopped in the shear: bond.h5 the newest
+    shutil.rmtree(out / "S24_p2MPa")
+    kept = (out / "S24_p0.5MPa" / "results.h5").stat().st_mtime_ns
+    with pytest.raises(SceneError, match="--resume"):
+        run_campaign(None, out, resume=True, overwrite=True, **matrix)
+    other = dict(matrix, final_axial_strain=0.005)
+    with pytest.raises(SceneError, match="other settings"):
+        run_campaign(None, out, resume=True, **dict(other, pressures=[0.5e6]))
+    summaries, failures = run_campaign(None, out, resume=True, **matrix)
+    assert not failures and set(summaries) == set(reference)
+    assert (out / "S24_p0.5MPa" / "results.h5").stat().st_mtime_ns == kept
+    for name in reference:
+        assert summaries[name]["results"]["peak_q"] == reference[name]["results"]["peak_q"], name
+        with h5py.File(out / name / "results.h5", "r") as f, \
+                h5py.File(tmp_path / "reference" / name / "results.h5", "r") as g:
+            np.testing.assert_array_equal(f["observables/q/value"][()], g["observables/q/value"][()])
+    assert (out / "campaign.md").exists() and (out / "campaign.h5").exists()
 
 
 def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device, capsys):
