@@ -57,40 +57,51 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
 
 
 def resumed(pipeline, device, threads):
-    """The summary of the run in ``pipeline``'s folder, finished or resumed from its newest
-    checkpoint; None where it has no checkpoint. A run of other settings is refused."""
+    """The summary of the run in ``pipeline``'s folder: a finished run's (kept, even with its
+    checkpoints removed), else that of the run resumed from its newest checkpoint; None where
+    it has neither. A run of other settings is refused (check_kept)."""
     from .biaxial.pipeline import resume
 
-    folder = pipeline.output_dir
-    newest = newest_checkpoint(folder, pipeline.config)
-    if newest is None:
-        return None
+    newest = check_kept(pipeline.output_dir, pipeline.config)
     if pipeline.is_complete():
-        return json.loads((folder / "summary.json").read_text())
-    return resume(newest, device=device, log=None, threads=threads)
+        return json.loads((pipeline.output_dir / "summary.json").read_text())
+    return None if newest is None else resume(newest, device=device, log=None, threads=threads)
 
 
-def newest_checkpoint(folder, config):
-    """The newest stage checkpoint of the run in ``folder`` (None if it has none), refused
-    in one line where it holds a run of other settings than ``config``."""
+def check_kept(folder, config):
+    """What a resumed campaign keeps of the run in ``folder``: refused in one line where its
+    finished results (results.h5) or its newest stage checkpoint hold other settings than
+    ``config``; returns that checkpoint (None if it has none)."""
+    import h5py
+
     from .biaxial.pipeline import normalized
     from .errors import SceneError
     from .io.checkpoint import CheckpointError, read_extra
 
-    checkpoints = sorted((Path(folder) / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime)
-    if not checkpoints:
-        return None
+    folder = Path(folder)
+    checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime)
+    stored = []
     try:
-        stored = normalized(read_extra(checkpoints[-1]).get("config", {}))
-    except CheckpointError as error:
-        raise SceneError("--resume", f"{checkpoints[-1]} cannot be read ({error})",
-                         "remove that run's folder to run it again") from None
+        with h5py.File(folder / "results.h5", "r") as f:
+            if f.attrs.get("status") == "complete":
+                stored.append((folder / "results.h5", json.loads(f["parameters"].attrs["json"])))
+    except (OSError, KeyError, ValueError):
+        pass  # no finished results: the checkpoints say what the run is
+    if checkpoints:
+        try:
+            stored.append((checkpoints[-1], read_extra(checkpoints[-1]).get("config", {})))
+        except CheckpointError as error:
+            raise SceneError("--resume", f"{checkpoints[-1]} cannot be read ({error})",
+                             "remove that run's folder to run it again") from None
     wanted = config.to_dict()
-    if stored != wanted:
-        changed = sorted(k for k, v in wanted.items() if stored.get(k) != v)
-        raise SceneError("--resume", f"{folder} holds a run of other settings ({', '.join(changed[:4])})",
-                         "resume with the campaign's own options, or give a new --output")
-    return checkpoints[-1]
+    for path, settings in stored:
+        # (results.h5 keeps the summary beside the settings; keys of earlier versions dropped)
+        settings = normalized({k: v for k, v in settings.items() if k in wanted})
+        changed = sorted(k for k, v in wanted.items() if settings.get(k) != v)
+        if changed:
+            raise SceneError("--resume", f"{path} holds a run of other settings ({', '.join(changed[:4])})",
+                             "resume with the campaign's own options, or give a new --output")
+    return checkpoints[-1] if checkpoints else None
 
 
 def say(message, log):
@@ -270,7 +281,7 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                              f"give {name} N with N >= 1 (or 0 to fill the cores)")
     if resume:  # every kept run is of these settings, before any run starts
         for name, config in configs.items():
-            newest_checkpoint(out / name, config)
+            check_kept(out / name, config)
     workers, threads, chosen = share_cores(workers or None, threads or None, len(tasks), device, scheduler)
     claim_output_folder(out, overwrite)
     cluster = None

@@ -47,7 +47,7 @@ def test_a_stopped_campaign_names_its_unfinished_runs(tmp_path):
 
 
 def test_a_resumed_campaign_keeps_finished_runs_and_goes_on_with_the_others(tmp_path):
-    """A campaign stopped with one run finished, one in its shear (its shear checkpoint and
+    """A campaign stopped with one run finished (its checkpoints removed), one in its shear (its shear checkpoint and
     outputs removed) and one never started: --resume keeps the finished run untouched,
     finishes the stopped one from its newest checkpoint to the bits of a run not stopped,
     runs the third, and writes the campaign's summary; other settings are refused."""
@@ -68,6 +68,7 @@ def test_a_resumed_campaign_keeps_finished_runs_and_goes_on_with_the_others(tmp_
         (stopped / name).unlink()
     (stopped / "checkpoints" / "shear.h5").unlink()  # stopped in the shear: bond.h5 the newest
     shutil.rmtree(out / "S24_p2MPa")
+    shutil.rmtree(out / "S24_p0.5MPa" / "checkpoints")  # a finished run kept as its results alone
     kept = (out / "S24_p0.5MPa" / "results.h5").stat().st_mtime_ns
     with pytest.raises(SceneError, match="--resume"):
         run_campaign(None, out, resume=True, overwrite=True, **matrix)
