@@ -75,7 +75,7 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     if stage not in ("all", "cross", "handover", "range") or (stage != "all" and not half_pairs):
         raise ValueError(f"stage = {stage!r}: 'all', or 'cross', 'handover' and 'range' with half pairs")
     cross_stage, handover_stage, range_stage = stage == "cross", stage == "handover", stage == "range"
-    # the one-pass kernel on one thread sums the walls as it finds them; on ranges, columns
+    # the one-pass kernel on one thread sums the walls as it finds them; on ranges, lists
     walls_summed_here = half_pairs and stage == "all"
     parts, _, H = compose(law)
     normal_law, normal_base, _ = parts["normal"]

@@ -32,35 +32,35 @@ def wall_column(column: int, column_stride: int, row_stride: int, length: int,
 
 @functools.cache
 def make_listed_wall_sum(dtype):
-    """Each wall's force and contacts from the lists of wall contacts that the ranges of the
+    """Every wall's force and contacts from the lists of wall contacts that the ranges of the
     split half-pair gather wrote (kernels/forces.py, ``stage``; mhwarp.engine.model.State):
-    range after range from disk 0, each in disk order, so the sum runs in disk order as the
-    CPU's one-pass half-pair kernel sums it as it finds the contacts, with its bits. One
-    thread a wall (``offset``: the first wall); in a batch a wall's contacts are its
-    member's disks' alone."""
+    one task walks the ranges from disk 0, each list in disk order, and adds each contact to
+    its wall, so every wall's sum runs in disk order as the CPU's one-pass half-pair kernel
+    sums it as it finds the contacts, with its bits, at a cost of the contacts alone (a
+    batch's 4M walls included)."""
 
     @wp.kernel(module="unique")
     def listed_wall_sum(status: wp.array(dtype=wp.int32), particle_count: int, disk_walls: int,
                         entry_force: wp.array(dtype=dtype), entry_wall: wp.array(dtype=wp.int32),
                         entry_count: wp.array(dtype=wp.int32), range_next: wp.array(dtype=wp.int32),
-                        wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32), offset: int):
-        w = wp.tid() + offset
+                        wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32)):
         if status[wp.static(STATUS_OVERFLOW)] != 0:
             return
-        total = dtype(0.0)
-        number = int(0)
+        for w in range(wall_force.shape[0]):
+            wall_force[w] = dtype(0.0)
+            wall_contacts[w] = 0
         first = int(0)
         while first < particle_count:
             base = disk_walls * first
             for k in range(entry_count[first]):
-                if entry_wall[base + k] == w:
-                    value = entry_force[base + k]
-                    total += value
-                    if value > dtype(0.0):
-                        number += 1
+                w = entry_wall[base + k]
+                value = entry_force[base + k]
+                wall_force[w] = wall_force[w] + value
+                if value > dtype(0.0):
+                    wall_contacts[w] = wall_contacts[w] + 1
+            if range_next[first] <= first:
+                break  # (no range kernel has run since the arrays were made)
             first = range_next[first]
-        wall_force[w] = total
-        wall_contacts[w] = number
 
     return listed_wall_sum
 

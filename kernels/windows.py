@@ -9,7 +9,8 @@ range boundary), so they hold for any thread count and any way a chunk is replay
 - ``cross_from[b]``: the first disk below b with a partner at b or above (b if none): a
   range [a, b) has crossing pairs only from disks max(a, cross_from[b]) ... b - 1;
 - ``handover_to[a]``: one past the last disk at a or above with a partner below a (a if
-  none): a range [a, b) is handed reactions only by disks a ... min(b, handover_to[a]) - 1.
+  none): in a range [a, b) only disks a ... min(b, handover_to[a]) - 1 are handed reactions
+  from earlier ranges.
 
 One task walks the disks once (after every build of the rows).
 """

@@ -188,10 +188,13 @@ class State:
     normal force from the disks [N/m]), ``wall_contacts``, ``wall_shear`` (N * disk_walls *
     wall_history_slots histories, disk-major), ``wall_particle_force`` (disk_walls * N,
     wall-major: one contiguous column per wall a disk meets; empty with half pairs, whose
-    force kernel sums the walls itself, unless it runs on several threads).
+    force kernel sums the walls itself or lists them).
     Split half pairs (several CPU threads, kernels/forces.py ``stage``): ``pair_force``
     [N/m] (the force on the higher disk), ``pair_shear`` [N/m] and ``pair_moment`` [N m/m]
-    (rolling laws only) per neighbour slot, ``bond_force`` [N/m] per bond; empty otherwise.
+    (rolling laws only) per neighbour slot, ``bond_force`` [N/m] per bond; the wall contacts
+    that a range [a, b) found, in disk order from entry disk_walls * a: their forces
+    ``wall_entry_force`` [N/m], their walls ``wall_entry_wall``, their number
+    ``wall_entry_count[a]``, and b in ``wall_range_next[a]``; empty otherwise.
     Bonds: ``bond_intact``, ``bond_normal_force`` [N/m], ``bond_shear_force`` [N/m],
     ``bond_moment`` [N m/m], ``bond_break_step`` (the time of a break is
     Control.time_at(step)), ``bond_break_position`` [m], ``bond_break_mode``: the bond's

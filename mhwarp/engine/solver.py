@@ -263,9 +263,9 @@ class Solver:
         lists, in disk order, as the one-pass kernel sums them."""
         m, s = self.model, self.state
         n = m.particle_count
-        self._launch(self._k_listed_wall_sum, m.wall_count, [
+        self._launch(self._k_listed_wall_sum, 1, [
             s.status, n, m.disk_walls, s.wall_entry_force, s.wall_entry_wall, s.wall_entry_count,
-            s.wall_range_next, s.wall_force, s.wall_contacts], ranged=True)
+            s.wall_range_next, s.wall_force, s.wall_contacts])
 
     def _wall_inputs(self):
         m, s, c = self.model, self.state, self.control

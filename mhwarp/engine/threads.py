@@ -9,9 +9,10 @@ what one thread gives, bit for bit:
   only its own disks' (or cells') entries; the CPU's half-pair force gather, which hands
   reactions to higher disks in index order, is split in three launches with the same bits
   (kernels/forces.py, ``stage``); the wall forces are summed in disk order by one thread
-  (reduce.py's one-level sum); the binning of disks into cells, whose ``atomic_add`` Warp's
-  CPU runs as a plain read-modify-write, runs on one thread (the neighbour rows are sorted,
-  so they do not depend on the order of the cells anyway).
+  from the ranges' lists of wall contacts (reduce.py's listed sum); the binning of disks
+  into cells, whose ``atomic_add`` Warp's CPU runs as a plain read-modify-write, runs on one
+  thread (the neighbour rows are sorted, so they do not depend on the order of the cells
+  anyway).
 - **Status flags without races.** A kernel that records a largest or smallest value in the
   status array (``atomic_max``/``atomic_min``: a row overflow, a deep overlap, the first
   non-finite state) writes, in each range, a private copy of the status, merged (largest,
