@@ -206,6 +206,9 @@ def strength(runs_at):
 
 
 SEVERITY = {"converged": 0, "not resolved": 1, "not converged": 2}
+# what a verdict is taken on: the peak and the residual as the mean q over 10-15 % (a point
+# value past the peak moves with single stick-slip events, SEs of 10-20 %: docs/numerics.md)
+JUDGED = ("peak_q", "q_10_to_15")
 
 
 def report(cache, results_dir, device):
@@ -238,6 +241,8 @@ def report(cache, results_dir, device):
                     verdict, seeds = judge(rel, se, tol, d["n"])
                     entry[key] = {"change": rel, "se": se, "n": d["n"], "tolerance": tol, "verdict": verdict,
                                   "seeds_needed": seeds}
+                    if key not in JUDGED:
+                        continue  # (a point value past the peak: shown, not judged)
                     if SEVERITY[verdict] > SEVERITY[worst]:
                         worst = verdict
                     if verdict == "not resolved" and seeds is not None:
@@ -263,7 +268,9 @@ def report(cache, results_dir, device):
                     "the same specimen (SE: standard deviation of the per-seed differences over sqrt(n)), else the "
                     "difference of two means (SE: root sum of squares of the two SEMs). Verdict: converged when "
                     "|change| + 2 SE < tolerance, not converged when |change| - 2 SE > tolerance, else not "
-                    "resolved, with the seeds that would resolve it at the same SE per seed."}
+                    "resolved, with the seeds that would resolve it at the same SE per seed; a comparison's verdict "
+                    "and seeds are taken on peak q and q over 10-15 % (q at 10 % and at 15 % are shown, not "
+                    "judged)."}
     results_dir.mkdir(parents=True, exist_ok=True)
     kind = "cuda" if "CPU" not in device else "cpu"
     doc = {"meta": meta, "comparisons": table, "ensembles": ensembles, "strength": strengths}
