@@ -70,7 +70,7 @@ def default_steps(count):
     return int(max(100, min(4000, 2.0e7 / count)))
 
 
-def measure(count, bonded, threads, steps, repeats, lammps):
+def measure(count, bonded, threads, steps, repeats, lammps, lammps_after=False):
     scene = dense_packing(count, bonded=bonded, speed=0.002 if bonded else 0.05)
     sims = {t: mhwarp.Simulation(scene, device="cpu", threads=t) for t in (1, threads)}
     for sim in sims.values():
@@ -78,13 +78,20 @@ def measure(count, bonded, threads, steps, repeats, lammps):
     seconds = {t: [] for t in sims}
     lmp = {1: [], threads: []}
     version = None
+    def lammps_runs():
+        nonlocal version
+        for ranks in lmp:
+            elapsed, _, version = run_lammps(scene, sims[1].dt, sims[1].skin, steps, 100, ranks=ranks)
+            lmp[ranks].append(elapsed)
+
     for _ in range(repeats):
         for t, sim in sims.items():
             seconds[t].append(time_steps(sim.run, steps, "cpu", repeats=1))
-        if lammps and not bonded:
-            for ranks in lmp:
-                elapsed, _, version = run_lammps(scene, sims[1].dt, sims[1].skin, steps, 100, ranks=ranks)
-                lmp[ranks].append(elapsed)
+        if lammps and not bonded and not lammps_after:
+            lammps_runs()
+    if lammps and not bonded and lammps_after:
+        for _ in range(repeats):
+            lammps_runs()
     one, many = sims[1].state(), sims[threads].state()
     same = all(np.array_equal(getattr(one, k), getattr(many, k)) for k in
                ("position", "velocity", "angle", "angular_velocity", "force", "torque"))
@@ -113,6 +120,9 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--unbonded-only", action="store_true")
     parser.add_argument("--no-lammps", action="store_true")
+    parser.add_argument("--lammps-after", action="store_true",
+                        help="time LAMMPS after all of mhwarp's repeats of a row, not between them (on this machine "
+                             "mhwarp's two-thread runs right after an mpirun were slower)")
     parser.add_argument("--name", default="threads-cpu")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
@@ -126,7 +136,7 @@ def main(argv=None):
     for count in args.sizes:
         for bonded in (False,) if args.unbonded_only else (False, True):
             row = measure(count, bonded, threads, args.steps or default_steps(count), args.repeats,
-                          not args.no_lammps)
+                          not args.no_lammps, args.lammps_after)
             print({k: v for k, v in row.items() if not k.endswith("seconds_1") and not k.endswith("seconds_n")},
                   flush=True)
             rows.append(row)
@@ -138,7 +148,8 @@ def main(argv=None):
                ("mhwarp / LAMMPS, 1 core", "ratio_1", "{:.2f}"),
                (f"mhwarp / LAMMPS, {threads} cores", "ratio_n", "{:.2f}")]
     version = next((r["lammps_version"] for r in rows if r.get("lammps_version")), None)
-    note = (f"Particle-steps per second (fastest of {args.repeats}, alternated in one process), mixed precision, "
+    note = (f"Particle-steps per second (fastest of {args.repeats}, alternated in one process"
+            + ("; LAMMPS after mhwarp's repeats of each row" if args.lammps_after else "") + "), mixed precision, "
             "the dense packing of benchmarks/common.py (bonded: 3 bonds a disk). mhwarp at 1 thread (the captured "
             f"graph) and {threads} threads (mhwarp.engine.threads); 'bitwise equal': the two states after the "
             "same steps. LAMMPS " + (f"{version} (Debian) gran/hooke/history, serial and `mpirun -np {threads}`, "
