@@ -225,3 +225,34 @@ def test_the_windows_narrow_the_launches_before_each_range(cpu_only):
     assert a <= cross_from[b] <= b and c <= handover_to[c] <= d
     assert b - cross_from[b] < 0.25 * (b - a) and handover_to[c] - c < 0.25 * (d - c)
     assert cross_from[b] < b and handover_to[c] > c  # (pairs do cross the boundary)
+
+
+@pytest.mark.parametrize("before, after", [(2, 3), (1, 2), (2, 1)])
+def test_a_checkpoint_goes_on_at_another_thread_count_with_the_same_bits(cpu_only, tmp_path, before, after):
+    """A bonded specimen under servo walls checkpointed after 60 steps at one thread count
+    and resumed at another: after 60 more steps, the bits of 120 steps not stopped (the
+    split gather's windows and wall lists are made anew from the loaded rows)."""
+    reference = specimen(1)
+    reference.run(120)
+    first = specimen(before)
+    first.run(60)
+    path = first.save_checkpoint(tmp_path / "half.h5")
+    resumed = mhwarp.Simulation.from_checkpoint(path, threads=after)
+    resumed.run(60)
+    assert_same(resumed, reference)
+
+
+def test_contacts_carried_into_rows_that_grow_keep_the_bits_on_threads(cpu_only):
+    """carry_contacts_from into a simulation of short rows (they grow on the first build):
+    the same bits at 1, 2 and 3 threads."""
+    runs = []
+    for threads in (1, 2, 3):
+        source = specimen(threads)
+        source.run(40)
+        target = specimen(threads, capacity=4)
+        target.set_state(position=source.state().position, velocity=source.state().velocity)
+        target.carry_contacts_from(source)
+        target.run(40)
+        runs.append(target)
+    assert_same(runs[1], runs[0])
+    assert_same(runs[2], runs[0])
