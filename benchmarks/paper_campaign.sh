@@ -15,26 +15,31 @@ out=${OUT:-/tmp/paper-campaign-6000}
 keep=${KEEP:-$here/results/paper-campaign-6000}
 mhwarp=${MHWARP:-mhwarp}
 mkdir -p "$out" "$keep"
+rm -rf "$keep"/*.partial  # (a copy cut short)
 for run in "$keep"/S*; do  # runs finished in earlier sessions
-  [ -f "$run/results.h5" ] || continue
-  mkdir -p "$out/$(basename "$run")"
-  cp -n "$run/results.h5" "$run/summary.json" "$out/$(basename "$run")/"
+  [ -f "$run/summary.json" ] || continue
+  target="$out/$(basename "$run")"
+  [ -f "$target/summary.json" ] && continue
+  mkdir -p "$target"
+  cp "$run/results.h5" "$target/results.h5.partial" && mv "$target/results.h5.partial" "$target/results.h5" \
+    && cp "$run/summary.json" "$target/"
 done
 printf '[run]\noutput_vtk = false\n' > "$out.toml"
 keep_finished() {
   for run in "$out"/S*; do
     name=$(basename "$run")
     if [ -f "$run/summary.json" ] && [ ! -f "$keep/$name/summary.json" ]; then
+      rm -rf "$keep/$name.partial" "$keep/$name"
       mkdir -p "$keep/$name.partial"
-      cp "$run/results.h5" "$run/summary.json" "$keep/$name.partial/" && mv "$keep/$name.partial" "$keep/$name"
+      cp "$run/results.h5" "$run/summary.json" "$keep/$name.partial/" && mv -T "$keep/$name.partial" "$keep/$name"
     fi
   done
 }
 $mhwarp campaign "$out.toml" --resume --output "$out" --workers "${WORKERS:-2}" --threads 1 \
   --seeds "${SEEDS:-1}" ${PARTICLES:+--particles $PARTICLES} ${FINAL:+--final-strain $FINAL} --saturations ${SATURATIONS:-0 0.15 0.24 0.41} --pressures ${PRESSURES:-5e5 1e6 2e6} &
 campaign=$!
-trap 'kill $campaign 2>/dev/null; wait $campaign; keep_finished; exit 130' INT TERM
-while kill -0 $campaign 2>/dev/null; do keep_finished; sleep 60; done
+trap 'kill $campaign 2>/dev/null; wait $campaign; keep_finished; exit 143' INT TERM
+while kill -0 $campaign 2>/dev/null; do keep_finished; sleep 60 & wait $!; done
 wait $campaign; rc=$?
 keep_finished
 cp "$out"/campaign.md "$out"/campaign.h5 "$out"/campaign_*.png "$keep/" 2>/dev/null

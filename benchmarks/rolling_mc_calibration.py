@@ -58,7 +58,7 @@ def run_campaign(out, value, args):
     command = [sys.executable, "-m", "mhwarp.cli", "campaign", str(scene), "--saturations", "0", "--pressures",
                *[f"{p:g}" for p in args.pressures], "--seeds", str(args.seeds), "--particles", str(args.particles),
                "--final-strain", str(args.final_strain), "--workers", str(args.workers), "--threads", "1",
-               "--device", args.device, "--output", str(folder), "--overwrite"]
+               "--device", args.device, "--output", str(folder)] + (["--resume"] if folder.exists() else [])
     print("running", " ".join(command), flush=True)
     subprocess.run(command, check=True)
 
@@ -74,9 +74,12 @@ def load(folder, run_commit=None):
             pressure = float(f["parameters"].attrs["confining_stress"])
             seed = int(f["provenance"].attrs["seed"])
             made = str(f["provenance"].attrs.get("git_commit", "unknown"))
+            settings = json.loads(f["parameters"].attrs["json"])
         runs.setdefault(pressure, {})[seed] = {"sigma1": r["sigma1_at_peak"], "sigma3": r["sigma3_at_peak"],
                                                "peak_q": r["peak_q"], "strain_at_peak": r["axial_strain_at_peak"],
-                                               "commit": run_commit if made == "unknown" and run_commit else made}
+                                               "commit": run_commit if made == "unknown" and run_commit else made,
+                                               "particles": int(settings["particle_count"]),
+                                               "final_strain": float(settings["final_axial_strain"])}
     return runs
 
 
@@ -129,6 +132,10 @@ def cached(results_dir, value, runs):
     for path in sorted(cache.glob(f"mu_r-{value:g}-p*-s*.json")):
         x = json.loads(path.read_text())
         merged.setdefault(x["pressure"], {})[x["seed"]] = x
+    kinds = {(x["particles"], x["final_strain"]) for v in merged.values() for x in v.values()}
+    if len(kinds) > 1:
+        raise SystemExit(f"mu_r {value:g}: the kept runs under {cache} are of several sizes or final strains "
+                         f"{sorted(kinds)}: keep one kind there")
     return merged
 
 

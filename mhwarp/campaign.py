@@ -68,6 +68,9 @@ def resumed(pipeline, device, threads):
     return None if newest is None else resume(newest, device=device, log=None, threads=threads)
 
 
+NOT_COMPARED = ("seeds", "output_vtk", "frame_every_strain", "checkpoint_every_strain")
+
+
 def check_kept(folder, config):
     """What a resumed campaign keeps of the run in ``folder``: refused in one line where its
     finished results (results.h5) or its newest stage checkpoint hold other settings than
@@ -81,19 +84,30 @@ def check_kept(folder, config):
     folder = Path(folder)
     checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime)
     stored = []
+    results = folder / "results.h5"
+    complete = False
     try:
-        with h5py.File(folder / "results.h5", "r") as f:
-            if f.attrs.get("status") == "complete":
-                stored.append((folder / "results.h5", json.loads(f["parameters"].attrs["json"])))
-    except (OSError, KeyError, ValueError):
-        pass  # no finished results: the checkpoints say what the run is
+        with h5py.File(results, "r") as f:
+            complete = f.attrs.get("status") == "complete"
+            if complete:
+                stored.append((results, json.loads(f["parameters"].attrs["json"])))
+    except FileNotFoundError:
+        pass  # not finished: the checkpoints say what the run is
+    except (OSError, KeyError, ValueError) as error:
+        if complete or not checkpoints:
+            raise SceneError("--resume", f"{results} cannot be read as a finished run's results ({error})",
+                             "remove that run's folder to run it again") from None
+    if complete and not (folder / "summary.json").exists():
+        raise SceneError("--resume", f"{folder} holds finished results without summary.json",
+                         "put its summary.json back, or remove that run's folder to run it again")
     if checkpoints:
         try:
             stored.append((checkpoints[-1], read_extra(checkpoints[-1]).get("config", {})))
         except CheckpointError as error:
             raise SceneError("--resume", f"{checkpoints[-1]} cannot be read ({error})",
                              "remove that run's folder to run it again") from None
-    wanted = config.to_dict()
+    # the campaign's seed count and what only writes outputs do not make another run
+    wanted = {k: v for k, v in config.to_dict().items() if k not in NOT_COMPARED}
     for path, settings in stored:
         # (results.h5 keeps the summary beside the settings; keys of earlier versions dropped)
         settings = normalized({k: v for k, v in settings.items() if k in wanted})
