@@ -341,8 +341,9 @@ def figure(table, by, path, meta):
     shown = {"peak_q": ("o", "peak q"), "q_10_to_15": ("s", "q over 10-15 %")}
     labels = []
     for row, e in enumerate(table):
-        labels.append(f"{e['axis']} {e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa "
-                      f"({entry_n(e)} seeds)")
+        seeds = (f"{entry_n(e)} seeds" if e["paired"] else
+                 f"{len(e['seeds']['value'])} / {len(e['seeds']['reference'])} specimens")
+        labels.append(f"{e['axis']} {e['value']} vs {e['reference']}, {e['pressure'] / 1e6:g} MPa ({seeds})")
         for k, (key, (marker, name)) in enumerate(shown.items()):
             change, se = e[key]["change"] / TOLERANCE[key], e[key]["se"] / TOLERANCE[key]
             ax.errorbar(change, row + (k - 0.5) * 0.25, xerr=2 * se if math.isfinite(se) else None, fmt=marker,
@@ -353,7 +354,7 @@ def figure(table, by, path, meta):
     ax.set_yticks(range(len(labels)))
     ax.set_yticklabels(labels, fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlabel("change of the ensemble mean / tolerance (bars: 2 SE, paired by seed)")
+    ax.set_xlabel("change of the ensemble mean / tolerance (bars: 2 SE; paired by seed, the size unpaired)")
     ax.set_title(f"halving each setting; runs at {', '.join(meta['commits'])}", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     rates = by.get("rate", {})
