@@ -84,6 +84,19 @@ def test_a_resumed_campaign_keeps_finished_runs_and_goes_on_with_the_others(tmp_
                 h5py.File(tmp_path / "reference" / name / "results.h5", "r") as g:
             np.testing.assert_array_equal(f["observables/q/value"][()], g["observables/q/value"][()])
     assert (out / "campaign.md").exists() and (out / "campaign.h5").exists()
+    # what is compared: the run's settings, not the campaign's seed count or what only writes outputs
+    from mhwarp.biaxial import load_scene
+    from mhwarp.campaign import check_kept
+    fields = dict(SMALL, bonding_saturation=0.24, confining_stress=0.5e6, particle_count=150,
+                  final_axial_strain=0.004, seed=load_scene(None).seed, seeds=1)
+    kept = out / "S24_p0.5MPa"
+    assert check_kept(kept, load_scene(None, **fields)) is None  # (its checkpoints were removed)
+    assert check_kept(kept, load_scene(None, **dict(fields, seeds=3, frame_every_strain=0.001))) is None
+    with pytest.raises(SceneError, match=r"other settings \(friction\)"):
+        check_kept(kept, load_scene(None, **dict(fields, friction=0.4)))
+    (kept / "summary.json").unlink()
+    with pytest.raises(SceneError, match="without summary.json"):
+        check_kept(kept, load_scene(None, **fields))
 
 
 def test_a_batched_campaign_shears_its_runs_as_one(tmp_path, device, capsys):
