@@ -24,6 +24,10 @@
 #   bash benchmarks/device_session.sh v3b   # call 2: the main job timed, then the 12-run matrix to
 #                                           # 15 % batched (needs .device-wheels in carry)
 #   bash benchmarks/device_session.sh v3c   # call 3: seeds 2-4 of every S_Hb at 1 MPa, batched
+#   bash benchmarks/device_session.sh v4b   # issue 28 first: the 12-run matrix at 6,000 disks to 15 %
+#                                           # batched, then (LIMIT2) seeds 2-3 of every S_Hb at 1 MPa
+#   bash benchmarks/device_session.sh v4c   # the choice study (benchmarks/choices.py) at 1,500 disks,
+#                                           # one batch an alternative (ALTS, LIMIT seconds each)
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
 #                                           # within LIMIT, then each later call made while the
 #                                           # machine is still warm resumes it from its newest
@@ -62,10 +66,13 @@ gpu_campaign() {  # $1: folder, $2: seconds, then campaign options; runs without
   tail -n 30 $res/$(basename "$folder").log
   mkdir -p $res/$(basename "$folder")
   cp "$folder"/campaign.* "$folder"/*.png $res/$(basename "$folder")/ 2>/dev/null
+  local h5=/tmp/h5/$(basename "$folder"); mkdir -p $h5
   for d in "$folder"/S*; do
     cp $d/summary.json $res/$(basename "$folder")/$(basename $d)-summary.json 2>/dev/null
-    cp $d/results.h5 $res/$(basename "$folder")/$(basename $d)-results.h5 2>/dev/null
+    cp $d/results.h5 $h5/$(basename $d)-results.h5 2>/dev/null
   done
+  # the runs' results files in a file of their own (what comes back is at most 16 MiB a file)
+  tar czf "$out/$(basename "$folder")-h5.tgz" -C $h5 . && ls -la "$out/$(basename "$folder")-h5.tgz"
 }
 case ${1:-v1} in
 v3a)
@@ -98,6 +105,28 @@ v3c)
   seed=$(python -c "from mhwarp.biaxial import load_scene; print(load_scene(None).seed + 1)")
   printf '[run]\noutput_vtk = false\nseed = %s\n' "$seed" > /tmp/seeds.toml
   SCENE=/tmp/seeds.toml gpu_campaign /tmp/seeds "${LIMIT:-300}" --pressures 1e6 --seeds "${SEEDS:-3}"; pack
+  ;;
+v4b)
+  dask
+  gpu_campaign /tmp/matrix "${LIMIT:-400}"; pack
+  seed=$(python -c "from mhwarp.biaxial import load_scene; print(load_scene(None).seed + 1)")
+  printf '[run]\noutput_vtk = false\nseed = %s\n' "$seed" > /tmp/seeds.toml
+  SCENE=/tmp/seeds.toml gpu_campaign /tmp/seeds "${LIMIT2:-150}" --pressures 1e6 --seeds 2; pack
+  ;;
+v4c)
+  dask
+  for alt in ${ALTS:-defaults takeover ell-common-radius damping-0.35}; do
+    start=$(date +%s.%N)
+    timeout "${LIMIT:-120}" python benchmarks/choices.py --run $alt --device cuda:0 --batched --particles 1500 \
+      --seeds "${SEEDS:-2}" --results /tmp/chres > $res/choices-$alt.log 2>&1
+    echo "choices $alt rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"; tail -n 4 $res/choices-$alt.log
+    # the campaign tables and the runs' summaries come back (not the runs' results files)
+    mkdir -p $res/choices-1500/$alt; cp /tmp/chres/choices-1500/$alt/campaign.* $res/choices-1500/$alt/ 2>/dev/null
+    for d in /tmp/chres/choices-1500/$alt/S*; do cp $d/summary.json $res/choices-1500/$alt/$(basename $d)-summary.json \
+      2>/dev/null; done
+    pack
+  done
+  python benchmarks/choices.py --report --particles 1500 --results $res 2>&1 | tail -n 5; pack
   ;;
 v1)
   suite=$res/pytest-cuda-$MHWARP_COMMIT.txt  # the name benchmarks/targets.py reads

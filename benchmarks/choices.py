@@ -1,0 +1,201 @@
+"""Which modelling choice decides each of the paper's findings that the defaults do not
+reproduce (issue 28, item 3): the paper's campaign on small specimens once per alternative,
+every other setting at the defaults, judged by the rows of benchmarks/findings.py.
+
+    python benchmarks/choices.py --run defaults takeover --particles 1500 --seeds 2 --workers 2
+    python benchmarks/choices.py --run takeover --device cuda:0 --batched      # on a GPU
+    python benchmarks/choices.py --report --particles 1500                     # table and figure
+
+An alternative is one change of the scene (ALTERNATIVES below). Every alternative runs the
+same seeds, and a seed's specimen is generated and consolidated the same way whatever the
+alternative (same code, same seed: the same bits), so alternatives are compared specimen by
+specimen: the report gives per-seed differences from the defaults, their mean and standard
+error. Runs go to --out (outside the repository: checkpoints are large) through
+`mhwarp campaign --resume` (or, --batched, one batch an alternative); each finished run's
+summary.json and results.h5 are kept under benchmarks/results/choices-<N>/<alternative>/ and
+brought back at the next call, so an interrupted study goes on where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import RESULTS, commit  # noqa: E402
+from findings import rows_of  # noqa: E402
+
+# name -> (scene lines, what it changes). The paper is silent or ambiguous on each.
+ALTERNATIVES = {
+    "defaults": ("", "the defaults (parallel, stress-free bonds; ell = B; alpha = 0.7)"),
+    "takeover": ('[bonds]\nbond_formation = "takeover"\n',
+                 "bonds take their contacts over, starting at the contacts' forces"),
+    "ell-common-radius": ('[bonds]\nrolling_length = "common_radius"\n',
+                          "the rolling strength's length ell = Rbar instead of the bond width B"),
+    "damping-0.35": ("[shear]\nshear_local_damping = 0.35\n", "Cundall alpha 0.35 while shearing (0.7 by default)"),
+    "rate-0.025": ("[shear]\nstrain_rate = 0.025\n", "half the shear strain rate (0.05 /s by default)"),
+}
+KEYS = ("peak_q", "axial_strain_at_peak", "q_10_to_15", "max_dilatancy")
+
+
+def keep_folder(args):
+    return Path(args.results) / f"choices-{args.particles}"
+
+
+def bring_back(kept, out):
+    """Finished runs kept in the repository into the campaign folder (where --resume keeps them)."""
+    for run in sorted(kept.glob("S*")):
+        target = out / run.name
+        if (run / "summary.json").exists() and not (target / "summary.json").exists():
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copy(run / "results.h5", target / "results.h5.partial")
+            (target / "results.h5.partial").rename(target / "results.h5")
+            shutil.copy(run / "summary.json", target / "summary.json")
+
+
+def keep_finished(out, kept):
+    for run in sorted(out.glob("S*")):
+        if (run / "summary.json").exists() and not (kept / run.name / "summary.json").exists():
+            partial = kept / f"{run.name}.partial"
+            shutil.rmtree(partial, ignore_errors=True)
+            partial.mkdir(parents=True)
+            for name in ("results.h5", "summary.json"):
+                shutil.copy(run / name, partial / name)
+            shutil.rmtree(kept / run.name, ignore_errors=True)
+            partial.rename(kept / run.name)
+    for name in ("campaign.h5", "campaign.md"):
+        if (out / name).exists():
+            shutil.copy(out / name, kept / name)
+
+
+def run(args):
+    mhwarp = shutil.which("mhwarp") or str(Path(sys.executable).parent / "mhwarp")
+    for name in args.run:
+        if name not in ALTERNATIVES:
+            raise SystemExit(f"--run: no alternative {name!r} (have: {', '.join(ALTERNATIVES)})")
+        out, kept = Path(args.out) / f"n{args.particles}" / name, keep_folder(args) / name
+        out.mkdir(parents=True, exist_ok=True)
+        kept.mkdir(parents=True, exist_ok=True)
+        if not args.batched:  # a batch runs whole in one call (--resume is for one process a run)
+            bring_back(kept, out)
+        scene = out.parent / f"{name}.toml"
+        scene.write_text("[run]\noutput_vtk = false\n" + ALTERNATIVES[name][0])
+        command = [mhwarp, "campaign", str(scene), "--overwrite" if args.batched else "--resume", "--output",
+                   str(out), "--particles", str(args.particles), "--seeds", str(args.seeds), "--device", args.device,
+                   "--pressures", *args.pressures, "--saturations", *args.saturations]
+        command += ["--final-strain", str(args.final_strain)] if args.final_strain else []
+        command += ["--batched"] if args.batched else ["--workers", str(args.workers), "--threads", "1"]
+        print(" ".join(command), flush=True)
+        process = subprocess.Popen(command)
+        try:
+            while process.poll() is None:
+                try:
+                    process.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    keep_finished(out, kept)
+        finally:
+            if process.poll() is None:
+                process.terminate()
+                process.wait()
+            keep_finished(out, kept)
+        print(f"{name}: campaign rc={process.returncode}", flush=True)
+
+
+def load(folder):
+    with h5py.File(folder / "campaign.h5", "r") as f:
+        runs, strength = f["runs"][()], f["strength"][()]
+    return runs[runs["ok"] == 1], strength
+
+
+def paired(base, alt, key):
+    """Per-seed differences alt - base of ``key`` for every (S_Hb, sigma3, seed) both have."""
+    index = {(float(r["S_Hb"]), float(r["sigma3"]), int(r["seed"])): r for r in base}
+    out = {}
+    for r in alt:
+        k = (float(r["S_Hb"]), float(r["sigma3"]), int(r["seed"]))
+        if k in index:
+            out.setdefault(k[:2], []).append(float(r[key]) - float(index[k][key]))
+    return out
+
+
+def report(args):
+    root = keep_folder(args)
+    found = {name: load(root / name) for name in ALTERNATIVES if (root / name / "campaign.h5").exists()}
+    if "defaults" not in found:
+        raise SystemExit(f"no finished defaults campaign under {root} (run --run defaults first)")
+    table, meta = {}, {"commit": commit(), "particles": args.particles, "alternatives": {}}
+    for name, (runs, strength) in found.items():
+        rows = rows_of(runs, strength)
+        seeds = sorted({int(s) for s in runs["seed"]})
+        meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds}
+        entry = {"rows": rows}
+        if name != "defaults":
+            base = found["defaults"][0]
+            entry["paired"] = {}
+            for key in KEYS:
+                d = paired(base, runs, key)
+                entry["paired"][key] = {f"{s:g}@{p / 1e6:g}": {"mean": float(np.mean(v)), "n": len(v),
+                                                               "se": float(np.std(v, ddof=1) / math.sqrt(len(v)))
+                                                               if len(v) > 1 else None}
+                                        for (s, p), v in sorted(d.items())}
+        table[name] = entry
+    out = Path(args.results) / f"choices-{args.particles}.json"
+    out.write_text(json.dumps({"meta": meta, "table": table}, indent=1, default=str))
+    lines = [f"# Modelling choices against the paper's findings ({args.particles} disks)", "",
+             f"`python benchmarks/choices.py --report --particles {args.particles}`; report commit {meta['commit']}; "
+             "each alternative's runs (commit, seed, machine) in its folder's summary.json files.", ""]
+    for name, entry in table.items():
+        info = meta["alternatives"][name]
+        seeds = ", ".join(map(str, info["seeds"]))
+        lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.", "",
+                  "| finding | measured | reproduced |", "|---|---|---|"]
+        lines += [f"| {r['finding']} | {r['measured']} | {'yes' if r['reproduced'] else 'no'} |" for r in entry["rows"]]
+        if "paired" in entry:
+            lines += ["", "Change from the defaults, specimen by specimen (mean +- SE over seeds):", "",
+                      "| S_Hb @ sigma3 [MPa] | " + " | ".join(KEYS) + " |", "|---|" + "---|" * len(KEYS)]
+            for group in entry["paired"][KEYS[0]]:
+                cells = []
+                for key in KEYS:
+                    c = entry["paired"][key].get(group)
+                    scale = 1e-6 if key in ("peak_q", "q_10_to_15") else (100 if key == "axial_strain_at_peak" else 1)
+                    cells.append("-" if c is None else f"{c['mean'] * scale:+.3f}" +
+                                 (f" +- {c['se'] * scale:.3f}" if c["se"] is not None else " (one)"))
+                lines.append(f"| {group} | " + " | ".join(cells) + " |")
+            lines.append("")
+    (Path(args.results) / f"choices-{args.particles}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", nargs="+", metavar="ALTERNATIVE", help=f"of {', '.join(ALTERNATIVES)}")
+    parser.add_argument("--report", action="store_true")
+    parser.add_argument("--particles", type=int, default=1500)
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--pressures", nargs="+", default=["5e5", "1e6", "2e6"])
+    parser.add_argument("--saturations", nargs="+", default=["0", "0.15", "0.24", "0.41"])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--batched", action="store_true", help="one batch per alternative (a GPU)")
+    parser.add_argument("--out", default="/tmp/mhwarp-choices")
+    parser.add_argument("--final-strain", type=float, help="only to try the script on short runs")
+    parser.add_argument("--results", default=str(RESULTS), help="where the kept runs and the report go")
+    args = parser.parse_args(argv)
+    if not args.run and not args.report:
+        parser.error("give --run ALTERNATIVE... or --report")
+    if args.run:
+        run(args)
+    if args.report:
+        report(args)
+
+
+if __name__ == "__main__":
+    main()
