@@ -42,6 +42,10 @@ ALTERNATIVES = {
                           "the rolling strength's length ell = Rbar instead of the bond width B"),
     "damping-0.35": ("[shear]\nshear_local_damping = 0.35\n", "Cundall alpha 0.35 while shearing (0.7 by default)"),
     "rate-0.025": ("[shear]\nstrain_rate = 0.025\n", "half the shear strain rate (0.05 /s by default)"),
+    "rolling-0.151": ("[contact]\nrolling_coefficient = 0.151\n",
+                      "rolling resistance mu_r = 0.151 (the Mohr-Coulomb calibration to 30 deg; none by default)"),
+    "rolling-0.151-damped": ("[contact]\nrolling_coefficient = 0.151\nrolling_damping_ratio = 0.3\n",
+                             "mu_r = 0.151 with rolling damping eta_r = 0.3 (0 by default: contacts rock)"),
 }
 KEYS = ("peak_q", "axial_strain_at_peak", "q_10_to_15", "max_dilatancy")
 

@@ -115,7 +115,7 @@ v4b)
   ;;
 v4c)
   dask
-  for alt in ${ALTS:-defaults takeover ell-common-radius damping-0.35}; do
+  for alt in ${ALTS:-defaults takeover ell-common-radius damping-0.35 rolling-0.151}; do
     start=$(date +%s.%N)
     timeout "${LIMIT:-120}" python benchmarks/choices.py --run $alt --device cuda:0 --batched --particles 1500 \
       --seeds "${SEEDS:-2}" --results /tmp/chres > $res/choices-$alt.log 2>&1
