@@ -7,7 +7,8 @@
 # where `mhwarp campaign --resume` keeps them (their settings are checked) and goes on with
 # the rest. Then: python benchmarks/findings.py OUT --name findings-cpu-6000.
 #   OUT (default /tmp/paper-campaign-6000), WORKERS (2), SEEDS (1), PRESSURES, SATURATIONS,
-#   MHWARP (the mhwarp command; default: mhwarp on PATH); PARTICLES, FINAL and KEEP only to try
+#   SEED (the first specimen's seed; default the scene's), MHWARP (the mhwarp command; default:
+#   mhwarp on PATH); PARTICLES, FINAL and KEEP only to try
 #   the script on a small matrix
 set -uo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -24,7 +25,8 @@ for run in "$keep"/S*; do  # runs finished in earlier sessions
   cp "$run/results.h5" "$target/results.h5.partial" && mv "$target/results.h5.partial" "$target/results.h5" \
     && cp "$run/summary.json" "$target/"
 done
-printf '[run]\noutput_vtk = false\n' > "$out.toml"
+printf '[run]\noutput_vtk = false\n%s' "${SEED:+seed = $SEED
+}" > "$out.toml"
 keep_finished() {
   for run in "$out"/S*; do
     name=$(basename "$run")

@@ -1,0 +1,99 @@
+"""One campaign from the finished runs of several (e.g. the matrix of one seed on a GPU and
+more seeds at 1 MPa on the CPU): every run folder holding summary.json and results.h5 is
+linked into OUTPUT under the name `mhwarp campaign --seeds K` gives it
+(S24_p1MPa_seed20261215), and the campaign's own tables, campaign.h5 and figures are
+written from them, so benchmarks/findings.py reads the union.
+
+    python benchmarks/merge_campaigns.py benchmarks/results/paper-campaign-6000-h100 \
+        benchmarks/results/paper-campaign-6000-s20261215 --output benchmarks/results/paper-campaign-6000-merged
+
+A run's S_Hb, sigma3, S_Hp and seed are read from its results.h5 (the parameters it ran
+with); two runs of the same (S_Hb, sigma3, seed) are refused (say which to keep). Every
+other setting must agree between the runs (checked on the results files' parameters), or
+the merge is refused naming the setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from mhwarp.campaign import run_name, write_summary
+
+# settings that name the run rather than the physics shared by the campaign
+PER_RUN = {"bonding_saturation", "confining_stress", "seed", "seeds"}
+# settings that only say where and how often things are written
+OUTPUT_ONLY = {"output_vtk", "record_every_strain", "checkpoint_every_strain", "frame_every_strain"}
+
+
+def parameters(path):
+    with h5py.File(path, "r") as f:
+        return {key: (value[()].decode() if isinstance(value[()], bytes) else value[()])
+                for key, value in f["parameters"].items()}
+
+
+def same(a, b):
+    try:
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    except (TypeError, ValueError):
+        return a == b
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("campaigns", nargs="+", help="folders of finished runs (each run a folder of its own)")
+    parser.add_argument("--output", required=True)
+    args = parser.parse_args(argv)
+    out = Path(args.output)
+    runs, shared = {}, None
+    for folder in map(Path, args.campaigns):
+        found = [d for d in sorted(folder.iterdir()) if (d / "summary.json").exists() and (d / "results.h5").exists()]
+        if not found:
+            raise SystemExit(f"{folder}: no finished run (a folder with summary.json and results.h5)")
+        for run in found:
+            p = parameters(run / "results.h5")
+            physics = {k: v for k, v in p.items() if k not in PER_RUN | OUTPUT_ONLY}
+            if shared is None:
+                shared, first = physics, run
+            for key in sorted(set(shared) | set(physics)):
+                if not same(shared.get(key), physics.get(key)):
+                    raise SystemExit(f"{run}: {key} = {physics.get(key)!r}, but {first} ran with "
+                                     f"{shared.get(key)!r}: merge campaigns of the same settings only")
+            key = (float(p["bonding_saturation"]), float(p["confining_stress"]), int(p["seed"]))
+            if key in runs:
+                raise SystemExit(f"{run} and {runs[key][0]} are both S_Hb {key[0]:g}, sigma3 {key[1]:g} Pa, "
+                                 f"seed {key[2]}: give only one of their campaigns")
+            runs[key] = (run, float(p["pore_filling_saturation"]))
+    seeds = {k[2] for k in runs}
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    tasks, summaries, pore_filling = {}, {}, {}
+    for (saturation, pressure, seed), (run, shp) in sorted(runs.items()):
+        name = run_name(saturation, pressure, seed if len(seeds) > 1 else None)
+        (out / name).mkdir()
+        for file in ("results.h5", "summary.json"):  # links: the merged campaign holds no copies
+            os.symlink(os.path.relpath(run / file, out / name), out / name / file)
+        tasks[name] = {"bonding_saturation": saturation, "confining_stress": pressure, "seed": seed}
+        summaries[name] = json.loads((run / "summary.json").read_text())
+        pore_filling[name] = shp
+    seconds = sum(s.get("total_seconds", 0.0) for s in summaries.values())
+    table = write_summary(out, tasks, summaries, {}, seconds, pore_filling)
+    (out / "sources.json").write_text(json.dumps({"campaigns": args.campaigns, "runs": {
+        n: str(runs[(t["bonding_saturation"], t["confining_stress"], t["seed"])][0]) for n, t in tasks.items()}},
+        indent=1) + "\n")
+    print(table)
+    print(f"merged {len(tasks)} runs of {len(args.campaigns)} campaigns into {out} (seeds {sorted(seeds)}); the "
+          "'wall time' above is the sum of the runs' own seconds, on their machines")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
