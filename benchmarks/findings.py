@@ -100,10 +100,20 @@ def rows_of(runs, strength, rolling=None):
         ok = ok and ratio < 0.10
         parts.append(f"{p / 1e6:g} MPa: " + ", ".join(f"{text(q15[(s, p)], 1e-6, '.3f')}" for s in saturations
                                                       if (s, p) in q15) + f" MPa (range {ratio:.0%} of the mean)")
+    # the paper's reason for it: every bond broken by then; the bonds still intact at 15 %
+    intact = {}
+    for key in {(float(s), float(p)) for s, p in zip(runs["S_Hb"], runs["sigma3"])}:
+        pick = runs[(runs["S_Hb"] == key[0]) & (runs["sigma3"] == key[1]) & (runs["bonds"] > 0)]
+        if len(pick):
+            broken = sum(pick[f"broken_{m}_final"] for m in ("tension", "compression", "shear", "rolling"))
+            intact[key] = spread(1.0 - broken / pick["bonds"])
     rows.append({"finding": "3 the residual strength coincides at large strain whatever the saturation",
                  "measured": "q over 10-15 % by S_Hb " + ", ".join(f"{s:.2f}" for s in saturations) + ": " +
-                 "; ".join(parts), "criterion": "at each pressure the S_Hb means of q over 10-15 % within 10 % of "
-                 "their mean", "reproduced": bool(ok)})
+                 "; ".join(parts) + ". Bonds still intact at 15 %: " +
+                 "; ".join(f"S_Hb {s:.2f} at {p / 1e6:g} MPa: {text(intact[(s, p)], 100, '.0f', ' %')}"
+                           for s in bonded for p in pressures if (s, p) in intact),
+                 "criterion": "at each pressure the S_Hb means of q over 10-15 % within 10 % of their mean",
+                 "reproduced": bool(ok)})
     dil = groups(runs, "max_dilatancy")
     ok = 0.0 in saturations and bool(bonded)
     for s in bonded:
