@@ -48,7 +48,7 @@ from common import RESULTS, commit, device_name  # noqa: E402
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
 from mhwarp.biaxial.analysis import BREAK_MODES as MODES, run_observables  # noqa: E402
 from mhwarp.biaxial.ensemble import judge, mean_difference, mohr_coulomb_fit, spread  # noqa: E402
-from mhwarp.campaign import spread_text  # noqa: E402
+from mhwarp.campaign_summary import spread_text  # noqa: E402
 from mhwarp.biaxial.schema import load_scene  # noqa: E402
 from mhwarp.biaxial.settings import SETTINGS  # noqa: E402
 from mhwarp.io.files import atomic_file  # noqa: E402

@@ -52,17 +52,22 @@ def cmd_run(args):
 
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
-    from .biaxial.pipeline import check_fits, check_room, claim_output_folder, estimate_shear
+    from .biaxial.folder import claim_output_folder
+    from .biaxial.pipeline import check_fits, check_room, estimate_shear
+    from .biaxial.stages import stages_of
     check_fits(config, args.device)  # before anything is computed
     if not args.overwrite:
         claim_output_folder(args.output)
         check_room(config, args.output)
-    if "shear" in config.stages:
-        steps, seconds = estimate_shear(config, args.device)
-        print(f"mhwarp run: the shear stage will take about {steps:,.0f} steps, {seconds / 60:.0f} min here "
-              f"(estimated)", file=sys.stderr)
+    stages = stages_of(config.stages)
+    for stage in stages:
+        if stage.loads_specimen:
+            steps, seconds = estimate_shear(config, args.device)
+            print(f"mhwarp run: the {stage.name} stage will take about {steps:,.0f} steps, {seconds / 60:.0f} min "
+                  f"here (estimated)", file=sys.stderr)
     _quiet_warp()
-    bonds = f"S_Hb = {config.bonding_saturation:.0%}" if "bond" in config.stages else "no bonds"
+    bonded = any(stage.forms_bonds for stage in stages)
+    bonds = f"S_Hb = {config.bonding_saturation:.0%}" if bonded else "no bonds"
     print(f"mhwarp run: {'default scene' if args.scene is None else args.scene}, {config.particle_count} disks, "
           f"{bonds}, sigma3 = {config.confining_stress / 1e6:g} MPa, stages {', '.join(config.stages)}, "
           f"device {args.device}{_thread_note(args)}, output {args.output}/", file=sys.stderr)

@@ -194,13 +194,14 @@ class _Checks:
     def critical_dt_estimate(self, bonded=None):
         """Critical step [s] of the lightest disk in a triangular lattice with this scene's
         springs (mhwarp.engine.timestep), with bond springs of beta = 1 when ``bonded``
-        (default: the bond stage is run at S_Hb > 0): the step the stages take fractions of,
+        (default: a stage that forms bonds is run at S_Hb > 0): the step the stages take fractions of,
         known before any disk exists."""
         from ..engine.timestep import lattice_max_frequency
         from ..physics.bonds import bond_area_factor
 
         if bonded is None:
-            bonded = "bond" in self.stages and self.bonding_saturation > 0
+            from .stages import stages_of
+            bonded = any(stage.forms_bonds for stage in stages_of(self.stages)) and self.bonding_saturation > 0
         radius = 0.5 * self.grain_sizes()[0]
         mass = self.grain_density * math.pi * radius**2
         bond = self.hydrate.young_modulus / float(bond_area_factor(1.0)) if bonded else 0.0
@@ -227,7 +228,8 @@ class _Checks:
                 self._fail(name, f"{fraction!r} of dt_crit is below {MIN_DT_FRACTION:g}: the stage would take "
                            f"over {1 / MIN_DT_FRACTION:,.0f} times the steps of a stable step for the same motion",
                            "give a fraction of dt_crit in [1e-06, 1], e.g. 0.8")
-        if "shear" not in self.stages:
+        from .stages import stages_of
+        if not any(stage.loads_specimen for stage in stages_of(self.stages)):
             return
         steps, dt = self.shear_steps_estimate()
         if not math.isfinite(steps) or steps > MAX_SHEAR_STEPS:

@@ -1,141 +1,24 @@
 """The biaxial pipeline: runs the stages a scene lists (``run.stages``, mhwarp.biaxial.stages)
-into one run folder, with a checkpoint after each stage (and inside the shear) from which
-``resume`` continues."""
+into one run folder (mhwarp.biaxial.folder), with a checkpoint after each stage (and inside
+the shear) from which ``resume`` continues (its /extra checked by mhwarp.biaxial.extra)."""
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 from ..errors import SceneError
-from ..io.checkpoint import CheckpointError, read_extra
+from ..io.checkpoint import CheckpointError
 from ..io.files import atomic_file
 from ..io.triggers import OnEvent
 from ..io.writers import Writer, fire
 from ..simulation import Simulation
-from .config import MAX_DISKS, BiaxialConfig, short
-from .stages import STAGE_TYPES, UNITS
-
-
-# what a run writes into its folder (mhwarp.io, Pipeline.write_results, plot_run)
-RUN_OUTPUTS = ("results.h5", "results.csv", "summary.json", "stress_strain.png", "broken_bonds.png", "checkpoints",
-               "vtk", "vtk-stages")
-
-
-# the longest path a run writes inside its folder (a stage frame's temporary file)
-LONGEST_OUTPUT = "vtk-stages/contacts/.frame_000000000.vtp.partial"
-
-
-def held_folder(folder, role):
-    """hold_run_folder(folder) (mhwarp.io.files: one process per run folder), its refusals
-    as one line: ``role`` '--output' for a new run, 'resume' for one resumed there."""
-    import contextlib
-
-    from ..io.files import FolderBusy, hold_run_folder
-
-    @contextlib.contextmanager
-    def held():
-        try:
-            lock = hold_run_folder(folder)
-            lock.__enter__()
-        except FolderBusy as error:
-            if role == "--output":
-                raise SceneError("--output", str(error), "give another folder, or wait for that run") from None
-            raise CheckpointError(f"cannot resume: {error}") from None
-        except OSError as error:
-            if role == "--output":
-                raise SceneError("--output", f"{short(str(folder))} cannot be written ({error.strerror or error})",
-                                 "give a folder you can write to") from None
-            raise CheckpointError(f"cannot resume into {short(str(folder))}: it cannot be written "
-                                  f"({error.strerror or error}); resume writes next to its checkpoint: copy the run "
-                                  "folder to a place you can write and resume the copy") from None
-        with contextlib.ExitStack() as stack:
-            stack.push(lock)
-            yield
-    return held()
-
-
-def claim_output_folder(folder, overwrite=False):
-    """Make ``folder`` this run's: refuse one with another run's outputs (they would mix:
-    results overwritten, VTK series appended), or with ``overwrite`` remove those outputs."""
-    import shutil
-
-    folder = check_output_folder(folder)
-    found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
-    if not found:
-        return
-    if not overwrite:
-        raise SceneError("--output", f"{folder} holds the outputs of another run ({', '.join(found)})",
-                         "give a new folder, resume that run with `mhwarp resume`, or pass --overwrite to replace it")
-    for name in found:
-        path = folder / name
-        shutil.rmtree(path) if path.is_dir() else path.unlink()
-
-
-def check_output_folder(folder):
-    """``folder`` (a Path) made and probed as a place the run can write (created if
-    missing). The current folder and those above it are refused (removing their outputs
-    would reach into what is not the run's), as is a path whose outputs would exceed the
-    system's length limit."""
-    import os
-
-    folder = Path(folder)
-    if str(folder) in ("", "."):
-        raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
-    try:
-        here, there = Path.cwd().resolve(), folder.resolve()
-    except OSError as error:
-        raise SceneError("--output", f"{short(str(folder))} cannot be resolved ({error.strerror or error})",
-                         "give a folder you can write to") from None
-    if there == here or there in here.parents:
-        raise SceneError("--output", f"{short(str(folder))} is the current folder or one above it, not a folder of "
-                         "its own", "give a new folder name")
-    try:
-        limit = os.pathconf(next(p for p in (there, *there.parents) if p.exists()), "PC_PATH_MAX")
-    except (OSError, ValueError, StopIteration):
-        limit = 4096
-    length = len(os.fsencode(there / LONGEST_OUTPUT))
-    if length >= limit:
-        raise SceneError("--output", f"a path of {len(os.fsencode(there)):,} bytes makes the run's outputs "
-                         f"{length:,} bytes long, beyond the system's {limit:,}", "give a shorter folder path")
-    try:  # a place that cannot be written (read-only, name too long) is found now, not after the stages
-        if folder.exists() and not folder.is_dir():
-            raise SceneError("--output", f"{folder} is a file", "give a folder name")
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".mhwarp-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as error:
-        raise SceneError("--output", f"{short(str(folder))} cannot be written ({error.strerror or error})",
-                         "give a folder you can write to") from None
-    return folder
-
-
-def prune_series(folder, keep):
-    """Drop the frames of the .pvd series in ``folder`` whose step (frame_<step>.vtp) fails
-    ``keep(step)``: their entries and files (a resumed run writes them again)."""
-    import re
-
-    from ..io.vtk import read_pvd, write_pvd
-
-    for pvd in sorted(Path(folder).glob("*.pvd")):
-        try:
-            entries = read_pvd(pvd)
-        except Exception:  # noqa: BLE001 (an unreadable collection is rewritten from what follows)
-            entries = []
-        kept, seen = [], set()
-        for t, name in entries:
-            match = re.search(r"frame_(\d+)\.vt", name or "")
-            if match and keep(int(match.group(1))) and name not in seen:
-                kept.append((t, name))
-                seen.add(name)
-            elif match and not keep(int(match.group(1))):
-                (pvd.parent / name).unlink(missing_ok=True)
-        if kept != entries:
-            write_pvd(pvd, kept)
+from .config import MAX_DISKS, BiaxialConfig
+from .extra import check_extra, other_runs_checkpoints, without_removed
+from .folder import check_output_folder, claim_output_folder, held_folder, prune_series, run_folder
+from .stages import STAGE_TYPES, UNITS, RunState, stages_of
 
 
 def check_room(config, folder):
@@ -197,7 +80,8 @@ class Pipeline:
     """Runs the stages of a biaxial test into ``output_dir``: results.h5 (records, summary),
     checkpoints/<stage>.h5, plots, and the VTK series of the shear stage. threads: the CPU
     threads of every stage's Simulation (None: one, 0: the cores this process may use; the
-    results do not depend on it)."""
+    results do not depend on it). What the stages share is ``state`` (a RunState: the
+    summary, the records, the last stage ended, the disks at the loading's start and end)."""
 
     def __init__(self, config: BiaxialConfig, output_dir="mhwarp-out", device="cpu", log="stderr", threads=None):
         self.config = config
@@ -205,16 +89,51 @@ class Pipeline:
         self.device = device
         self.threads = threads
         self.log = sys.stderr if log == "stderr" else log  # the stream of now, None for silence
-        self.summary = {"warnings": []}
-        self.records = {}
-        self.progress = None
+        self.state = RunState()
+
+    @property
+    def summary(self):
+        """The stages' reports and warnings (RunState.summary)."""
+        return self.state.summary
+
+    @summary.setter
+    def summary(self, value):
+        self.state.summary = value
+
+    @property
+    def records(self):
+        """The loading stage's records (RunState.records)."""
+        return self.state.records
+
+    @records.setter
+    def records(self, value):
+        self.state.records = value
+
+    @property
+    def stages(self):
+        """The Stages of the scene's run.stages, in order."""
+        return stages_of(self.config.stages)
+
+    def loading_index(self):
+        """The index in run.stages of the stage that loads the specimen (Stage.loads_specimen),
+        None where none does."""
+        return next((k for k, stage in enumerate(self.stages) if stage.loads_specimen), None)
 
     @property
     def writers(self):
         """What the pipeline writes on its own events: the checkpoint of each stage at its
         end (the stages add their own writers inside themselves, e.g. the shear's frames)."""
-        return [Writer(OnEvent("stage_end"), lambda sim: self.checkpoint(sim, self.stage, finished=True)),
+        return [Writer(OnEvent("stage_end"), lambda sim: self.checkpoint(sim, self.state.stage, finished=True)),
                 Writer(OnEvent("stage_end"), self.stage_frame)]
+
+    def end_stage(self, name, sim, checkpoint=True):
+        """What follows the end of stage ``name`` at ``sim``: the stage's checkpoint (unless
+        not ``checkpoint``: a member of a batch has none of its own) and its stage frame."""
+        self.state.stage = name
+        if checkpoint:
+            fire(self.writers, sim, "stage_end")
+        else:
+            self.stage_frame(sim)
 
     def stage_frame(self, sim):
         """One VTK frame at the end of each stage, in vtk-stages/ (the series of the specimen
@@ -229,7 +148,7 @@ class Pipeline:
                            every_series=True)  # bonds and breaks at every stage, empty before the bonds
         # each stage runs its own Simulation from step 0: the series is ordered (and its
         # files named) by the stage's index, the stage's own step and time kept as fields
-        index = list(self.config.stages).index(self.stage)
+        index = list(self.config.stages).index(self.state.stage)
         series.write_sim(sim, fields={"stage_index": float(index), "stage_step": float(sim.step_count),
                                       "stage_time": sim.time},
                          units={"stage_index": "1", "stage_step": "1", "stage_time": "s"}, step=index,
@@ -268,7 +187,8 @@ class Pipeline:
         c = self.config
         checkpoint, results, frame = self.output_sizes()
         if total:
-            frames = (c.final_axial_strain / c.frame_every_strain + 2) * ("shear" in c.stages) + len(c.stages)
+            loads = self.loading_index() is not None
+            frames = (c.final_axial_strain / c.frame_every_strain + 2) * loads + len(c.stages)
             needed = len(c.stages) * checkpoint + 2 * results + frames * frame * c.output_vtk
         else:
             frames = c.checkpoint_every_strain / c.frame_every_strain + 2
@@ -279,8 +199,8 @@ class Pipeline:
         """Run the scene's stages from index ``start`` (``resume``: the state a checkpoint
         inside that stage saved). A new run (start 0) refuses a folder that holds another
         run's outputs unless ``overwrite``, which removes them first. ``until``: stop before
-        the stage of that name (its checkpoint before it written; ``self.sim`` the state
-        there) and return the summary so far."""
+        the stage of that name (its checkpoint before it written; ``state.sim`` the
+        Simulation there) and return the summary so far."""
         new = start == 0 and resume is None
         if new:
             check_fits(self.config, self.device)
@@ -296,16 +216,14 @@ class Pipeline:
         names = self.config.stages
         for index in range(start, len(names)):
             if names[index] == until:
-                self.sim = sim
+                self.state.sim = sim
                 self.summary["total_seconds"] = time.perf_counter() - started
                 return self.summary
             stage = STAGE_TYPES[names[index]]
             if self.log:
                 print(f"stage {index + 1}/{len(names)}: {stage.name}", file=self.log, flush=True)
-            self.progress = None
             sim = stage.run(self, sim, resume if index == start else None)
-            self.stage = stage.name
-            fire(self.writers, sim, "stage_end")
+            self.end_stage(stage.name, sim)
         return self.finish(sim, time.perf_counter() - started)
 
     def is_complete(self):
@@ -325,35 +243,35 @@ class Pipeline:
         the run wrote later than the checkpoint goes, so that nothing is written twice or
         stands beside results it does not describe: summary.json and the plots, VTK frames
         (files and .pvd entries) after the checkpoint's step, stage frames of later stages.
-        A shear resumed inside gets its start snapshot back into results.h5 from the stage
+        A loading stage (the shear) resumed inside gets its start snapshot back into results.h5 from the stage
         checkpoint before it when results.h5 lost it (killed while writing it)."""
         for name in ("summary.json", "stress_strain.png", "broken_bonds.png"):
             (self.output_dir / name).unlink(missing_ok=True)
         keep_stage = index - 1 if inside else index
         prune_series(self.output_dir / "vtk-stages", lambda step: step <= keep_stage)
-        if inside and self.config.stages[index] == "shear":
+        if inside and self.stages[index].loads_specimen:
             prune_series(self.output_dir / "vtk", lambda step: step <= sim.step_count)
             if self.shear_start_frame(from_results=True) is None:
-                self.shear_start = self.shear_start_frame()
-                if self.shear_start is not None:
+                self.state.shear_start = self.shear_start_frame()
+                if self.state.shear_start is not None:
                     from ..io.results import snapshot
-                    self.shear_end = snapshot(sim)
+                    self.state.shear_end = snapshot(sim)
                     self.write_results(status="running")
 
     def shear_start_frame(self, from_results=False):
-        """The disks at the start of the shear: frame 0 of results.h5 when it is that step,
-        else (unless ``from_results``) the end of the stage before the shear, from its
-        checkpoint; None when neither holds it."""
+        """The disks at the start of the shear (the stage that loads the specimen): frame 0
+        of results.h5 when it is that step, else (unless ``from_results``) the end of the
+        stage before the shear, from its checkpoint; None when neither holds it."""
         from ..io.results import read_particle_frame, snapshot
 
         start_step = self.summary.get("shear_start_step")
         frame = read_particle_frame(self.output_dir / "results.h5", 0)
         if frame is not None and frame["step"] == start_step:
             return frame
-        stages = list(self.config.stages)
-        if from_results or "shear" not in stages or stages.index("shear") == 0:
+        loading = self.loading_index()
+        if from_results or not loading:  # none, or the first stage
             return None
-        before = self.output_dir / "checkpoints" / f"{stages[stages.index('shear') - 1]}.h5"
+        before = self.output_dir / "checkpoints" / f"{self.config.stages[loading - 1]}.h5"
         try:
             sim = Simulation.from_checkpoint(before, device=self.device, threads=self.threads)
         except CheckpointError:
@@ -366,11 +284,11 @@ class Pipeline:
         from ..io.results import snapshot
 
         started = time.perf_counter()
-        self.stage = self.config.stages[-1]
+        self.state.stage = self.config.stages[-1]
         self.stage_frame(sim)
-        if "shear" in self.config.stages:
-            self.shear_start = self.shear_start_frame()
-            self.shear_end = snapshot(sim)
+        if self.loading_index() is not None:
+            self.state.shear_start = self.shear_start_frame()
+            self.state.shear_end = snapshot(sim)
         return self.finish(sim, time.perf_counter() - started)
 
     def finish(self, sim, seconds):
@@ -407,12 +325,12 @@ class Pipeline:
                 continue
             for step, t, value in zip(steps, self.records["time"], values):
                 results.record(name, step, t, value, UNITS.get(name, "1"))
-        now = getattr(self, "shear_end", None)
+        now = self.state.shear_end
         if sim is not None:
             from ..io.results import snapshot
             now = snapshot(sim)
         if now is not None:
-            start = getattr(self, "shear_start", None)
+            start = self.state.shear_start
             frames = [start] if start is not None and start["step"] < now.frame["step"] else []
             results.set_particles(frames + [now.frame], now.radius, now.mass)
             if now.bonds is not None:
@@ -425,111 +343,6 @@ class Pipeline:
             tmp.write_text(json.dumps(self.summary, indent=2, default=str))
         plot_run(self.records, self.output_dir, title=f"S_Hb = {c.bonding_saturation:.0%}, "
                  f"sigma3 = {c.confining_stress / 1e6:g} MPa")
-
-
-def other_runs_checkpoints(folder, path, config):
-    """Names of the checkpoints in ``folder``/checkpoints (``path`` aside) whose run config
-    differs from ``config`` (a dict, as stored)."""
-    foreign = []
-    for other in sorted((Path(folder) / "checkpoints").glob("*.h5")):
-        if other.resolve() == Path(path).resolve():
-            continue
-        try:
-            theirs = read_extra(other).get("config", {})
-        except CheckpointError:
-            continue  # not a readable checkpoint: resume does not use it
-        if isinstance(theirs, dict) and theirs and normalized(theirs) != normalized(config):
-            foreign.append(other.name)
-    return foreign
-
-
-def without_removed(stored):
-    """A stored run config without the keys of earlier versions (schema.REMOVED; no stage
-    reads them)."""
-    from .schema import REMOVED
-
-    removed = {name.split(".")[-1] for name in REMOVED}
-    return {k: v for k, v in stored.items() if k not in removed}
-
-
-def normalized(stored):
-    """A stored run config as this version reads it: removed keys dropped, missing ones at
-    their defaults (checkpoints of one run written by different versions compare equal)."""
-    known = without_removed(stored)
-    try:
-        return BiaxialConfig(**known).to_dict()
-    except (SceneError, TypeError):
-        return known
-
-
-# what each stage's resume state holds (its checkpoints inside the stage), by key: the type
-# of the value; mhwarp.biaxial.stages reads them on resume
-PROGRESS_KEYS = {
-    "generate": {"layers_done": int, "top_target": float, "layers": list, "rng": dict},
-    "consolidate": {"attempt": int, "friction": float, "levels": list, "steps": int, "final": bool,
-                    "starts": list},
-    "shear": {"width0": float, "height0": float, "start_step": int, "ramp_step": int},
-}
-
-
-def _finite(value):
-    """True when every number inside ``value`` (nested lists and dicts) is finite."""
-    if isinstance(value, bool) or value is None or isinstance(value, str):
-        return True
-    if isinstance(value, (int, float)):
-        return math.isfinite(value)
-    if isinstance(value, list):
-        return all(_finite(v) for v in value)
-    if isinstance(value, dict):
-        return all(_finite(v) for v in value.values())
-    return False
-
-
-def check_extra(extra, path, step_count):
-    """Refuse a pipeline checkpoint's /extra that its stages cannot use (a crafted file whose
-    checksums were remade): its stage, config, records, summary and resume state, by type and
-    finiteness, before anything of it is used."""
-    def bad(what):
-        raise CheckpointError(f"checkpoint {path} is inconsistent: /extra {what}")
-
-    stage = extra.get("stage")
-    if stage not in STAGE_TYPES:
-        bad(f"stage = {short(stage)} is not one of {', '.join(STAGE_TYPES)}")
-    if not isinstance(extra.get("finished", True), bool):
-        bad("finished is not true/false")
-    for key in ("config", "summary", "records"):
-        if not isinstance(extra.get(key), dict):
-            bad(f"{key} is not a JSON object")
-    if not isinstance(extra["summary"].get("warnings", []), list):
-        bad("summary.warnings is not a list")
-    records = extra["records"]
-    lengths = set()
-    for name, values in records.items():
-        if not isinstance(values, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                   for v in values) or not _finite(values):
-            bad(f"records.{str(name)[:40]} is not a list of finite numbers")
-        lengths.add(len(values))
-    if len(lengths) > 1:
-        bad("records are lists of different lengths")
-    if any(not isinstance(s, int) or not 0 <= s <= step_count for s in records.get("step", [])):
-        bad(f"records.step holds steps outside [0, {step_count}]")
-    progress = extra.get("progress")
-    if progress is None:
-        return
-    if not isinstance(progress, dict) or not _finite(progress):
-        bad("progress is not a JSON object of finite values")
-    for key, kind in PROGRESS_KEYS[stage].items():
-        value = progress.get(key)
-        ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
-        if kind is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        if not ok:
-            bad(f"progress.{key} = {short(value, 40)} is not a {kind.__name__}")
-    if stage == "shear":
-        if not (progress["width0"] > 0 and progress["height0"] > 0):
-            bad("progress holds a box of no size")
-        if not 0 <= progress["start_step"] <= step_count:
-            bad(f"progress.start_step outside [0, {step_count}]")
 
 
 def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
@@ -548,22 +361,15 @@ def from_checkpoint(checkpoint_path, device=None, log="stderr", threads=None):
     # the run folder is the one holding this checkpoint (<run>/checkpoints/<stage>.h5), not
     # the path the checkpoint remembers: a copied run resumes in the copy
     path = Path(checkpoint_path).resolve()
-    folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    folder = run_folder(path)
     foreign = other_runs_checkpoints(folder, path, stored)
     if foreign:
         raise CheckpointError(f"{folder} holds checkpoints of another run ({', '.join(foreign)}): the outputs would "
                               "mix; copy the run's checkpoints (at least generate.h5 and this one) into a new folder "
                               "and resume there")
     pipeline = Pipeline(config, folder, device=str(sim.device), log=log, threads=threads)
-    pipeline.summary = extra["summary"]
-    pipeline.records = extra["records"]
+    pipeline.state = RunState(summary=extra["summary"], records=extra["records"])
     return pipeline, sim, extra
-
-
-def run_folder(checkpoint_path):
-    """The run folder of a stage checkpoint: <run>/checkpoints/<stage>.h5 gives <run>."""
-    path = Path(checkpoint_path).resolve()
-    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
 
 
 def resume(checkpoint_path, device=None, log="stderr", threads=None):

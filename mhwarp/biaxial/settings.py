@@ -166,8 +166,8 @@ SETTINGS = (
       "strain", **STRAIN_STEP),
     # [run]
     S("stages", "run", "list", ["generate", "consolidate", "bond", "shear"], "", "the loading stages to run, in "
-      "order (mhwarp.biaxial.stages): a prefix of generate, consolidate, bond, shear, or one without `bond` "
-      "(an unbonded shear)"),
+      "order (mhwarp.biaxial.stages), each after the stages it needs: a prefix of generate, consolidate, bond, "
+      "shear, one without `bond` (an unbonded shear), or one with a stage of one's own where its needs allow"),
     S("seed", "run", "int", 20261214, "integer", "seed of the random diameters and the jitter of the loose "
       "layers: the same seed gives the same specimen", low=0, high=2**63 - 1),
     S("seeds", "run", "int", 1, "specimens", "replicate specimens of `mhwarp campaign` per (S_Hb, sigma3), of "
