@@ -714,8 +714,8 @@ def test_a_shear_checkpointed_before_the_coordination_fix_is_not_resumed():
     counted bonded contacts twice) are refused in one line, not continued with mixed meanings."""
     from types import SimpleNamespace
 
-    from mhwarp.biaxial.stages import ShearRun
+    from mhwarp.biaxial.stages import Shear, ShearRun
     from mhwarp.errors import StageError
     pipeline = SimpleNamespace(config=None, records={"axial_strain": [0.01], "coordination_contacts": [7.4]})
     with pytest.raises(StageError, match="checkpointed by an older mhwarp"):
-        ShearRun(pipeline, None, resume={"width0": 0.4, "height0": 0.8, "start_step": 0})
+        ShearRun(pipeline, None, resume={"width0": 0.4, "height0": 0.8, "start_step": 0}, stage=Shear())
