@@ -83,7 +83,7 @@ class NaiveStepper:
         self.grid.build(self.points, self.cell)
         wp.launch(self.k_forces, m.particle_count, [
             self.grid.id, self.points, self.cell, self.position, m.radius,
-            self.dtype(self.sim.scene.contact.normal_stiffness), m.wall_count, m.wall_normal,
+            self.dtype(self.sim.scene.contact.normal.stiffness), m.wall_count, m.wall_normal,
             self.sim.state_data.wall_position, self.force, self.torque], device=self.device)
 
     def step(self):

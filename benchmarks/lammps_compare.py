@@ -80,7 +80,8 @@ def run_lammps(scene, dt, skin, steps, warm, ranks=1):
     with tempfile.TemporaryDirectory() as work:
         write_data(Path(work) / "packing.data", scene, box)
         (Path(work) / "in.bench").write_text(LAMMPS_INPUT.format(
-            kn=c.normal_stiffness, kt=c.shear_stiffness, mu=c.friction, skin=skin, dt=dt, steps=steps, warm=warm,
+            kn=c.normal.stiffness, kt=c.tangential.stiffness, mu=c.tangential.friction, skin=skin, dt=dt,
+            steps=steps, warm=warm,
             density=float(scene.density[0]),
             xlo=box[0], xhi=box[1], ylo=box[2], yhi=box[3]))
         result = subprocess.run(command + ["-in", "in.bench", "-log", "log.lammps"], cwd=work, capture_output=True,

@@ -1,22 +1,21 @@
-"""Sub-models of the unbonded contact law, composed into the force gather by one factory
-(``kernels.forces.make_particle_forces``), after LAMMPS's granular pair style.
-
-A sub-model has a role, a name, the names of its parameters (read from the contact
-parameter array at the offset the composition gives it), the number of history values it
-keeps per contact, and one ``@wp.func`` with the role's signature:
+"""Kernel functions of the unbonded contact law's sub-models, composed into the force gather
+(``kernels.forces.make_particle_forces``) for disk pairs and walls alike, after LAMMPS's
+granular pair style. Each sub-model is declared on the host (mhwarp.physics.laws: its
+parameters, their order, its history values); here is its ``@wp.func`` by name, with the
+role's signature:
 
 - normal:     ``f(p, base, overlap, normal_rate, reduced_mass) -> F_n`` [N/m], >= 0
-  (normal_rate: d/dt of the centre distance)
+  (normal_rate: d/dt of the centre distance, or of the gap to a wall)
 - tangential: ``f(p, base, history, h, slip_rate, F_n, dt) -> F_s`` [N/m]; updates history[h]
 - rolling:    ``f(p, base, history, h, rolling_rate, F_n, rolling_radius, rolling_inertia, dt) -> M``
   [N m/m], the moment on the higher disk b (on a: -M); updates history[h]
 
-``p`` is the contact parameter array, ``base`` the sub-model's first parameter, ``h`` its
-first history value. Adding a law is one ``@wp.func`` and one ``register`` here, and one
-dataclass with the same parameter names in ``mhwarp.physics.laws``.
+``p`` is a parameter array (the pairs' one row, or the walls' rows laid out alike),
+``base`` the sub-model's first parameter in it, ``h`` its first history value. Adding a
+variant is one ``@wp.func`` and its ``FUNCS`` entry here, and one dataclass in
+mhwarp.physics.laws.
 """
 
-from dataclasses import dataclass
 from typing import Any
 
 import warp as wp
@@ -24,22 +23,6 @@ import warp as wp
 from .laws import coulomb_cap, linear_normal_force, viscous_normal_force
 
 ROLES = ("normal", "tangential", "rolling")
-
-
-@dataclass(frozen=True)
-class SubModel:
-    role: str
-    name: str
-    parameters: tuple
-    history: int
-    func: Any
-
-
-SUBMODELS = {}
-
-
-def register(role, name, parameters, history, func):
-    SUBMODELS[(role, name)] = SubModel(role, name, tuple(parameters), int(history), func)
 
 
 @wp.func
@@ -90,25 +73,35 @@ def rolling_elastic_plastic(p: wp.array(dtype=Any), base: int, history: wp.array
     return moment
 
 
-register("normal", "linear", ("stiffness",), 0, normal_linear)
-register("normal", "linear_dashpot", ("stiffness", "damping_ratio"), 0, normal_linear_dashpot)
-register("tangential", "coulomb", ("stiffness", "friction"), 1, tangential_coulomb)
-register("rolling", "elastic_plastic", ("stiffness", "coefficient", "damping_ratio"), 1, rolling_elastic_plastic)
+@wp.func
+def normal_hertz(p: wp.array(dtype=Any), base: int, overlap: Any, normal_rate: Any, reduced_mass: Any):
+    """Hertz-type spring F_n = k_h u^(3/2), p[base] = k_h [N/m^1.5]."""
+    return p[base] * overlap * wp.sqrt(overlap)
 
 
-def compose(kinds):
-    """Offsets of a composition: ``kinds`` is ((role, name), ...) in ROLES order (rolling
-    optional). Returns ({role: (SubModel, parameter base, history base)}, parameter count,
-    history slots)."""
+# the kernel functions by (role, name): the host's sub-models name theirs (KERNELS)
+FUNCS = {
+    ("normal", "linear"): normal_linear,
+    ("normal", "linear_dashpot"): normal_linear_dashpot,
+    ("normal", "hertz"): normal_hertz,
+    ("tangential", "coulomb"): tangential_coulomb,
+    ("rolling", "elastic_plastic"): rolling_elastic_plastic,
+}
+
+
+def compose(layout):
+    """Offsets of a composition: ``layout`` is ((role, name, parameter count, history
+    count), ...) in ROLES order, rolling optional (mhwarp.physics.laws.ContactLaw.kernel_layout).
+    Returns ({role: (func, parameter base, history base)}, parameter count, history slots)."""
     parts, parameters, history = {}, 0, 0
-    for role, name in kinds:
-        if (role, name) not in SUBMODELS:
-            raise KeyError(f"no {role} contact sub-model named {name!r} (have: "
-                           f"{sorted(n for r, n in SUBMODELS if r == role)})")
-        sub = SUBMODELS[(role, name)]
-        parts[role] = (sub, parameters, history)
-        parameters += len(sub.parameters)
-        history += sub.history
-    if "normal" not in parts or "tangential" not in parts:
-        raise KeyError("a contact law needs a normal and a tangential sub-model")
+    for role, name, parameter_count, history_count in layout:
+        if (role, name) not in FUNCS:
+            raise KeyError(f"no {role} contact kernel function named {name!r} (have: "
+                           f"{sorted(n for r, n in FUNCS if r == role)})")
+        parts[role] = (FUNCS[(role, name)], parameters, history)
+        parameters += int(parameter_count)
+        history += int(history_count)
+    if tuple(parts) not in (ROLES, ROLES[:2]):
+        raise KeyError(f"a contact law has a normal, a tangential and optionally a rolling sub-model, in that "
+                       f"order, not {tuple(parts)}")
     return parts, parameters, history

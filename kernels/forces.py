@@ -1,5 +1,6 @@
 """Per-disk force gather: the intact hydrate bonds (kernels/bonds.py), unbonded contacts
-(Eq. 3) and walls, in one launch.
+through the composed contact law (kernels/contact_laws.py) and walls through the same law
+(kernels/wall_contact.py), in one launch.
 
 One thread per disk walks its neighbour row; each pair is evaluated from both sides with
 the same operands in the same (a < b) order, so the two rows hold bitwise-equal histories
@@ -43,7 +44,9 @@ import warp as wp
 from . import BREAK_NONE, STATUS_BAD_INDEX, STATUS_BAD_STEP, STATUS_OVERFLOW, STATUS_STEP
 from .bonds import make_bond_law
 from .contact_laws import compose
-from .laws import coulomb_cap, linear_normal_force, local_damping, perp, tangential_slip_rate
+from .handover import make_handover
+from .laws import local_damping, perp, tangential_slip_rate
+from .wall_contact import make_wall_contact
 
 
 @functools.cache
@@ -53,9 +56,10 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                          bond_exponents=None, stage: str = "all"):
     """The force gather over ``dtype`` forces and ``pdtype`` positions (default ``dtype``).
 
-    ``law``: the contact law's sub-models, ((role, name), ...) (kernels.contact_laws); their
-    parameters come in one array, their histories in ``history_slots`` values per listed
-    pair. Lengths (centre distance, overlap, wall gap) are taken in the position dtype and
+    ``law``: the contact law's layout, ((role, name, parameter count, history count), ...)
+    (kernels.contact_laws.compose); its parameters come in one array for the pairs and one
+    row a wall (``wall_parameters``), its histories in ``history_slots`` values per listed
+    pair and per disk and wall. Lengths (centre distance, overlap, wall gap) are taken in the position dtype and
     only their small results rounded to ``dtype``. ``bond_parallel``: the contact of a
     bonded pair acts beside its intact bond (stress-free bonds); otherwise the bond takes
     the contact over while intact (the contact is skipped and its history cleared).
@@ -66,8 +70,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     the bond law's power laws, compiled in (kernels/bonds.py). ``stage`` (half pairs only):
     ``"all"`` the one-pass kernel; ``"cross"``, ``"handover"`` and ``"range"`` its three
     launches over the ranges of several threads (module docstring).
-    Walls take the normal law's stiffness of their own, the tangential law with their own
-    friction coefficient, and the rolling law (a wall does not rotate; Rbar = the radius).
+    Walls go through the same sub-models as pairs, with their own parameter rows
+    (kernels/wall_contact.py); ``wall_friction``: some wall has friction.
     """
     pdtype = dtype if pdtype is None else pdtype
     vec = wp.types.vector(2, dtype)
@@ -78,17 +82,15 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     # the one-pass kernel on one thread sums the walls as it finds them; on ranges, lists
     walls_summed_here = half_pairs and stage == "all"
     parts, _, H = compose(law)
-    normal_law, normal_base, _ = parts["normal"]
-    tangential_law, tangential_base, tangential_slot = parts["tangential"]
-    normal_func, tangential_func = normal_law.func, tangential_law.func
+    normal_func, normal_base, _ = parts["normal"]
+    tangential_func, tangential_base, tangential_slot = parts["tangential"]
     rolling = "rolling" in parts
     if rolling:
-        rolling_law, rolling_base, rolling_slot = parts["rolling"]
-        rolling_func = rolling_law.func
+        rolling_func, rolling_base, rolling_slot = parts["rolling"]
     else:
         rolling_func, rolling_base, rolling_slot = tangential_func, 0, 0  # never compiled in
-    # per-wall contact history: the tangential value, then the rolling one
-    WH = 1 + int(rolling)
+    wall_contact = make_wall_contact(dtype, pdtype, law, wall_friction, walls_summed_here, range_stage)
+    handed_over = make_handover(dtype, has_bonds, rolling)
 
     if has_bonds and bond_exponents is None:
         raise ValueError("a bonded gather needs the bond law's exponents (Model.bond_exponents)")
@@ -105,126 +107,6 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 return e
         return -1
 
-    @wp.func
-    def wall_contact(i: int, w: int, local: int, nw: vec, gap: pdtype, ri: dtype, vi: vec, wi: dtype, f: vec,
-                     tq: dtype, disk_walls: int, particle_count: int, contact_parameters: wp.array(dtype=dtype),
-                     dt: dtype, inertia: wp.array(dtype=dtype), wall_stiffness: wp.array(dtype=dtype),
-                     wall_friction_coef: wp.array(dtype=dtype), wall_shear: wp.array(dtype=dtype),
-                     wall_particle_force: wp.array(dtype=dtype), wall_force: wp.array(dtype=dtype),
-                     wall_contacts: wp.array(dtype=wp.int32), offset: int, entry_force: wp.array(dtype=dtype),
-                     entry_wall: wp.array(dtype=wp.int32), entry_count: wp.array(dtype=wp.int32)):
-        """Disk i against wall w, the disk's wall ``local`` of its ``disk_walls`` (inward normal
-        nw, gap n . x - wall position): the force and torque ``f``, ``tq`` plus the wall's,
-        its history and its force record (one column per local wall; on the ranges of several
-        threads, an entry of the list of range ``offset``)."""
-        zero = dtype(0.0)
-        overlap = dtype(pdtype(ri) - gap)
-        wslot = i * disk_walls + local      # friction history, per disk
-        if overlap > zero:
-            fn = linear_normal_force(wall_stiffness[w], overlap)
-            f = f + fn * nw
-            if wp.static(wall_friction):
-                tw = perp(nw)
-                # The wall moves along its normal only: slip is the disk's own.
-                slip = wp.dot(vi, tw) - ri * wi
-                shear_stiffness = contact_parameters[wp.static(tangential_base)]
-                fs = coulomb_cap(wall_shear[wslot * wp.static(WH)] - shear_stiffness * slip * dt,
-                                 wall_friction_coef[w], fn)
-                wall_shear[wslot * wp.static(WH)] = fs
-                f = f + fs * tw
-                tq = tq - ri * fs
-                if wp.static(rolling):
-                    # the disk as b on a wall that does not turn: rolling rate wi, Rbar = ri; a
-                    # frictionless wall turns no disk, whatever the other walls' friction
-                    if wall_friction_coef[w] > zero:
-                        tq = tq + rolling_func(contact_parameters, wp.static(rolling_base), wall_shear,
-                                               wslot * wp.static(WH) + 1, wi, fn, ri, inertia[i], dt)
-            if wp.static(walls_summed_here):
-                # summed in disk order (up to 4,096 disks the bits of reduce.py's one-level
-                # sum on the CPU); a contact counts where its force does, as there
-                wall_force[w] = wall_force[w] + fn
-                if fn > zero:
-                    wall_contacts[w] = wall_contacts[w] + 1
-            elif wp.static(range_stage):
-                # the range's list of wall contacts, in disk order (reduce.py, make_listed_wall_sum)
-                k = entry_count[offset]
-                entry_force[disk_walls * offset + k] = fn
-                entry_wall[disk_walls * offset + k] = w
-                entry_count[offset] = k + 1
-            else:
-                # one contiguous column per wall, summed by reduce.py
-                wall_particle_force[local * particle_count + i] = fn
-        else:
-            if wp.static(not walls_summed_here and not range_stage):
-                wall_particle_force[local * particle_count + i] = zero
-            if wp.static(wall_friction):
-                for h in range(wp.static(WH)):
-                    wall_shear[wslot * wp.static(WH) + h] = zero
-        return f, tq
-
-    @wp.func
-    def slot_of(a: int, b: int, capacity: int, index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
-        """The slot of disk b in disk a's row (rows are sorted, and the list is symmetric)."""
-        low = int(0)
-        high = count[a]
-        while low < high:
-            middle = (low + high) // 2
-            if index[a * capacity + middle] < b:
-                low = middle + 1
-            else:
-                high = middle
-        return a * capacity + low
-
-    @wp.func
-    def handed_over(i: int, limit: int, capacity: int, ri: dtype, index: wp.array(dtype=wp.int32),
-                    count: wp.array(dtype=wp.int32), bond_offset: wp.array(dtype=wp.int32),
-                    bond_id: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
-                    bond_intact: wp.array(dtype=wp.int32), bond_shear_force: wp.array(dtype=dtype),
-                    bond_moment: wp.array(dtype=dtype), pair_force: wp.array(dtype=vec),
-                    pair_shear: wp.array(dtype=dtype), pair_moment: wp.array(dtype=dtype),
-                    bond_force: wp.array(dtype=vec)):
-        """What disk i's partners below ``limit`` hand it, summed as the one-pass kernel's
-        accumulator sums it: partner by partner in index order, a partner's bond before its
-        contact (the order in which that partner evaluates them)."""
-        zero = dtype(0.0)
-        f = vec(zero, zero)
-        tq = zero
-        e = int(0)
-        e_stop = int(0)
-        if wp.static(has_bonds):
-            e = bond_offset[i]
-            e_stop = bond_offset[i + 1]
-        k = int(0)
-        n = count[i]
-        none = int(2147483647)
-        while True:
-            bond_j = none
-            if e < e_stop:
-                if bond_partner[e] < limit:
-                    bond_j = bond_partner[e]
-            contact_j = none
-            if k < n:
-                if index[i * capacity + k] < limit:
-                    contact_j = index[i * capacity + k]
-            if bond_j == none and contact_j == none:
-                break
-            if bond_j <= contact_j:
-                if wp.static(has_bonds):
-                    bond = bond_id[e]
-                    if bond_intact[bond] != 0:
-                        f = f + bond_force[bond]
-                        tq = tq - ri * bond_shear_force[bond] - bond_moment[bond]
-                e += 1
-            else:
-                slot = slot_of(contact_j, i, capacity, index, count)
-                mb = zero
-                if wp.static(rolling):
-                    mb = pair_moment[slot]
-                f = f + pair_force[slot]
-                tq = tq - ri * pair_shear[slot] + mb
-                k += 1
-        return f, tq
-
     @wp.kernel(module="unique")
     def particle_forces(
         status: wp.array(dtype=wp.int32), capacity: int, dt: dtype,
@@ -235,7 +117,8 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
         index: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
         history: wp.array(dtype=dtype), slot_bond: wp.array(dtype=wp.int32),
         wall_count: int, wall_normal: wp.array(dtype=vec), wall_position: wp.array(dtype=pdtype),
-        wall_stiffness: wp.array(dtype=dtype), wall_friction_coef: wp.array(dtype=dtype),
+        wall_velocity: wp.array(dtype=dtype), wall_parameters: wp.array(dtype=dtype),
+        wall_friction_coef: wp.array(dtype=dtype),
         wall_shear: wp.array(dtype=dtype), wall_particle_force: wp.array(dtype=dtype),
         wall_force: wp.array(dtype=dtype), wall_contacts: wp.array(dtype=wp.int32),
         bond_offset: wp.array(dtype=wp.int32), bond_id: wp.array(dtype=wp.int32),
@@ -451,29 +334,30 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
                 # Walls.box: normals (1, 0), (-1, 0), (0, 1), (0, -1), so n . x is +-x or +-y
                 # exactly (the bits of the dot product) and the four walls unroll
                 base = member * 4
-                f, tq = wall_contact(i, base, 0, vec(one, zero), xi[0] - wall_position[base], ri, vi, wi, f, tq, 4,
-                                     particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                mi = mass[i]
+                f, tq = wall_contact(i, base, 0, vec(one, zero), xi[0] - wall_position[base], ri, mi, vi, wi, f, tq,
+                                     4, particle_count, dt, inertia, wall_velocity, wall_parameters,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
                                      offset, entry_force, entry_wall, entry_count)
-                f, tq = wall_contact(i, base + 1, 1, vec(-one, zero), -xi[0] - wall_position[base + 1], ri, vi, wi, f,
-                                     tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 1, 1, vec(-one, zero), -xi[0] - wall_position[base + 1], ri, mi, vi,
+                                     wi, f, tq, 4, particle_count, dt, inertia, wall_velocity, wall_parameters,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
                                      offset, entry_force, entry_wall, entry_count)
-                f, tq = wall_contact(i, base + 2, 2, vec(zero, one), xi[1] - wall_position[base + 2], ri, vi, wi, f,
-                                     tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 2, 2, vec(zero, one), xi[1] - wall_position[base + 2], ri, mi, vi, wi,
+                                     f, tq, 4, particle_count, dt, inertia, wall_velocity, wall_parameters,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
                                      offset, entry_force, entry_wall, entry_count)
-                f, tq = wall_contact(i, base + 3, 3, vec(zero, -one), -xi[1] - wall_position[base + 3], ri, vi, wi,
-                                     f, tq, 4, particle_count, contact_parameters, dt, inertia, wall_stiffness,
+                f, tq = wall_contact(i, base + 3, 3, vec(zero, -one), -xi[1] - wall_position[base + 3], ri, mi, vi,
+                                     wi, f, tq, 4, particle_count, dt, inertia, wall_velocity, wall_parameters,
                                      wall_friction_coef, wall_shear, wall_particle_force, wall_force, wall_contacts,
                                      offset, entry_force, entry_wall, entry_count)
             else:
                 for w in range(wall_count):
                     nw = wall_normal[w]
-                    f, tq = wall_contact(i, w, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, vi, wi, f, tq,
-                                         wall_count, particle_count, contact_parameters, dt, inertia, wall_stiffness,
-                                         wall_friction_coef, wall_shear, wall_particle_force, wall_force,
-                                         wall_contacts, offset, entry_force, entry_wall, entry_count)
+                    f, tq = wall_contact(i, w, w, nw, wp.dot(pvec(nw), xi) - wall_position[w], ri, mass[i], vi, wi,
+                                         f, tq, wall_count, particle_count, dt, inertia, wall_velocity,
+                                         wall_parameters, wall_friction_coef, wall_shear, wall_particle_force,
+                                         wall_force, wall_contacts, offset, entry_force, entry_wall, entry_count)
 
         if wp.static(external):
             f = f + external_force[i]

@@ -37,14 +37,8 @@ def scene_parameters(scene, contact=None):
     c = scene.contact if contact is None else contact
     params = {"particle_count": scene.count, "precision": scene.precision,
               "radius_min": float(scene.radius.min()), "radius_max": float(scene.radius.max()),
-              "density": float(np.mean(scene.density)), "contact_normal_stiffness": c.normal_stiffness,
-              "contact_shear_stiffness": c.shear_stiffness, "contact_friction": c.friction,
-              "contact_damping_ratio": c.damping_ratio, "local_damping": scene.local_damping,
+              "density": float(np.mean(scene.density)), **c.scene_values(), "local_damping": scene.local_damping,
               "gravity": scene.gravity.tolist()}
-    if c.rolling is not None:
-        params.update(contact_rolling_coefficient=c.rolling.coefficient,
-                      contact_rolling_stiffness=c.rolling_stiffness_factor,
-                      contact_rolling_damping_ratio=c.rolling.damping_ratio)
     if scene.walls is not None:
         params["wall_count"] = scene.walls.count
         params["wall_stiffness"] = scene.walls.stiffness.tolist()

@@ -13,8 +13,8 @@ import numpy as np
 
 from ..errors import SceneError
 from ..physics.hydrate import HydrateState
-from ..physics.laws import LinearContact, RollingResistance
-from .settings import BY_NAME, SETTINGS
+from ..physics.laws import BOUND_OVERLAP, ContactLaw
+from .settings import BY_NAME, CONTACT_SETTINGS, SETTINGS
 from .specimen import gradation_table
 
 MIN_GRAINS_PER_LAYER = 3      # the height of one generation layer, in largest diameters
@@ -136,11 +136,15 @@ class _Checks:
                        f"diameter ({0.5 * d_small:g} m): pairs that far apart are not cemented contacts "
                        "(their bonds would cross other grains)", f"give a gap of at most {0.5 * d_small:g} m")
         # a contact must not overlap by more than a few % of a radius at the confining stress
-        overlap = self.confining_stress * d_large / self.normal_stiffness
-        if overlap > 0.05 * 0.5 * d_small:
-            self._fail("normal_stiffness", f"{self.normal_stiffness:g} N/m lets disks overlap by about "
-                       f"{overlap:.3g} m at {self.confining_stress:g} Pa, more than 5 % of the smallest radius",
-                       "give a stiffer contact (the paper: 3e8 N/m) or a lower confining stress")
+        law = self.contact
+        overlap = law.normal.overlap_at(self.confining_stress * d_large)
+        if overlap > BOUND_OVERLAP * 0.5 * d_small:
+            stiffness = next(p for p in law.normal.PARAMETERS if p.wall == "stiffness")
+            self._fail(stiffness.key, f"{getattr(law.normal, stiffness.field):g} {stiffness.unit} lets disks overlap "
+                       f"by about {overlap:.3g} m at {self.confining_stress:g} Pa, more than "
+                       f"{100 * BOUND_OVERLAP:g} % of the smallest radius",
+                       f"give a stiffer contact (the default: {stiffness.default:g} {stiffness.unit}) or a lower "
+                       "confining stress")
         # each generation layer must be a few grains thick, or it cannot be compacted; height
         # and width from the area directly (width * aspect_ratio overflows for a tiny ratio)
         area = self.particle_count * math.pi * self.grain_sizes()[3] * (1.0 + self.target_void_ratio)
@@ -159,9 +163,7 @@ class _Checks:
             self._fail("strain_rate", f"{self.strain_rate} 1/s gives an inertial number {inertial:.2e} above "
                        f"max_inertial_number = {self.max_inertial_number}",
                        "lower the strain rate (or raise max_inertial_number knowingly)")
-        if self.rolling_coefficient == 0.0 and (self.rolling_stiffness is not None or self.rolling_damping_ratio):
-            warnings.warn("contact.rolling_stiffness and rolling_damping_ratio act only with "
-                          "contact.rolling_coefficient > 0: ignored", SettingWarning, stacklevel=3)
+        self._warn_unused_contact_settings()
         # the hydrate regressions must give a positive modulus and strengths
         try:
             self.hydrate
@@ -170,6 +172,26 @@ class _Checks:
                        "give a hydrate state where the regressions of the hydrate's E, q_c and q_t are "
                        "positive (e.g. 8 MPa, 5 degC, 900 kg/m^3)") from None
         self._check_derived()
+
+    def _warn_unused_contact_settings(self):
+        """A warning for [contact] keys given away from their defaults that the law leaves
+        out: of another variant than the role's chosen one, or of a role switched off."""
+        unused = {}
+        for s in CONTACT_SETTINGS:
+            if "role" not in s or s["switch"] or getattr(self, s["name"]) == s["default"]:
+                continue
+            role = s["role"]
+            switch = next((t["name"] for t in CONTACT_SETTINGS if t.get("switch") and t["role"] == role), None)
+            if s["model"] != getattr(self, f"{role}_model", s["model"]):
+                why = f'contact.{role}_model = "{s["model"]}"'
+            elif switch is not None and not getattr(self, switch):
+                why = f"contact.{switch} > 0"
+            else:
+                continue
+            unused.setdefault(why, []).append(s["name"])
+        for why, names in unused.items():
+            warnings.warn(f"contact.{' and '.join(names)} act only with {why}: ignored", SettingWarning,
+                          stacklevel=4)
 
     def grain_sizes(self):
         """(smallest, largest, mean diameter [m], mean squared radius [m^2]) of the disks the
@@ -205,10 +227,10 @@ class _Checks:
         mass = self.grain_density * math.pi * radius**2
         bond = self.hydrate.young_modulus / float(bond_area_factor(1.0)) if bonded else 0.0
         law = self.contact
-        rolling = law.rolling_stiffness_factor * radius**2  # as engine.timestep.pair_springs takes it
-        omega = lattice_max_frequency(mass, radius, self.normal_stiffness + bond,
-                                      self.shear_stiffness + 2.0 / 3.0 * bond, bond * (radius**2) / 12.0 + rolling)
-        zeta = 0.0 if law.rolling is None else law.rolling.damping_ratio
+        normal, shear, rolling = law.springs(radius)  # as engine.timestep.pair_springs takes them
+        omega = lattice_max_frequency(mass, radius, normal + bond, shear + 2.0 / 3.0 * bond,
+                                      bond * (radius**2) / 12.0 + rolling)
+        zeta = law.largest_damping_ratio
         return 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
 
     def shear_steps_estimate(self):
@@ -251,15 +273,15 @@ class _Checks:
 
     @property
     def contact(self):
-        """The contact law of the shear stage (ContactLaw): paper's linear law, with rolling
-        resistance when rolling_coefficient > 0."""
+        """The contact law of the shear stage (ContactLaw): the [contact] settings' sub-models
+        (by default the paper's linear law), with rolling resistance when rolling_coefficient > 0."""
         return self.contact_with_friction(self.friction)
 
     def contact_with_friction(self, friction):
-        rolling = None
-        if self.rolling_coefficient > 0.0:
-            rolling = RollingResistance(self.rolling_coefficient, self.rolling_stiffness, self.rolling_damping_ratio)
-        return LinearContact(self.normal_stiffness, self.shear_stiffness, friction, rolling=rolling)
+        """The law of the [contact] settings (ContactLaw.from_settings) with Coulomb ``friction``."""
+        values = {s["name"]: getattr(self, s["name"]) for s in CONTACT_SETTINGS}
+        values["friction"] = friction
+        return ContactLaw.from_settings(values)
 
     def to_dict(self):
         return dataclasses.asdict(self)

@@ -5,7 +5,9 @@ docs/scene-file.md (``python -m mhwarp.biaxial.schema --markdown``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+
+from ..physics.laws import contact_settings
 
 
 @dataclass(frozen=True)
@@ -42,11 +44,23 @@ def S(name, section, kind, default, unit, meaning, **limits):
     return Setting(name, section, kind, default, unit, meaning, **limits)
 
 
+SETTING_FIELDS = {f.name for f in fields(Setting)}
+
+
 DT = dict(low=0.0, high=1.0, low_open=True)
 ALPHA = dict(low=0.0, high=1.0, high_open=True)
 STRAIN_STEP = dict(low=0.0, high=0.5, low_open=True)
 DT = dict(DT, high_reason="above 1 of the critical step (the highest mode of a disk with six neighbours, rotation "
           "included) the step is unstable")
+# the [contact] keys of the contact law, from its sub-models (mhwarp.physics.laws), with
+# what they mean in a biaxial test
+CONTACT_SETTINGS = contact_settings()
+BIAXIAL_NOTES = {"friction": " of the shear stage (the consolidation ends with it, and starts from it unless "
+                             "`consolidation_friction` is set)"}
+for _c in CONTACT_SETTINGS:
+    _c["meaning"] += BIAXIAL_NOTES.get(_c["name"], "") + (", also the walls'" if _c["wall"] == "stiffness" else "")
+# the keys of the contact law (a batch's members share them)
+CONTACT_LAW_KEYS = tuple(c["name"] for c in CONTACT_SETTINGS)
 VOID = dict(low_reason="below 0.1027, the void ratio of a hexagonal disk packing",
             high_reason="looser than any jammed disk packing (random loose packing: about 0.30)")
 
@@ -89,20 +103,8 @@ SETTINGS = (
       high=1e12),
     S("generation_relax_steps", "specimen", "int", 2000, "steps", "steps after each layer with the top wall "
       "stopped", low=0, high=1e12),
-    # [contact]
-    S("normal_stiffness", "contact", "float", 3.0e8, "N/m", "normal spring `K'_n` of disk contacts, also the "
-      "walls' stiffness", low=0.0, high=1.0e13, low_open=True),
-    S("shear_stiffness", "contact", "float", 2.0e8, "N/m", "tangential spring `K'_s`", low=0.0, high=1.0e13,
-      low_open=True),
-    S("friction", "contact", "float", 0.5, "coefficient", "Coulomb friction `mu` of the shear stage (the "
-      "consolidation ends with it, and starts from it unless `consolidation_friction` is set)", low=0.0, high=10.0),
-    S("rolling_coefficient", "contact", "float", 0.0, "coefficient", "rolling resistance `mu_r` at unbonded "
-      "contacts: the rolling moment is capped at `mu_r Rbar F_n` (0: no rolling resistance, none compiled in)",
-      low=0.0, high=10.0),
-    S("rolling_stiffness", "contact", "float", None, "N/m", "`k_roll` of the rolling spring `k_r = k_roll "
-      "Rbar^2` [N m/rad per m]", optional=True, unset="`shear_stiffness`", low=0.0, high=1.0e13, low_open=True),
-    S("rolling_damping_ratio", "contact", "float", 0.0, "ratio", "viscous damping ratio `eta_r` of the rolling "
-      "dashpot, off at full mobilisation", low=0.0, high=1.0),
+    # [contact]: the contact law's keys, declared by its sub-models (CONTACT_SETTINGS)
+    *(S(section="contact", **{k: v for k, v in c.items() if k in SETTING_FIELDS}) for c in CONTACT_SETTINGS),
     S("local_damping", "contact", "float", 0.7, "Cundall alpha", "local damping of the consolidation, kept while "
       "shearing unless `shear.shear_local_damping` is set", **ALPHA),
     S("precision", "contact", "str", "mixed", "", "`mixed`: float64 positions of disks, walls and bond rest "

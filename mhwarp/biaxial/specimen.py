@@ -132,7 +132,7 @@ def generate(config, device="cpu", log="stderr", checkpoint=None, resume=None, t
         scene = Scene(position=position, radius=radius[:count], density=config.grain_density,
                       precision=config.precision, local_damping=alpha)
         scene.contact = contact
-        scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=config.normal_stiffness)
+        scene.walls = Walls.box(0.0, width, 0.0, top + radius.max(), stiffness=contact.wall_stiffness)
         top_target += np.sum(np.pi * radius[members] ** 2) * (1.0 + targets[k]) / width
         # Taller layers resist the wall more at a given speed (the servo then slows down and a
         # layer of 1 m took 180,000 steps at 0.5 MPa), so the pushing stress grows with the

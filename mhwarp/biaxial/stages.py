@@ -23,6 +23,7 @@ from ..io.writers import Writer, fire
 from ..physics.bonds import BREAK_MODE_NAMES, Bonds, beta_for_saturation, bonding_saturation
 from ..progress import Progress
 from ..simulation import Simulation
+from .settings import CONTACT_LAW_KEYS
 from .specimen import generate, layer_void_ratios, void_ratio
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
@@ -685,8 +686,7 @@ class ShearRun:
 # the bond formation; without shear_local_damping the damping the consolidation leaves
 BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_strain", "record_every_strain",
                 "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain",
-                "bond_formation", "normal_stiffness", "shear_stiffness", "friction", "rolling_coefficient",
-                "rolling_stiffness", "rolling_damping_ratio")
+                "bond_formation", *CONTACT_LAW_KEYS)
 
 
 def check_batchable(configs):

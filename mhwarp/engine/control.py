@@ -24,7 +24,8 @@ WALL_SPEED, WALL_SERVO = 0, 1
 class Control:
     """Control of one simulation on ``model.device``.
 
-    ``contact`` (ContactLaw) and ``contact_parameters`` (its kernel array); ``local_damping``
+    ``contact`` (ContactLaw), ``contact_parameters`` (its kernel array) and
+    ``wall_contact_parameters`` (the law at each wall, one row a wall); ``local_damping``
     (Cundall alpha); ``dt`` [s] and ``time_segments`` [(first step, time at it [s], dt)]:
     simulated time is accumulated over changes of dt, so ``time_at(step)`` is exact for
     any step of the run. Walls (W,): ``wall_mode`` (0 driven, 1 servo), ``wall_target_stress``
@@ -41,6 +42,8 @@ class Control:
         self.contact = scene.contact
         self.contact_parameters = wp.array(np.asarray(self.contact.parameter_values()), dtype=self.dtype,
                                            device=self.device)
+        self.wall_contact_parameters = wp.array(np.asarray(self.contact.wall_parameter_values(scene.walls)),
+                                                dtype=self.dtype, device=self.device)
         self.local_damping = float(scene.local_damping)
         self.allow_unstable = False
         self.dt = self._checked_dt(dt, allow_unstable)
@@ -125,11 +128,14 @@ class Control:
             raise StabilityError(f"dt = {self.dt:.4g} s is above the critical step {critical_dt:.4g} s of the new "
                                  f"contact law ({reason}); lower dt first (set_dt) or pass allow_unstable=True")
         values = np.asarray(contact.parameter_values())
+        wall_values = np.asarray(contact.wall_parameter_values(self.scene.walls))
         if len(values) != self.contact_parameters.shape[0]:
             self.contact_parameters = wp.array(values, dtype=self.dtype, device=self.device)
-            kinds_changed = True  # a new array: the captured graphs hold the old one
+            self.wall_contact_parameters = wp.array(wall_values, dtype=self.dtype, device=self.device)
+            kinds_changed = True  # new arrays: the captured graphs hold the old ones
         else:
             self.contact_parameters.assign(wp.array(values, dtype=self.dtype, device=self.device))
+            self.wall_contact_parameters.assign(wp.array(wall_values, dtype=self.dtype, device=self.device))
         self.critical_dt, self.critical_reason = critical_dt, reason
         self.contact = contact
         self.kernels_changed = self.kernels_changed or kinds_changed

@@ -37,7 +37,8 @@ class Model:
     Disks (shape (particle_count,)): ``radius`` [m], ``mass`` [kg/m], ``inverse_mass``
     [m/kg], ``inverse_inertia`` [1/(kg m)].
     Walls (shape (wall_count,)): ``wall_normal`` (inward unit vectors), ``wall_stiffness``
-    [N/m], ``wall_friction``, ``wall_length_walls`` (vec2i, the opposite pair giving the length, or -1),
+    [N/m] (one disk's normal stiffness on the wall: the servo's), ``wall_friction``,
+    ``wall_length_walls`` (vec2i, the opposite pair giving the length, or -1),
     ``wall_fixed_length`` [m], ``wall_servo_max_speed`` [m/s] (a servo's speed limit).
     Bonds (shape (bond_count,)): ``bond_a < bond_b`` disk indices, ``bond_rest_length`` [m];
     ``bond_power_laws`` (18,): the bond law's stiffnesses, strengths and envelope terms as
@@ -95,7 +96,10 @@ class Model:
             self.wall_servo_max_speed = wp.zeros(0, dtype=dtype, device=device)
         else:
             self.wall_normal = array(walls.normal, vec)
-            self.wall_stiffness = array(walls.stiffness)
+            # the servo's stiffness of one disk on the wall (walls.stiffness is the normal law's
+            # parameter there); the force kernel reads the law's wall rows (Control)
+            largest = float(np.max(scene.radius))
+            self.wall_stiffness = array(scene.contact.wall_stiffness_bounds(walls.stiffness, largest))
             self.wall_friction = array(walls.friction)
             self.wall_length_walls = array(walls.length_walls.astype(np.int32), wp.vec2i)
             self.wall_fixed_length = array(walls.fixed_length)
@@ -121,8 +125,8 @@ class Model:
                 raise ValueError("a batch of specimens needs the four walls of Walls.box per member")
             self.box_walls = True
         self.has_wall_friction = bool(walls is not None and (generic or np.any(walls.friction > 0.0)))
-        # the tangential value, then the rolling one (walls turn no disk without friction)
-        self.wall_history_slots = 1 + int(self.has_rolling)
+        # as a listed pair's: the contact law's (walls turn no disk without friction)
+        self.wall_history_slots = scene.contact.history_slots
 
         bonds = scene.bonds
         pairs = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds.pairs

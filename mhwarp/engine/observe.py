@@ -58,6 +58,10 @@ class Observer:
         spring, without the dashpot), shear_force (P,) [N/m] (on j along perp(n), n from i
         to j), rolling_moment (P,) [N m/m] (the rolling spring's moment on j, without its
         dashpot; zeros without rolling resistance)."""
+        return self._contacts()[0]
+
+    def _contacts(self):
+        """(contacts(), the overlaps [m] of its pairs)."""
         index, count, history = self.neighbor_rows()
         x = self.disks().position
         r = self.radius
@@ -76,47 +80,49 @@ class Observer:
             touching &= ~np.isin(key, intact[:, 0] * len(r) + intact[:, 1])
         h = h[touching]
         law = self.control.contact
+        shear = law.history_slot("tangential")
+        rolling = law.history_slot("rolling") if law.rolling is not None else None
         return SimpleNamespace(pairs=np.stack([i[touching], j[touching]], axis=1).reshape(-1, 2),
-                               normal_force=law.normal_stiffness * overlap[touching],
-                               shear_force=h[:, 0] if len(h) else np.zeros(0),
-                               rolling_moment=h[:, 1] if self.model.has_rolling and len(h) else np.zeros(len(h)))
+                               normal_force=law.normal.force(overlap[touching]),
+                               shear_force=h[:, shear] if len(h) else np.zeros(0),
+                               rolling_moment=h[:, rolling] if rolling is not None and len(h) else np.zeros(len(h))
+                               ), overlap[touching]
 
     def potential_energy(self):
-        """Elastic energy [J/m] in unbonded contacts (1/2 K'_n u_n^2 + 1/2 F_s^2 / K'_s +
-        1/2 M_r^2 / k_r) and walls (1/2 k u^2, and the friction and rolling springs of
-        disks on walls). Bonds: bond_energy()."""
+        """Elastic energy [J/m] in unbonded contacts and walls: each sub-model's own (the
+        normal spring at its overlap, 1/2 F_s^2 / K'_s, 1/2 M_r^2 / k_r), a disk on a wall
+        under the law at that wall. Bonds: bond_energy()."""
         law = self.control.contact
-        contacts = self.contacts()
-        energy = 0.5 * np.sum(contacts.normal_force**2) / law.normal_stiffness
-        if law.shear_stiffness > 0:
-            energy += 0.5 * np.sum(contacts.shear_force**2) / law.shear_stiffness
-        if self.model.has_rolling and len(contacts.pairs):
+        contacts, overlap = self._contacts()
+        energy = np.sum(law.normal.energy(overlap)) + np.sum(law.tangential.energy(contacts.shear_force))
+        if law.rolling is not None and len(contacts.pairs):
             r = self.radius
             rbar = r[contacts.pairs[:, 0]] * r[contacts.pairs[:, 1]] / (r[contacts.pairs[:, 0]]
                                                                          + r[contacts.pairs[:, 1]])
-            energy += 0.5 * np.sum(contacts.rolling_moment**2 / (law.rolling_stiffness_factor * rbar**2))
+            energy += np.sum(law.rolling.energy(contacts.rolling_moment, rbar, law))
         if self.model.wall_count:
             walls = self.walls()
             x = self.disks().position
             normal = self.model.wall_normal.numpy().astype(np.float64)
-            stiffness = self.model.wall_stiffness.numpy().astype(np.float64)
+            stiffness = self.control.scene.walls.stiffness
+            friction = self.control.scene.walls.friction
+            met = np.arange(self.model.wall_count)[None, :].repeat(len(x), axis=0)
             if self.model.batched:  # a disk meets its member's four walls
                 met = 4 * self.model.disk_member.numpy()[:, None] + np.arange(4)[None, :]
-                gap = np.einsum("nk,nwk->nw", x, normal[met]) - walls.position[met]
-                stiffness = stiffness[met]
-            else:
-                gap = x @ normal.T - walls.position[None, :]
-                stiffness = stiffness[None, :]
-            overlap = np.maximum(self.radius[:, None] - gap, 0.0)
-            energy += 0.5 * np.sum(stiffness * overlap**2)
+            gap = np.einsum("nk,nwk->nw", x, normal[met]) - walls.position[met]
+            wall_overlap = np.maximum(self.radius[:, None] - gap, 0.0)
             history = self.state_data.wall_shear.numpy().astype(np.float64)
             if len(history):  # wall friction (and rolling): histories per disk and wall
                 history = history.reshape(len(self.radius), self.model.disk_walls, self.model.wall_history_slots)
-                if law.shear_stiffness > 0:
-                    energy += 0.5 * np.sum(history[:, :, 0] ** 2) / law.shear_stiffness
-                if self.model.has_rolling:
-                    k_r = law.rolling_stiffness_factor * self.radius[:, None] ** 2
-                    energy += 0.5 * np.sum(history[:, :, 1] ** 2 / k_r)
+            for w in range(self.model.wall_count):
+                at_wall = law.at_wall(float(stiffness[w]), float(friction[w]))
+                disk, local = np.nonzero(met == w)
+                energy += np.sum(at_wall.normal.energy(wall_overlap[disk, local]))
+                if len(history):
+                    energy += np.sum(at_wall.tangential.energy(history[disk, local, law.history_slot("tangential")]))
+                    if law.rolling is not None:
+                        moment = history[disk, local, law.history_slot("rolling")]
+                        energy += np.sum(at_wall.rolling.energy(moment, self.radius[disk], at_wall))
         return float(energy)
 
     def bonds(self):

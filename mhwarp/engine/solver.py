@@ -133,7 +133,7 @@ class Solver:
 
         def forces_kernel(stage):
             return make_particle_forces(
-                m.dtype, c.contact.kernel_kinds, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
+                m.dtype, c.contact.kernel_layout, m.wall_count > 0, m.has_wall_friction, m.bond_count > 0 or g,
                 c.local_damping > 0.0 or g, c.has_external_load, half_pairs=m.half_pairs, pdtype=m.pdtype,
                 bond_parallel=self.bond_parallel, box_walls=m.box_walls, batched=m.batched,
                 bond_exponents=m.bond_exponents, stage=stage)
@@ -218,13 +218,14 @@ class Solver:
         inputs = [
             s.status, s.capacity, dtype(dt), s.position, s.velocity, s.angular_velocity, m.radius, m.mass,
             m.inertia, c.contact_parameters, dtype(c.local_damping), s.neighbor_index, s.neighbor_count,
-            s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, m.wall_stiffness,
-            m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force, s.wall_contacts, m.bond_offset,
-            m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws, m.disk_member, s.end_intact, s.end_shear,
-            s.end_moment, s.bond_intact, s.bond_normal_force, s.bond_shear_force,
-            s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode, c.external_force,
-            c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque, s.pair_force, s.pair_shear,
-            s.pair_moment, s.bond_force, self._cross_from, self._handover_to, s.wall_entry_force, s.wall_entry_wall,
+            s.neighbor_history, s.neighbor_bond, m.wall_count, m.wall_normal, s.wall_position, s.wall_velocity,
+            c.wall_contact_parameters, m.wall_friction, s.wall_shear, s.wall_particle_force, s.wall_force,
+            s.wall_contacts, m.bond_offset, m.bond_id, m.bond_partner, m.bond_rest_length, m.bond_power_laws,
+            m.disk_member, s.end_intact, s.end_shear, s.end_moment, s.bond_intact, s.bond_normal_force,
+            s.bond_shear_force, s.bond_moment, s.bond_break_step, s.bond_break_position, s.bond_break_mode,
+            c.external_force, c.external_torque, s.reaction_force, s.reaction_torque, s.force, s.torque,
+            s.pair_force, s.pair_shear, s.pair_moment, s.bond_force, self._cross_from, self._handover_to,
+            s.wall_entry_force, s.wall_entry_wall,
             s.wall_entry_count, s.wall_range_next]
         if self.split_pairs:
             self._launch(self._k_cross, m.particle_count, inputs, bounded=True)

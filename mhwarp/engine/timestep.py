@@ -65,15 +65,15 @@ def lattice_max_frequency(mass, radius, normal_stiffness, shear_stiffness, rolli
 
 def pair_springs(scene):
     """The stiffest springs one pair of the scene can carry: (normal [N/m], shear [N/m],
-    rolling [N m/rad per m], what sets them). Walls count as normal springs; a parallel
-    bond adds its springs to the contact's, a takeover bond replaces them. The contact's
-    rolling spring k_roll Rbar^2 (rolling resistance) is taken at Rbar = R of the lightest
-    disk, its value on a wall, twice that between two such disks: an upper bound."""
+    rolling [N m/rad per m], what sets them): the contact law's sub-models' stiffnesses
+    (ContactLaw.springs) for disks of the lightest disk's radius R. Walls count as normal
+    springs, under the law at each wall; a parallel bond adds its springs to the contact's, a
+    takeover bond replaces them. The contact's rolling spring k_roll Rbar^2 (rolling
+    resistance) is taken at Rbar = R, its value on a wall, twice that between two such
+    disks: an upper bound."""
     c = scene.contact
-    # a rolling spring k_roll Rbar^2: Rbar = R/2 between two of the lightest disks, R on a wall
     radius = float(scene.radius[int(np.argmin(scene.mass))])
-    contact_rolling = c.rolling_stiffness_factor * radius**2
-    normal, shear, rolling = c.normal_stiffness, c.shear_stiffness, contact_rolling
+    normal, shear, rolling = c.springs(radius)
     what = "contact"
     bonds = scene.bonds
     if bonds is not None and len(bonds.pairs):
@@ -81,13 +81,13 @@ def pair_springs(scene):
         bn, bs, br = (float(np.max(props.normal_stiffness)), float(np.max(props.shear_stiffness)),
                       float(np.max(props.rolling_stiffness)))
         if bonds.formation == "parallel":
-            normal, shear, rolling = c.normal_stiffness + bn, c.shear_stiffness + bs, contact_rolling + br
+            normal, shear, rolling = normal + bn, shear + bs, rolling + br
             what = "contact + parallel bond"
         else:
-            normal, shear, rolling = max(normal, bn), max(shear, bs), max(contact_rolling, br)
+            normal, shear, rolling = max(normal, bn), max(shear, bs), max(rolling, br)
             what = "bond"
     if scene.walls is not None and scene.walls.count:
-        normal = max(normal, float(np.max(scene.walls.stiffness)))
+        normal = max(normal, float(np.max(c.wall_stiffness_bounds(scene.walls.stiffness, radius))))
     return normal, shear, rolling, what
 
 
@@ -116,9 +116,8 @@ def critical_time_step(scene):
     mass, radius = float(scene.mass[lightest]), float(scene.radius[lightest])
     normal, shear, rolling, what = pair_springs(scene)
     omega = lattice_max_frequency(mass, radius, normal, shear, rolling)
-    # the larger damping ratio lowers the step more (normal dashpot, rolling dashpot)
-    rolling_law = scene.contact.rolling
-    zeta = max(scene.contact.damping_ratio, 0.0 if rolling_law is None else rolling_law.damping_ratio)
+    # the largest damping ratio of the sub-models lowers the step most (normal dashpot, rolling dashpot)
+    zeta = scene.contact.largest_damping_ratio
     dt = 2.0 * (math.sqrt(1.0 + zeta * zeta) - zeta) / omega
     single = 2.0 * math.sqrt(mass / normal)
     description = (f"triangular lattice of the lightest disk ({mass:.4g} kg/m, R = {radius:.4g} m) with {what} "

@@ -46,6 +46,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..physics.bonds import BREAK_MODE_NAMES
+from ..physics.laws import contact_parameter_units
 from .files import atomic_file
 
 FORMAT_VERSION = 2
@@ -53,13 +54,11 @@ H5MD_VERSION = (1, 1)
 PARTICLE_UNITS = {"position": "m", "velocity": "m/s", "angle": "rad", "angular_velocity": "rad/s"}
 # units of the parameters of a plain Simulation (a biaxial run takes them from its settings table)
 PARAMETER_UNITS = {"dt": "s", "critical_dt": "s", "skin": "m", "radius_min": "m", "radius_max": "m",
-                   "density": "kg/m^3", "contact_normal_stiffness": "N/m", "contact_shear_stiffness": "N/m",
-                   "contact_friction": "1", "contact_damping_ratio": "1", "local_damping": "1", "gravity": "m/s^2",
+                   "density": "kg/m^3", **contact_parameter_units(), "local_damping": "1", "gravity": "m/s^2",
                    "wall_stiffness": "N/m", "particle_count": "disks", "wall_count": "walls", "bond_count": "bonds",
                    "bond_beta": "1", "hydrate_pore_pressure": "Pa", "hydrate_temperature": "degC",
                    "hydrate_density": "kg/m^3", "hydrate_young_modulus": "Pa", "hydrate_compressive_strength": "Pa",
-                   "hydrate_tensile_strength": "Pa", "contact_rolling_coefficient": "1",
-                   "contact_rolling_stiffness": "N/m", "contact_rolling_damping_ratio": "1"}
+                   "hydrate_tensile_strength": "Pa"}
 
 _GIT = None
 
