@@ -58,7 +58,8 @@ CONTACT_SETTINGS = contact_settings()
 BIAXIAL_NOTES = {"friction": " of the shear stage (the consolidation ends with it, and starts from it unless "
                              "`consolidation_friction` is set)"}
 for _c in CONTACT_SETTINGS:
-    _c["meaning"] += BIAXIAL_NOTES.get(_c["name"], "") + (", also the walls'" if _c["wall"] == "stiffness" else "")
+    _c["meaning"] += BIAXIAL_NOTES.get(_c["name"], "") + (", also the walls' stiffness" if _c["wall"] == "stiffness"
+                                                           else "")
 # the keys of the contact law (a batch's members share them)
 CONTACT_LAW_KEYS = tuple(c["name"] for c in CONTACT_SETTINGS)
 VOID = dict(low_reason="below 0.1027, the void ratio of a hexagonal disk packing",
