@@ -87,9 +87,10 @@ BOX_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))  # Walls.box: l
 class Walls:
     """Rigid walls, each the line ``{x : n . x = position}`` with inward unit normal n.
 
-    A disk of radius r touching wall w feels ``stiffness[w] * (r - (n . x - position))``
-    along n and, with ``friction[w] > 0``, an incremental tangential spring of the contact's
-    shear stiffness capped at ``friction[w] * F_n``. Each wall is either driven at a
+    A disk of radius r touching wall w meets it through the scene's contact law, with
+    ``stiffness[w]`` as the normal law's stiffness (the linear law:
+    ``stiffness[w] * (r - (n . x - position))`` [N/m] along n) and, with ``friction[w] > 0``,
+    the tangential law of the contact's shear stiffness capped at ``friction[w] * F_n``. Each wall is either driven at a
     speed along its normal [m/s] or servo-controlled toward a target stress [Pa] over its
     length, the gap between two opposite walls (``length_walls``) or a fixed length [m].
     """
