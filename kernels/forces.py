@@ -59,10 +59,11 @@ def make_particle_forces(dtype, law, has_walls: bool, wall_friction: bool, has_b
     ``law``: the contact law's layout, ((role, name, parameter count, history count), ...)
     (kernels.contact_laws.compose); its parameters come in one array for the pairs and one
     row a wall (``wall_parameters``), its histories in ``history_slots`` values per listed
-    pair and per disk and wall. Lengths (centre distance, overlap, wall gap) are taken in the position dtype and
-    only their small results rounded to ``dtype``. ``bond_parallel``: the contact of a
-    bonded pair acts beside its intact bond (stress-free bonds); otherwise the bond takes
-    the contact over while intact (the contact is skipped and its history cleared).
+    pair and per disk and wall. Lengths (centre distance, overlap, wall gap) are taken in
+    the position dtype and only their small results rounded to ``dtype``.
+    ``bond_parallel``: the contact of a bonded pair acts beside its intact bond (stress-free
+    bonds); otherwise the bond takes the contact over while intact (the contact is skipped
+    and its history cleared).
     ``box_walls``: the walls are the four of ``Walls.box`` (normals +-x, +-y), whose gaps
     are taken without a dot product. ``batched``: the scene is a batch of specimens, each
     with the four walls of ``Walls.box`` (member m owns walls 4m ... 4m + 3) and its own bond
