@@ -215,12 +215,12 @@ def images(run_dir, early_dir=None):
     import pyvista as pv
     from PIL import Image
 
-    from mhwarp import view as views
-    from mhwarp.io.vtk import read_pvd
+    from mhwarp import plotting, view as views
+    from mhwarp.io.vtp import read_pvd
 
     out = HERE.parent / "docs" / "img"
     out.mkdir(parents=True, exist_ok=True)
-    exact = views.MODE_COLOURS + views.DIVERGING + views.BEYOND + views.COMPRESSION + views.TENSION
+    exact = plotting.MODE_COLOURS + plotting.DIVERGING + plotting.BEYOND + plotting.COMPRESSION + plotting.TENSION
     palette = [c for colour in exact for c in (int(colour[k:k + 2], 16) for k in (1, 3, 5))]
     def strains(run):
         folder = Path(run) / "vtk"

@@ -24,9 +24,8 @@ STATUS_SIZE = 8
 # every device (CUDA contracts them differently otherwise).
 EXACT = {"fuse_fp": False}
 
-# Bond break modes (bond_state().break_mode).
-BREAK_NONE = 0
-BREAK_TENSION = 1
-BREAK_COMPRESSION = 2
-BREAK_SHEAR = 3
-BREAK_ROLLING = 4
+# Bond break modes, the one place their names are spelt: bond_state().break_mode is the
+# index of the mode's name (0 while the bond is intact); every output, record and plot
+# takes the names from here.
+BREAK_MODE_NAMES = ("intact", "tension", "compression", "shear", "rolling")
+BREAK_NONE, BREAK_TENSION, BREAK_COMPRESSION, BREAK_SHEAR, BREAK_ROLLING = range(len(BREAK_MODE_NAMES))

@@ -13,8 +13,7 @@ from .io.triggers import Increment, OnEvent, Periodic
 from .io.writers import CheckpointWriter, ResultsWriter, VTKWriter, Writer, standard_writers
 from .simulation import Simulation
 from .engine.timestep import critical_time_step
-
-__version__ = "0.1.0"
+from .version import __version__
 
 __all__ = ["Scene", "LinearContact", "ContactLaw", "LinearNormal", "CoulombTangential", "RollingResistance",
            "Walls", "standard_writers", "Writer", "VTKWriter", "ResultsWriter", "CheckpointWriter", "Periodic",

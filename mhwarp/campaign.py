@@ -531,12 +531,12 @@ def plot_campaign(out, rows, strength):
     """campaign_stress_strain.png (at 1 MPa, else the middle pressure: each S_Hb's seeds thin,
     their mean thick with +- 1 std shaded) and campaign_strength.png (c and phi against S_H:
     the pooled fit with 2 standard errors, each seed's fit as a dot)."""
-    from .biaxial.analysis import _pyplot, have_matplotlib
+    from .plotting import have_matplotlib, pyplot
     from .io.files import atomic_file
 
     if not have_matplotlib():
         return
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 7), sharex=True)
     pressures = sorted({row["sigma3"] for row in rows})
     reference = 1.0e6 if 1.0e6 in pressures else pressures[len(pressures) // 2]

@@ -4,6 +4,9 @@ resume, so that the time a checkpoint saved does not shorten the estimate)."""
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
 import time
 
 
@@ -48,10 +51,6 @@ def without_cuda_driver_line(function):
     """``function()`` (warp.init) with the standard error of the process caught (Warp's
     native code writes to file descriptor 2), then written on without the line that
     says no CUDA driver was found: noise for a run on the CPU."""
-    import os
-    import sys
-    import tempfile
-
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile() as caught:

@@ -50,7 +50,7 @@ def test_pipeline_runs_all_stages(small_run):
     # 5-8 % of that area (docs/physics.md)
     bonded = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "bond.h5")
     # one VTK frame at the end of each stage, the bond stage's with the bonded disks
-    from mhwarp.io.vtk import read_pvd
+    from mhwarp.io.vtp import read_pvd
     frames = read_pvd(out / "vtk-stages" / "particles.pvd")
     assert len(frames) == len(config.stages)
     # in stage order: each stage's Simulation starts at step 0, the series counts stages

@@ -15,7 +15,10 @@ import numpy as np
 import pytest
 
 import mhwarp
-from mhwarp.io.vtk import MODE_NAMES, VTKSeries, read_pvd
+from mhwarp import paraview, plotting, pvpython
+from mhwarp.io.vtk import VTKSeries
+from mhwarp.io.vtp import read_pvd
+from mhwarp.kernels import BREAK_MODE_NAMES
 from mhwarp.io.writers import standard_writers
 
 R = 0.00375
@@ -100,7 +103,7 @@ def test_frames_show_the_failure(plain_run):
         assert np.linalg.norm(ends[w, 1] - ends[w, 0]) == pytest.approx(0.06, rel=1e-6)
     units = dict(u.split(" [", 1) for u in last.field_data["units"])
     assert units["displacement"] == "m]" and units["rotation"] == "rad]"
-    assert list(last.field_data["break_mode_names"]) == MODE_NAMES
+    assert list(last.field_data["break_mode_names"]) == list(BREAK_MODE_NAMES)
 
 
 def test_files_are_lean(plain_run, tmp_path):
@@ -272,7 +275,7 @@ def test_view_without_paraview_or_display(pipeline_run, tmp_path, monkeypatch, c
     assert view.view(out, screenshot=tmp_path / "chains.png", show="force_chains", renderer="matplotlib") == 0
     script = (out / "vtk" / "mhwarp_view.py").read_text()
     assert '"Plain circle"' in script and "IndexedColors" in script and "SetScalarBarVisibility" in script
-    for colour in view.MODE_COLOURS:
+    for colour in plotting.MODE_COLOURS:
         assert colour in script
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -365,7 +368,7 @@ def test_pvpython_screenshot(pipeline_run, tmp_path):
     image = matplotlib_image.imread(png)
     assert image.shape[0] == 1100 and image.shape[1] > 400
     colours = {tuple(int(255 * c + 0.5) for c in px[:3]) for px in image.reshape(-1, image.shape[-1])[::7]}
-    shear = tuple(int(view.MODE_COLOURS[3][k:k + 2], 16) for k in (1, 3, 5))
+    shear = tuple(int(plotting.MODE_COLOURS[3][k:k + 2], 16) for k in (1, 3, 5))
     assert any(max(abs(a - b) for a, b in zip(c, shear)) <= 3 for c in colours), "no shear-coloured break drawn"
 
 
@@ -480,7 +483,7 @@ def test_frames_carry_per_disk_fields(plain_run):
 
 
 def test_non_affine_displacement_removes_the_affine_part():
-    from mhwarp.io.vtk import non_affine_displacement
+    from mhwarp.io.measures import non_affine_displacement
 
     rng = np.random.default_rng(11)
     x = rng.uniform(0.0, 0.1, size=(400, 2))
@@ -643,7 +646,7 @@ def test_vtkhdf_on_paraview_511_is_named(tmp_path, monkeypatch, capsys):
     sim = mhwarp.Simulation(pulled_box_scene(), dt=1.0e-7, device="cpu", output_dir=tmp_path / "run",
                             writers=standard_writers(100, vtk_format="vtkhdf"))
     sim.run(100)
-    why = view.vtkhdf_unreadable(tmp_path / "run", str(fake))
+    why = pvpython.vtkhdf_unreadable(tmp_path / "run", str(fake))
     assert "5.12" in why and "5.11" in why and "\n" not in why
     monkeypatch.setattr(view, "find_pvpython", lambda: str(fake))
     capsys.readouterr()
@@ -651,14 +654,13 @@ def test_vtkhdf_on_paraview_511_is_named(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "5.12" in err and "\x1b" not in err and len(err.strip().splitlines()) == 1
     # a ParaView error line is passed on without its colour escapes and log prefix
-    ok, message = view._run_pvpython(str(fake), tmp_path / "s.py", tmp_path / "y.png", -1, "failure")
+    ok, message = pvpython.run_pvpython(str(fake), tmp_path / "s.py", tmp_path / "y.png", -1, "failure")
     assert not ok and message.startswith("vtkHDFReader: Unknown data set type") and "\x1b" not in message
 
 
 def test_one_palette_for_plots_and_views(pipeline_run, tmp_path, monkeypatch):
     import matplotlib.figure
 
-    import mhwarp.view as view
     from mhwarp.biaxial.analysis import plot_run
 
     seen = {}
@@ -670,9 +672,9 @@ def test_one_palette_for_plots_and_views(pipeline_run, tmp_path, monkeypatch):
     records = {"axial_strain": [0.0, 0.01], "q": [0.0, 1.0], "volumetric_strain": [0.0, 0.0],
                **{f"broken_{m}": [0, 1] for m in ("tension", "compression", "shear", "rolling")}}
     plot_run(records, tmp_path)
-    assert seen[str(tmp_path / "broken_bonds.png")] == view.MODE_COLOURS[1:]
-    script = view.write_script(pipeline_run[0] / "vtk").read_text()
-    assert "MODE_COLOURS = " + repr(view.MODE_COLOURS) in script
+    assert seen[str(tmp_path / "broken_bonds.png")] == plotting.MODE_COLOURS[1:]
+    script = paraview.write_script(pipeline_run[0] / "vtk").read_text()
+    assert "MODE_COLOURS = " + repr(plotting.MODE_COLOURS) in script
 
 
 @needs_pvpython
@@ -694,9 +696,9 @@ def test_pvpython_views_of_every_kind(pipeline_run, tmp_path):
             return any(max(abs(a - b) for a, b in zip(c, target)) <= 12 for c in colours)
 
         if show == "failure":  # the band: the top of the non-affine displacement's map, or beyond it
-            assert near(view.SEQUENTIAL[1]) or near(view.BEYOND[1]), "no disk slipped"
+            assert near(plotting.SEQUENTIAL[1]) or near(plotting.BEYOND[1]), "no disk slipped"
         if show == "rotation":  # signed rotation: both ends of the diverging map, or beyond them
-            assert near(view.DIVERGING[0]) or near(view.BEYOND[0]), "no disk rotated one way"
-            assert near(view.DIVERGING[2]) or near(view.BEYOND[1]), "no disk rotated the other way"
+            assert near(plotting.DIVERGING[0]) or near(plotting.BEYOND[0]), "no disk rotated one way"
+            assert near(plotting.DIVERGING[2]) or near(plotting.BEYOND[1]), "no disk rotated the other way"
         if show == "force_chains":
-            assert near(view.COMPRESSION[1]) or near(view.BEYOND[1]), "no strong contact drawn"
+            assert near(plotting.COMPRESSION[1]) or near(plotting.BEYOND[1]), "no strong contact drawn"

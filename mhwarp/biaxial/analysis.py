@@ -8,6 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..kernels import BREAK_MODE_NAMES
+from ..plotting import MODE_COLOURS, have_matplotlib, pyplot
+
 
 def summarize_run(records):
     """Peak q [Pa] and the axial strain at the peak, residual q (mean over the last 10 % of
@@ -29,7 +32,7 @@ def summarize_run(records):
             "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1] for m in BREAK_MODES))}
 
 
-BREAK_MODES = ("tension", "compression", "shear", "rolling")
+BREAK_MODES = BREAK_MODE_NAMES[1:]  # the modes a bond breaks in
 
 
 def dilatancy_slopes(eps_a, eps_v, span=0.005):
@@ -97,26 +100,11 @@ def mohr_coulomb(sigma3, sigma1):
     return intercept / math.cos(phi), math.degrees(phi)
 
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def have_matplotlib():
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def plot_run(records, output_dir, title=""):
     """q and volumetric strain against axial strain, and broken bonds by mode."""
     if not records.get("axial_strain") or not have_matplotlib():
         return []
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(output_dir)
     eps_a = 100 * np.asarray(records["axial_strain"])
     paths = []
@@ -134,10 +122,9 @@ def plot_run(records, output_dir, title=""):
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
-    from ..view import MODE_COLOURS, MODE_LABELS  # the views' palette, by break_mode
-    for mode in ("tension", "compression", "shear", "rolling"):
+    for mode in BREAK_MODES:
         ax.plot(eps_a, records.get(f"broken_{mode}", np.zeros_like(eps_a)), label=mode,
-                color=MODE_COLOURS[MODE_LABELS.index(mode)])
+                color=MODE_COLOURS[BREAK_MODE_NAMES.index(mode)])
     ax.set_xlabel("axial strain [%]")
     ax.set_ylabel("broken bonds")
     ax.set_title(title)

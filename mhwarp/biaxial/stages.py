@@ -15,12 +15,13 @@ import time
 
 import numpy as np
 
-from ..engine.geometry import pairs_within
+from ..geometry import pairs_within
 from ..engine.timestep import pair_springs
 from ..errors import SceneError, StageError
 from ..io.triggers import Increment
 from ..io.writers import Writer, fire
-from ..physics.bonds import BREAK_MODE_NAMES, Bonds, beta_for_saturation, bonding_saturation
+from ..kernels import BREAK_MODE_NAMES
+from ..physics.bonds import Bonds, beta_for_saturation, bonding_saturation
 from ..progress import Progress
 from ..simulation import Simulation
 from .specimen import generate, layer_void_ratios, void_ratio
@@ -433,7 +434,7 @@ def mean_coordination(count, contacts, bonds=None):
     ``coordination_bonds`` = 2 B / N over the B intact bonds, ``coordination`` = 2 P / N over
     the P pairs that touch or are bonded, each pair once (a bonded pair that also touches
     counts once: the mean degree of a planar graph, below 6 by Euler's formula)."""
-    from ..io.vtk import neighbour_pairs
+    from ..io.measures import neighbour_pairs
 
     touching = len(contacts.pairs) if contacts is not None else 0
     intact = int(np.count_nonzero(bonds.intact)) if bonds is not None and len(bonds.pairs) else 0

@@ -67,7 +67,7 @@ def save(sim, path, extra=None):
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
-            from .. import __version__
+            from ..version import __version__
             f.attrs["mhwarp_version"] = __version__
             settings = dict(sim.settings, step_count=sim.step_count)
             f.attrs["settings"] = json.dumps(settings)

@@ -6,7 +6,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .files import atomic_file
+from .results import export_csv
+from .vtk import SERIES
+from .vtp import read_pvd, write_pvd
 
 
 def results_file(folder):
@@ -23,7 +25,7 @@ def results_file(folder):
 
 def frame_strain(path):
     """The ``axial_strain`` field value of one .vtp frame, or None where it has none."""
-    import pyvista as pv
+    import pyvista as pv  # lazy: pyvista takes 0.8 s to import, for --time strain only
 
     fields = pv.read(path).field_data
     return float(fields["axial_strain"][0]) if "axial_strain" in fields else None
@@ -33,8 +35,6 @@ def strain_series(vtk_folder):
     """Write ``<series>_strain.pvd`` beside each .pvd series of ``vtk_folder``: the same
     frame files, with the axial strain of each frame (its field data) as the time step.
     Returns the paths written."""
-    from .vtk import SERIES, read_pvd
-
     vtk_folder = Path(vtk_folder)
     if not (vtk_folder / "particles.pvd").exists():
         if (vtk_folder / "particles.vtkhdf").exists():
@@ -56,12 +56,7 @@ def strain_series(vtk_folder):
         entries = [(strain_of[Path(relative).name], relative) for _, relative in read_pvd(pvd)
                    if Path(relative).name in strain_of]
         path = vtk_folder / f"{name}_strain.pvd"
-        lines = ['<?xml version="1.0"?>', "<!-- timestep: the frame's axial strain (1), not its time -->",
-                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-        lines += [f'    <DataSet timestep="{t:.12g}" group="" part="0" file="{f}"/>' for t, f in entries]
-        lines += ["  </Collection>", "</VTKFile>", ""]
-        with atomic_file(path) as tmp:
-            tmp.write_text("\n".join(lines))
+        write_pvd(path, entries, comment="timestep: the frame's axial strain (1), not its time")
         written.append(path)
     return written
 
@@ -69,8 +64,6 @@ def strain_series(vtk_folder):
 def export(folder, csv=None, time="time"):
     """`mhwarp export FOLDER`: results.csv (the records) from results.h5; with ``time`` =
     'strain' also vtk/<series>_strain.pvd."""
-    from .results import export_csv
-
     source = results_file(folder)
     path = export_csv(source, csv)
     print(f"wrote {path} (the records of {source.name})", file=sys.stderr)

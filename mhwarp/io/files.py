@@ -66,7 +66,7 @@ def hold_run_folder(folder):
     FolderBusy naming its pid. Re-entrant within a
     process. Taking the lock removes the ``.partial`` files a killed writer left (nobody
     else writes in the folder now). OSError where the folder cannot be written."""
-    import fcntl
+    import fcntl  # lazy: Unix only (Warp also runs on Windows, which has no flock)
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ flushed version intact.
 
 from __future__ import annotations
 
+import csv
 import datetime
 import getpass
 import json
@@ -44,9 +45,12 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import warp as wp
 
-from ..physics.bonds import BREAK_MODE_NAMES
+from ..kernels import BREAK_MODE_NAMES
+from ..version import __version__
 from .files import atomic_file
+from .measures import broken_in_order
 
 FORMAT_VERSION = 2
 H5MD_VERSION = (1, 1)
@@ -94,10 +98,7 @@ def author_name():
 def provenance(device=None, seed=None, **extra):
     """Where a file comes from: versions, git commit, date (UTC), command line, host,
     device, seed, and ``extra``."""
-    import h5py
-    import warp as wp
-
-    from .. import __version__
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     commit, dirty = git_commit()
     record = {"mhwarp": __version__, "git_commit": commit, "git_dirty": "unknown" if dirty is None else dirty,
@@ -149,7 +150,7 @@ def strain_at_steps(steps, records, start_step):
 def read_particle_frame(path, index=0):
     """Frame ``index`` of /particles/all of a results file (dict as in snapshot().frame),
     or None when the file or the frame is missing."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     try:
         with h5py.File(path, "r") as f:
@@ -212,9 +213,7 @@ class Results:
         self.particles = {"frames": [f for f in frames if f is not None], "radius": radius, "mass": mass}
 
     def flush(self, status=None):
-        import h5py
-
-        from .. import __version__
+        import h5py  # lazy: h5py takes 0.2 s to import
 
         if status is not None:
             self.status = status
@@ -289,8 +288,7 @@ class Results:
         if "particles/all" in f and len(b.pairs):
             bonds = f.create_group("connectivity").create_dataset("bonds", data=np.asarray(b.pairs, dtype=np.int64))
             bonds.attrs["particles_group"] = f["particles/all"].ref
-        broken = np.nonzero(~b.intact)[0]
-        order = broken[np.lexsort((broken, b.break_step[broken]))]
+        order = broken_in_order(b)
         fields = [("bond", "i8"), ("i", "i8"), ("j", "i8"), ("step", "i8"), ("time", "f8"), ("x", "f8"),
                   ("y", "f8"), ("mode", "i4")]
         if self.break_strain is not None:
@@ -305,7 +303,7 @@ class Results:
         if self.break_strain is not None:
             table["axial_strain"] = np.asarray(self.break_strain)[order]
         d = f.create_dataset("breaks", data=table)
-        d.attrs["mode_names"] = json.dumps(BREAK_MODE_NAMES)
+        d.attrs["mode_names"] = json.dumps(dict(enumerate(BREAK_MODE_NAMES)))
         d.attrs["units"] = "time s, x m, y m" + (", axial_strain 1" if self.break_strain is not None else "")
 
 
@@ -315,8 +313,6 @@ def write_csv(series, path):
     ``step``, ``time [s]``, the strains and stresses, then every other observable in
     alphabetical order (a vector one column per component, ``name_0`` ...); an observable
     not recorded at a step is left empty there."""
-    import csv
-
     steps = sorted({int(s) for entry in series.values() for s in entry["step"]})
     row_of = {step: k for k, step in enumerate(steps)}
     times = np.full(len(steps), np.nan)
@@ -353,7 +349,7 @@ def export_csv(results_path, csv_path=None):
 
 def read_series(path):
     """The observables of a results file, as Results keeps them."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     series = {}
     with h5py.File(path, "r") as f:

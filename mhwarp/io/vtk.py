@@ -1,10 +1,6 @@
-"""Run outputs for ParaView: VTK XML PolyData time series, written here directly (no VTK
-needed to write them).
-
-Every file is written to a temporary name and renamed into place, so a run that fails or
-is killed leaves each file either complete or absent, never half-written. The binary data
-is appended, zlib-compressed (``compressor="vtkZLibDataCompressor"``, UInt64 headers), in
-float32 where the state is float32 (positions stay float64 in 'mixed').
+"""Run outputs for ParaView: time series of VTK XML PolyData (vtp.py writes the format; the
+per-disk fields come from measures.py), in float32 where the state is float32 (positions
+stay float64 in 'mixed'); each file complete or absent (vtp.py).
 
 Layout of ``output_dir`` (one ``<name>.pvd`` collection + ``<name>/frame_<step, 9
 digits>.vtp`` per series):
@@ -33,20 +29,19 @@ Each frame carries field data: ``step``, ``time``, ``TimeValue``, what the calle
 
 from __future__ import annotations
 
-import os
 import time as _time
-import zlib
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
-from ..physics.bonds import BREAK_MODE_NAMES
-from .files import atomic_file
+from ..kernels import BREAK_MODE_NAMES
+from .measures import (broken_in_order, coordination_per_disk, disk_stress, intact_bonds_per_disk,
+                       interaction_forces, non_affine_displacement)
+from .vtkhdf import append_polydata_frame
+from .vtp import PolyData, read_pvd, vec3, write_pvd
 
 SERIES = ("particles", "bonds", "contacts", "breaks", "walls")
-MODE_NAMES = [BREAK_MODE_NAMES[k] for k in sorted(BREAK_MODE_NAMES)]  # index = break_mode
 UNITS = {"Points": "m", "radius": "m", "velocity": "m/s", "angular_velocity": "rad/s", "displacement": "m",
          "rotation": "rad", "intact_bonds": "1", "id": "1", "mass": "kg/m", "torque": "N m/m", "contacts": "1",
          "coordination": "1", "stress": "Pa", "mean_stress": "Pa", "deviator_stress": "Pa",
@@ -57,228 +52,10 @@ UNITS = {"Points": "m", "radius": "m", "velocity": "m/s", "angular_velocity": "r
          "force": "N/m", "step": "1", "time": "s", "TimeValue": "s", "axial_strain": "1", "lateral_strain": "1",
          "volumetric_strain": "1", "sigma1": "Pa", "sigma3": "Pa", "q": "Pa", "p": "Pa"}
 
-_VTK_TYPES = {np.dtype(np.float32): "Float32", np.dtype(np.float64): "Float64", np.dtype(np.int8): "Int8",
-              np.dtype(np.uint8): "UInt8", np.dtype(np.int16): "Int16", np.dtype(np.int32): "Int32",
-              np.dtype(np.uint32): "UInt32", np.dtype(np.int64): "Int64"}
-BLOCK = 1 << 16  # uncompressed bytes per zlib block
-LEVEL = 1        # zlib level: 1 compresses these arrays within 10 % of 6, several times faster
-_pool = None
-
-
-def _compress_blocks(raw):
-    """zlib blocks of ``raw``: at LEVEL, or stored (level 0, a plain copy) when the first
-    block shrinks by less than 10 % (float mantissas), which saves most of the time."""
-    global _pool
-    view = memoryview(raw)
-    chunks = [view[k:k + BLOCK] for k in range(0, len(raw), BLOCK)]
-    if not chunks:
-        return []
-    first = zlib.compress(chunks[0], LEVEL)
-    level = LEVEL if len(first) < 0.9 * len(chunks[0]) else 0
-    if level == 0:
-        first = zlib.compress(chunks[0], 0)
-    if len(chunks) < 16:
-        return [first] + [zlib.compress(c, level) for c in chunks[1:]]
-    if _pool is None:  # zlib lets go of the GIL: blocks are compressed on every core
-        _pool = ThreadPoolExecutor(max(1, min(8, os.cpu_count() or 1)))
-    return [first] + list(_pool.map(lambda c: zlib.compress(c, level), chunks[1:]))
-
-
-def encode_block(raw: bytes, compress=True) -> bytes:
-    """One appended data block: [size] raw, or [#blocks, block size, last block size,
-    compressed sizes...] and the zlib blocks (UInt64 header words)."""
-    if not compress:
-        return np.uint64(len(raw)).tobytes() + raw
-    blocks = _compress_blocks(raw)
-    header = np.array([len(blocks), BLOCK, len(raw) % BLOCK] + [len(b) for b in blocks], dtype=np.uint64)
-    return header.tobytes() + b"".join(blocks)
-
-
-def _vec3(xy, dtype):
-    out = np.zeros((len(xy), 3), dtype=dtype)
-    out[:, :2] = xy
-    return out
-
-
-def _as_strings(values):
-    return isinstance(values, (list, tuple)) and all(isinstance(v, str) for v in values)
-
-
-class PolyData:
-    """Points, vertex or line cells and their data arrays, written as VTK XML PolyData
-    (.vtp, appended binary, zlib-compressed, UInt64 headers) without needing VTK itself.
-    ``points``: (n, 2) or (n, 3) in ``dtype``; ``lines``: (m, 2) point indices, or None
-    for one vertex cell per point (so that ParaView shows the points directly)."""
-
-    def __init__(self, points, lines=None, dtype=np.float64):
-        points = np.asarray(points)
-        self.points = _vec3(points[:, :2], dtype) if len(points) else np.zeros((0, 3), dtype)
-        self.lines = None if lines is None else np.ascontiguousarray(lines, dtype=np.int32).reshape(-1, 2)
-        self.point_data = {}
-        self.cell_data = {}
-        self.field_data = {}
-
-    def cells(self):
-        """(kind, connectivity, offsets) of the cells: 'lines' or 'verts'."""
-        if self.lines is not None:
-            return "lines", self.lines.ravel(), 2 * np.arange(1, len(self.lines) + 1, dtype=np.int32)
-        n = len(self.points)
-        return "verts", np.arange(n, dtype=np.int32), np.arange(1, n + 1, dtype=np.int32)
-
-    def save(self, path: Path, compress=True):
-        blocks, offset = [], 0
-
-        def array(name, values, field=False):
-            nonlocal offset
-            if _as_strings(values):
-                raw = b"".join(v.encode() + b"\0" for v in values)
-                vtk_type, components, tuples = "String", 1, len(values)
-            else:
-                values = np.ascontiguousarray(values)
-                if values.dtype == np.bool_:
-                    values = values.astype(np.uint8)
-                if values.dtype not in _VTK_TYPES:
-                    values = values.astype(np.float64)
-                raw = values.tobytes()
-                vtk_type, components = _VTK_TYPES[values.dtype], 1 if values.ndim == 1 else values.shape[1]
-                tuples = len(values)
-            block = encode_block(raw, compress)
-            blocks.append(block)
-            extra = f' NumberOfTuples="{tuples}"' if field else ""
-            tag = (f'<DataArray type="{vtk_type}" Name="{name}" NumberOfComponents="{components}"{extra} '
-                   f'format="appended" offset="{offset}"/>')
-            offset += len(block)
-            return tag
-
-        kind, connectivity, offsets = self.cells()
-        n_points, n_cells = len(self.points), len(offsets)
-        parts = []
-        if self.field_data:
-            parts.append("<FieldData>" + "".join(array(k, v, field=True) for k, v in self.field_data.items())
-                         + "</FieldData>")
-        parts.append(f'<Piece NumberOfPoints="{n_points}" NumberOfVerts="{n_cells if kind == "verts" else 0}" '
-                     f'NumberOfLines="{n_cells if kind == "lines" else 0}" NumberOfStrips="0" NumberOfPolys="0">')
-        parts.append("<PointData>" + "".join(array(k, v) for k, v in self.point_data.items()) + "</PointData>")
-        parts.append("<CellData>" + "".join(array(k, v) for k, v in self.cell_data.items()) + "</CellData>")
-        parts.append("<Points>" + array("Points", self.points) + "</Points>")
-        tag = "Lines" if kind == "lines" else "Verts"
-        parts.append(f"<{tag}>" + array("connectivity", connectivity) + array("offsets", offsets) + f"</{tag}>")
-        parts.append("</Piece>")
-        compressor = ' compressor="vtkZLibDataCompressor"' if compress else ""
-        head = ('<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" '
-                f'header_type="UInt64"{compressor}><PolyData>' + "".join(parts)
-                + '</PolyData><AppendedData encoding="raw">_')
-        with atomic_file(path) as tmp:
-            with open(tmp, "wb") as f:
-                f.write(head.encode())
-                for block in blocks:
-                    f.write(block)
-                f.write(b"</AppendedData></VTKFile>\n")
-
-
 def dtypes(precision):
     """(state dtype, position dtype) of a precision name ('mixed', 'float32', 'float64')."""
     state = np.float64 if precision == "float64" else np.float32
     return state, (np.float32 if precision == "float32" else np.float64)
-
-
-def intact_bonds_per_disk(count, bonds):
-    per_disk = np.zeros(count, dtype=np.int64)
-    if bonds is not None and len(bonds.pairs):
-        np.add.at(per_disk, bonds.pairs[bonds.intact].ravel(), 1)
-    return per_disk
-
-
-def non_affine_displacement(position0, displacement):
-    """The displacement (N, 2) minus its best affine fit over the disks, u ~ c + G (X - X0)
-    by least squares (X the reference positions, X0 their mean): what a homogeneous strain
-    of the whole specimen does not explain, the shear band's slip."""
-    position0 = np.asarray(position0, dtype=np.float64)
-    displacement = np.asarray(displacement, dtype=np.float64)
-    if len(position0) < 3:
-        return displacement - displacement.mean(axis=0) if len(position0) else displacement
-    x = position0 - position0.mean(axis=0)
-    design = np.column_stack([np.ones(len(x)), x])
-    coefficients = np.linalg.lstsq(design, displacement, rcond=None)[0]
-    return displacement - design @ coefficients
-
-
-def interaction_forces(position, radius, contacts=None, bonds=None):
-    """The disk-disk interactions of a frame, each pair once: (a, b, lever_a, lever_b,
-    normal, force_on_b) with ``lever`` the distance [m] from the disk's centre to the
-    contact point along ``normal`` (unit, a to b), ``force_on_b`` [N/m] = F_n n + F_s
-    perp(n) (``force_on_a`` its opposite): the touching contacts and the intact bonds."""
-    position = np.asarray(position, dtype=np.float64)
-    radius = np.asarray(radius, dtype=np.float64)
-    parts = []
-    if contacts is not None and len(contacts.pairs):
-        parts.append((np.asarray(contacts.pairs), np.asarray(contacts.normal_force, dtype=np.float64),
-                      np.asarray(contacts.shear_force, dtype=np.float64)))
-    if bonds is not None and len(bonds.pairs) and np.any(bonds.intact):
-        keep = np.asarray(bonds.intact, dtype=bool)
-        parts.append((np.asarray(bonds.pairs)[keep], np.asarray(bonds.normal_force, dtype=np.float64)[keep],
-                      np.asarray(bonds.shear_force, dtype=np.float64)[keep]))
-    if not parts:
-        empty = np.zeros(0)
-        return np.zeros(0, int), np.zeros(0, int), empty, empty, np.zeros((0, 2)), np.zeros((0, 2))
-    pairs = np.concatenate([p[0] for p in parts]).reshape(-1, 2).astype(np.int64)
-    normal_force = np.concatenate([p[1] for p in parts])
-    shear_force = np.concatenate([p[2] for p in parts])
-    a, b = pairs[:, 0], pairs[:, 1]
-    branch = position[b] - position[a]
-    distance = np.linalg.norm(branch, axis=1)
-    normal = branch / np.maximum(distance, 1e-300)[:, None]
-    tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
-    # the contact point divides the centre distance in the ratio of the radii (where
-    # a bond's break is placed, and the middle of the overlap for equal disks)
-    lever_a = distance * radius[a] / (radius[a] + radius[b])
-    force_on_b = normal_force[:, None] * normal + shear_force[:, None] * tangent
-    return a, b, lever_a, distance - lever_a, normal, force_on_b
-
-
-def disk_stress(position, radius, contacts=None, bonds=None):
-    """Love-Weber stress of every disk [Pa] (N, 2, 2), 2D, per unit thickness, compression
-    positive: sigma = -(1 / (pi R^2)) sum_c l_c (x) f_c over the disk's contacts and intact
-    bonds, l_c the vector from the centre to the contact point and f_c the force on the
-    disk there (wall contacts are not included). sum_p sigma_p pi R_p^2 over the disks, over
-    the specimen's area, is the specimen's static average stress."""
-    count = len(radius)
-    stress = np.zeros((count, 2, 2))
-    a, b, lever_a, lever_b, normal, force_on_b = interaction_forces(position, radius, contacts, bonds)
-    if len(a):
-        # on a: lever +l_a n, force -f; on b: lever -l_b n, force +f; both give +l n (x) f
-        dyad = normal[:, :, None] * force_on_b[:, None, :]
-        np.add.at(stress, a, lever_a[:, None, None] * dyad)
-        np.add.at(stress, b, lever_b[:, None, None] * dyad)
-    return stress / (np.pi * np.asarray(radius, dtype=np.float64) ** 2)[:, None, None]
-
-
-def neighbour_pairs(count, contacts=None, bonds=None):
-    """The distinct pairs (P, 2), i < j, that touch (``contacts``) or are joined by an
-    intact bond (``bonds``): a bonded pair that also touches is one pair."""
-    keys = []
-    if contacts is not None and len(contacts.pairs):
-        keys.append(np.sort(np.asarray(contacts.pairs, dtype=np.int64).reshape(-1, 2), axis=1))
-    if bonds is not None and len(bonds.pairs):
-        keys.append(np.sort(np.asarray(bonds.pairs, dtype=np.int64).reshape(-1, 2)[np.asarray(bonds.intact, bool)],
-                            axis=1))
-    if not keys:
-        return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.concatenate(keys)
-    unique = np.unique(pairs[:, 0] * count + pairs[:, 1])
-    return np.stack([unique // count, unique % count], axis=1)
-
-
-def coordination_per_disk(count, contacts=None, bonds=None):
-    """(contacts, coordination) of every disk: its touching disk-disk contacts, and its
-    neighbours that it touches or is bonded to (each neighbour once: a bonded pair that also
-    touches counts once)."""
-    touching = np.zeros(count, dtype=np.int64)
-    if contacts is not None and len(contacts.pairs):
-        np.add.at(touching, np.asarray(contacts.pairs, dtype=np.int64).ravel(), 1)
-    neighbours = np.zeros(count, dtype=np.int64)
-    np.add.at(neighbours, neighbour_pairs(count, contacts, bonds).ravel(), 1)
-    return touching, neighbours
 
 
 def particle_polydata(state, radius, intact_bonds, reference=None, precision="mixed", mass=None, contacts=None,
@@ -294,17 +71,17 @@ def particle_polydata(state, radius, intact_bonds, reference=None, precision="mi
     d["radius"] = np.asarray(radius, dtype=fdt)
     if mass is not None:
         d["mass"] = np.asarray(mass, dtype=fdt)
-    d["velocity"] = _vec3(state.velocity, fdt)
+    d["velocity"] = vec3(state.velocity, fdt)
     d["angular_velocity"] = np.asarray(state.angular_velocity, dtype=fdt)
     if getattr(state, "force", None) is not None:
-        d["force"] = _vec3(state.force, fdt)
+        d["force"] = vec3(state.force, fdt)
         d["torque"] = np.asarray(state.torque, dtype=fdt)
     angle = np.asarray(getattr(state, "angle", np.zeros(len(radius))), dtype=np.float64)
     if reference is not None:
         position0, angle0 = reference
         displacement = np.asarray(state.position, dtype=np.float64) - position0
-        d["displacement"] = _vec3(displacement, fdt)
-        d["non_affine_displacement"] = _vec3(non_affine_displacement(position0, displacement), fdt)
+        d["displacement"] = vec3(displacement, fdt)
+        d["non_affine_displacement"] = vec3(non_affine_displacement(position0, displacement), fdt)
         angle = angle - angle0
     d["rotation"] = angle.astype(fdt)
     d["intact_bonds"] = np.minimum(intact_bonds, 255).astype(np.uint8)
@@ -332,7 +109,7 @@ def bond_polydata(state, bonds, precision="mixed"):
     mesh.cell_data["normal_force"] = bonds.normal_force[keep].astype(fdt)
     mesh.cell_data["shear_force"] = bonds.shear_force[keep].astype(fdt)
     mesh.cell_data["moment"] = bonds.moment[keep].astype(fdt)
-    mesh.cell_data["force"] = _vec3(interaction_forces(state.position, np.ones(len(state.position)), None,
+    mesh.cell_data["force"] = vec3(interaction_forces(state.position, np.ones(len(state.position)), None,
                                                        bonds)[5], fdt)
     return mesh
 
@@ -346,19 +123,14 @@ def contact_polydata(state, contacts, precision="mixed", radius=None):
     mesh.cell_data["shear_force"] = np.asarray(contacts.shear_force, dtype=fdt)
     if radius is not None:
         a, b, lever_a, _, normal, force_on_b = interaction_forces(state.position, radius, contacts)
-        mesh.cell_data["force"] = _vec3(force_on_b, fdt)
+        mesh.cell_data["force"] = vec3(force_on_b, fdt)
         position = np.asarray(state.position, dtype=np.float64)
         distance = np.linalg.norm(position[b] - position[a], axis=1) if len(a) else np.zeros(0)
         mesh.cell_data["overlap"] = (np.asarray(radius)[a] + np.asarray(radius)[b] - distance).astype(fdt)
-        mesh.cell_data["contact_point"] = _vec3(position[a] + lever_a[:, None] * normal, fdt)
+        mesh.cell_data["contact_point"] = vec3(position[a] + lever_a[:, None] * normal, fdt)
     if getattr(contacts, "rolling_moment", None) is not None:
         mesh.cell_data["rolling_moment"] = np.asarray(contacts.rolling_moment, dtype=fdt)
     return mesh
-
-
-def _broken_in_order(bonds):
-    broken = np.nonzero(~bonds.intact)[0]
-    return broken[np.lexsort((broken, bonds.break_step[broken]))]
 
 
 def breaks_polydata(bonds, state=None, break_strain=None, precision="mixed"):
@@ -368,7 +140,7 @@ def breaks_polydata(bonds, state=None, break_strain=None, precision="mixed"):
     the axial strain at each bond's break (B,), NaN where intact, written instead of the
     break time; None: the break time."""
     fdt = dtypes(precision)[0]
-    order = _broken_in_order(bonds)
+    order = broken_in_order(bonds)
     i, j = bonds.pairs[order, 0], bonds.pairs[order, 1]
     if state is None:
         mesh = PolyData(bonds.break_position[order], dtype=dtypes(precision)[1])
@@ -439,28 +211,7 @@ def attach_fields(mesh, data, units):
     mesh.field_data.update(data)
     names = ["Points", *mesh.point_data, *mesh.cell_data, *data]
     mesh.field_data["units"] = [f"{n} [{units[n]}]" for n in names if n in units]
-    mesh.field_data["break_mode_names"] = list(MODE_NAMES)
-
-
-def save_mesh(mesh, path: Path):
-    mesh.save(path)
-
-
-def write_pvd(path: Path, entries):
-    """A ParaView collection: entries of (time [s], relative file name)."""
-    lines = ['<?xml version="1.0"?>',
-             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-    lines += [f'    <DataSet timestep="{t:.12g}" group="" part="0" file="{name}"/>' for t, name in entries]
-    lines += ["  </Collection>", "</VTKFile>", ""]
-    with atomic_file(path) as tmp:
-        tmp.write_text("\n".join(lines))
-
-
-def read_pvd(path: Path):
-    """Entries (time, file) of a .pvd collection."""
-    import xml.etree.ElementTree as ET
-
-    return [(float(d.get("timestep")), d.get("file")) for d in ET.parse(path).getroot().iter("DataSet")]
+    mesh.field_data["break_mode_names"] = list(BREAK_MODE_NAMES)
 
 
 def no_bonds():
@@ -537,7 +288,6 @@ class VTKSeries:
                     entries.append((time, relative))
                 write_pvd(self.dir / f"{name}.pvd", entries)
         else:
-            from .vtkhdf import append_polydata_frame
             for name, mesh in meshes.items():
                 append_polydata_frame(self.dir / f"{name}.vtkhdf", mesh, time, step=step)
         if bonds is not None:

@@ -15,13 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .vtp import as_strings
+
 TOPOLOGIES = ("Vertices", "Lines", "Polygons", "Strips")
 VERSION = (2, 2)
 COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 
 
 def _frame_cells(mesh):
-    """(connectivity, offsets) per topology for one frame of a mhwarp.io.vtk.PolyData."""
+    """(connectivity, offsets) per topology for one frame of a mhwarp.io.vtp.PolyData."""
     cells = {t: (np.zeros(0, np.int64), np.zeros(1, np.int64)) for t in TOPOLOGIES}
     kind, connectivity, offsets = mesh.cells()
     cells["Lines" if kind == "lines" else "Vertices"] = (
@@ -51,17 +53,15 @@ def _append(dataset, values):
 
 
 def _field_values(values):
-    from .vtk import _as_strings
-
-    if _as_strings(values):
-        import h5py
+    if as_strings(values):
+        import h5py  # lazy: h5py takes 0.2 s to import
         return np.array(values, dtype=h5py.string_dtype("ascii")), (1, len(values))
     values = np.asarray(values)
     return values, (1 if values.ndim == 1 else values.shape[1], len(values))
 
 
 def _create(f, mesh):
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     root = f.create_group("VTKHDF")
     root.attrs["Version"] = np.array(VERSION, dtype=np.int64)
@@ -88,10 +88,10 @@ def _create(f, mesh):
 
 
 def append_polydata_frame(path, mesh, time, step=None):
-    """Append one frame (a mhwarp.io.vtk.PolyData at ``time`` [s]) to the VTKHDF file,
+    """Append one frame (a mhwarp.io.vtp.PolyData at ``time`` [s]) to the VTKHDF file,
     creating it at the first frame. The arrays of the first frame fix the file's arrays:
     one missing from a later frame is refused."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     path = Path(path)
     with h5py.File(path, "a") as f:
@@ -147,7 +147,7 @@ def append_polydata_frame(path, mesh, time, step=None):
 
 def read_frames(path):
     """The frames of a VTKHDF PolyData file written here, as dicts (for checks)."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     frames = []
     with h5py.File(path, "r") as f:

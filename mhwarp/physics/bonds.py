@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import SceneError
+from ..geometry import pairs_within
 from .hydrate import HydrateState
 
 
@@ -170,9 +172,7 @@ def envelope(normal_force, properties: BondProperties):
     return rsb, rrb
 
 
-BREAK_MODE_NAMES = {0: "intact", 1: "tension", 2: "compression", 3: "shear", 4: "rolling"}  # kernels.BREAK_*
 BOND_FORMATIONS = ("parallel", "takeover")
-ROLLING_LENGTHS = ("width", "common_radius")  # ell = B or ell = Rbar in R_rb
 
 
 @dataclass
@@ -229,8 +229,6 @@ class Bonds:
         (default 1e-3 of the mean radius), with ``beta`` given or from the bonding
         saturation ``saturation`` (S_Hb) over those pairs; ``area`` [m^2] and
         ``void_ratio`` default to the scene's wall box and its planar void ratio."""
-        from ..engine.geometry import pairs_within
-
         radius = scene.radius
         if gap_tolerance is None:
             gap_tolerance = 1e-3 * float(np.mean(radius))
@@ -249,7 +247,6 @@ class Bonds:
 
     def properties(self, radius) -> BondProperties:
         if len(self.pairs) and self.pairs.max() >= len(radius):
-            from ..errors import SceneError
             raise SceneError("bonds.pairs", f"names disk {int(self.pairs.max())}, but the scene has "
                              f"{len(radius)} disks", "give disk indices 0 ... N-1 of this scene")
         return bond_properties(radius[self.pairs[:, 0]], radius[self.pairs[:, 1]], self.beta,

@@ -1,4 +1,5 @@
-"""Host-side geometry helpers (numpy): pair search on a cell list."""
+"""Host-side geometry (numpy): pair search on a cell list. Imports nothing of mhwarp: the
+physics (bonds at contacts) and the stages (bonds across gaps) both use it."""
 
 from __future__ import annotations
 
