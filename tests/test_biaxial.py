@@ -13,6 +13,7 @@ from mhwarp.biaxial.analysis import mohr_coulomb, summarize_run
 from mhwarp.biaxial.pipeline import Pipeline, resume
 from mhwarp.errors import SceneError
 from mhwarp.biaxial.schema import DEFAULT_SCENE, config_from_toml, load_scene
+from mhwarp.io.vtp import read_pvd
 
 SMALL = dict(particle_count=150, layers=2, final_axial_strain=0.004, record_every_strain=0.0005,
              checkpoint_every_strain=0.002, frame_every_strain=0.002)
@@ -26,11 +27,32 @@ def small_run(tmp_path_factory, module_device):
     return config, out, summary
 
 
-def test_pipeline_runs_all_stages(small_run):
+@pytest.fixture(scope="module")
+def unbonded_run(tmp_path_factory, module_device):
+    """small_run's specimen sheared without the bond stage."""
+    out = tmp_path_factory.mktemp("unbonded")
+    config = load_scene(None, **dict(SMALL, stages=["generate", "consolidate", "shear"]))
+    summary = Pipeline(config, out, device=module_device, log=None).run()
+    return config, out, summary
+
+
+def shear_records(out):
+    """The shear's records as results.h5 holds them: name -> (steps, values)."""
+    with h5py.File(out / "results.h5", "r") as f:
+        return {name: (g["step"][()], g["value"][()]) for name, g in f["observables"].items()}
+
+
+def box(sim):
+    """(width, height) [m] of the box of four walls {x: n.x = position}, normals +x, -x, +y, -y."""
+    w = sim.wall_state().position
+    return -(w[0] + w[1]), -(w[2] + w[3])
+
+
+def test_the_consolidated_specimen_holds_the_confining_stress(small_run):
+    """Measured independently of what stopped the stage (summed wall forces, kernel
+    forces): the disks' own contact forces give the confining stress and a balanced
+    specimen; the layers are as dense as each other."""
     config, out, summary = small_run
-    cons = summary["consolidation"]
-    # measured independently of what stopped the stage (summed wall forces, kernel forces):
-    # the disks' own contact forces give the confining stress and a balanced specimen
     consolidated = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "consolidate.h5")
     stress = love_stress(consolidated)
     # within the servo's tolerance plus the share of the wall force carried by unbalanced
@@ -39,25 +61,35 @@ def test_pipeline_runs_all_stages(small_run):
     # rotational equilibrium: the average stress is symmetric
     assert abs(stress[0, 1] - stress[1, 0]) < 0.01 * config.confining_stress
     assert resultant_ratio(consolidated) < 2 * config.unbalanced_force_tolerance
-    # layers as dense as each other: the under-compaction evens out the consolidation
-    assert len(cons["layer_void_ratios"]) == 2 and cons["layer_spread"] < 0.05
-    bonding = summary["bonding"]
-    assert bonding["bond_count"] > 100 and 0 < bonding["beta"] < 2
-    # Eq. 7 against an area count: the hydrate of each bonded pair counted on a grid, over the
-    # void area of the box. Eq. 6 takes A_b = Rbar^2 g(beta) for disks in contact: counted with
-    # each pair at touching distance it holds within 1 % for these radii (up to 1.5 apart);
-    # at the specimen's own centre distances the overlaps of the consolidated contacts take
-    # 5-8 % of that area (docs/physics.md)
+    layers = summary["consolidation"]["layer_void_ratios"]
+    assert len(layers) == config.layers
+    assert summary["consolidation"]["layer_spread"] == max(layers) - min(layers) < 0.05
+
+
+def test_the_bonds_are_the_consolidated_contacts(small_run):
+    """Without a gap tolerance, bonds form at exactly the pairs that overlap at the end of
+    the consolidation (counted here over all pairs), in the box the consolidation left."""
+    config, out, summary = small_run
+    assert config.bond_gap_tolerance == 0.0
+    consolidated = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "consolidate.h5")
     bonded = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "bond.h5")
-    # one VTK frame at the end of each stage, the bond stage's with the bonded disks
-    from mhwarp.io.vtp import read_pvd
-    frames = read_pvd(out / "vtk-stages" / "particles.pvd")
-    assert len(frames) == len(config.stages)
-    # in stage order: each stage's Simulation starts at step 0, the series counts stages
-    assert [float(t) for t, _ in frames] == [float(k) for k in range(len(config.stages))]
-    import pyvista as pv
-    bond_frame = pv.read(out / "vtk-stages" / frames[2][1])
-    np.testing.assert_allclose(bond_frame.points[:, :2], bonded.state().position, rtol=0, atol=1e-12)
+    x, r = consolidated.state().position, consolidated.scene.radius
+    i, j = np.triu_indices(len(r), 1)
+    overlapping = np.linalg.norm(x[j] - x[i], axis=1) < r[i] + r[j]
+    np.testing.assert_array_equal(bonded.bond_state().pairs, np.stack([i[overlapping], j[overlapping]], axis=1))
+    assert summary["bonding"]["bond_count"] == np.count_nonzero(overlapping)
+    assert summary["bonding"]["area"] == np.prod(box(consolidated))
+
+
+def test_the_bonding_saturation_is_the_counted_hydrate_area(small_run):
+    """Eq. 7 against an area count: the hydrate of each bonded pair counted on a grid, over
+    the void area of the box. Eq. 6 takes A_b = Rbar^2 g(beta) for disks in contact: counted
+    with each pair at touching distance it holds within 1 % for these radii (up to 1.5
+    apart); at the specimen's own centre distances the overlaps of the consolidated
+    contacts take 5-8 % of that area (docs/physics.md)."""
+    config, out, summary = small_run
+    bonding = summary["bonding"]
+    bonded = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "bond.h5")
     pairs = bonded.bond_state().pairs
     x, r = bonded.state().position, bonded.scene.radius
     direction = (x[pairs[:, 1]] - x[pairs[:, 0]]) / np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1)[:, None]
@@ -69,44 +101,111 @@ def test_pipeline_runs_all_stages(small_run):
     assert counted == pytest.approx(config.bonding_saturation, rel=0.01)
     overlapped = np.sum(bond_area_by_count(x, r, pairs, bonding["beta"], samples=300)) / void
     assert 0.90 * config.bonding_saturation < overlapped < config.bonding_saturation
-    shear = summary["shear"]
-    assert shear["inertial_number"] < 1e-3
-    # the pre-run estimate (lightest disk, beta = 1) against the steps run: beta and the
-    # bond stiffness E beta^2 / g(beta) differ a little from the estimate's
-    from mhwarp.biaxial.pipeline import estimate_shear
-    assert estimate_shear(config, "cpu")[0] == pytest.approx(shear["steps"], rel=0.05)
-    for key in ("unbalanced_force_ratio_mean", "unbalanced_force_ratio_max", "wall_speed_over_wave_speed"):
-        assert math.isfinite(shear[key]) and shear[key] > 0, key
-    with h5py.File(out / "results.h5", "r") as f:
-        steps = f["observables/axial_strain/step"][()]
-        strain = f["observables/axial_strain/value"][()]
-    # the walls start from rest along the smoothstep s(p) = 3p^2 - 2p^3 over the ramp: step k
-    # moves both walls by the speed 0.5 rate h0 times s(k dt / ramp_time) dt, so the strain
-    # after n steps is rate dt sum_k s(k dt / ramp_time) (the float32 speed rounds each term
-    # by 1e-7 at most)
+
+
+def test_one_vtk_frame_per_stage(small_run):
+    """One VTK frame at the end of each stage, in stage order (each stage's Simulation
+    starts at step 0, so the series counts stages), the bond stage's with the bonded disks."""
+    import pyvista as pv
+
+    config, out, _ = small_run
+    frames = read_pvd(out / "vtk-stages" / "particles.pvd")
+    assert [float(t) for t, _ in frames] == [float(k) for k in range(len(config.stages))]
+    bonded = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "bond.h5")
+    bond_frame = pv.read(out / "vtk-stages" / frames[config.stages.index("bond")][1])
+    np.testing.assert_allclose(bond_frame.points[:, :2], bonded.state().position, rtol=0, atol=1e-12)
+
+
+def test_the_ramp_strains_as_the_smoothstep_sum(small_run):
+    """The walls start from rest along the smoothstep s(p) = 3p^2 - 2p^3 over the ramp: step
+    k moves both walls by the speed 0.5 rate h0 times s(k dt / ramp_time) dt, so the strain
+    after n steps is rate dt sum_k s(k dt / ramp_time) (the float32 speed rounds each term
+    by 1e-7 at most)."""
+    config, out, summary = small_run
+    steps, strain = shear_records(out)["axial_strain"]
     n = steps[0] - summary["shear_start_step"]
-    dt = float(np.float32(shear["dt"]))
+    dt = float(np.float32(summary["shear"]["dt"]))
     p = np.minimum(np.arange(1, n + 1) * dt * config.strain_rate / config.shear_ramp_strain, 1.0)
     assert 0 < p[-1] < 1
     assert strain[0] == pytest.approx(config.strain_rate * dt * np.sum(3 * p**2 - 2 * p**3), rel=1e-6)
-    r = summary["results"]
-    assert r["final_axial_strain"] == pytest.approx(config.final_axial_strain, rel=0.05)
-    assert r["peak_q"] > 0.5e6  # bonded sand at 1 MPa confinement carries a deviator stress
+
+
+def test_the_shear_is_quasi_static(small_run):
+    """The inertial number of the specimen's own disks, I = rate d sqrt(rho / sigma3); the
+    unbalanced force ratio of the records once the walls are at speed, below the tolerance;
+    the wall speed 0.5 rate h0 of the box the bonding left, against the wave speed."""
+    config, out, summary = small_run
+    shear = summary["shear"]
+    bonded = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "bond.h5")
+    d = float(np.mean(2 * bonded.scene.radius))
+    assert shear["inertial_number"] == pytest.approx(
+        config.strain_rate * d * math.sqrt(config.grain_density / config.confining_stress), rel=1e-12)
+    assert shear["inertial_number"] < config.max_inertial_number
+    records = shear_records(out)
+    strain = records["axial_strain"][1]
+    ratio = records["unbalanced_force_ratio"][1][strain >= 0.5 * config.shear_ramp_strain]
+    assert len(ratio) > 3
+    assert shear["unbalanced_force_ratio_mean"] == pytest.approx(np.mean(ratio), rel=1e-12)
+    assert shear["unbalanced_force_ratio_max"] == np.max(ratio) > shear["unbalanced_force_ratio_mean"]
+    assert shear["unbalanced_force_ratio_mean"] < config.unbalanced_force_tolerance and not summary["warnings"]
+    assert shear["height0"] == box(bonded)[1]
+    assert shear["wall_speed"] == 0.5 * config.strain_rate * shear["height0"]
+    assert shear["wall_speed_over_wave_speed"] == shear["wall_speed"] / shear["wave_speed"]
+
+
+def test_the_shear_steps_are_estimated_before_it_runs(small_run):
+    """The shear runs to the final strain plus half a ramp (the ramp applies half its
+    strain) at its own dt, its last record at its last step; the pre-run estimate (lightest
+    disk, beta = 1) is within 5 %: beta and the bond stiffness E beta^2 / g(beta) differ a
+    little from the estimate's."""
+    from mhwarp.biaxial.pipeline import estimate_shear
+
+    config, out, summary = small_run
+    shear = summary["shear"]
+    assert shear["steps"] == round((config.final_axial_strain + 0.5 * config.shear_ramp_strain)
+                                   / (config.strain_rate * shear["dt"]))
+    steps, _ = shear_records(out)["q"]
+    assert steps[-1] == summary["shear_start_step"] + shear["steps"] and np.all(np.diff(steps) > 0)
+    assert estimate_shear(config, "cpu")[0] == pytest.approx(shear["steps"], rel=0.05)
+
+
+def test_the_results_are_those_of_the_records(small_run):
+    """q = sigma1 - sigma3 and p = (sigma1 + sigma3) / 2 at every record; the peak and the
+    rest of the results are read off the records on disk; the lateral walls held sigma3."""
+    config, out, summary = small_run
+    records = shear_records(out)
+    sigma1, sigma3, q = (records[name][1] for name in ("sigma1", "sigma3", "q"))
+    np.testing.assert_array_equal(q, sigma1 - sigma3)
+    np.testing.assert_array_equal(records["p"][1], 0.5 * (sigma1 + sigma3))
+    results = summary["results"]
+    peak = int(np.argmax(q))
+    assert results["peak_q"] == q[peak] == results["sigma1_at_peak"] - results["sigma3_at_peak"]
+    assert results["axial_strain_at_peak"] == records["axial_strain"][1][peak]
+    assert results["final_axial_strain"] == records["axial_strain"][1][-1]
+    assert results["final_axial_strain"] == pytest.approx(config.final_axial_strain, rel=0.05)
+    np.testing.assert_equal(results, summarize_run({name: list(v) for name, (_, v) in records.items()}))
+    np.testing.assert_allclose(sigma3, config.confining_stress, rtol=0.05)
+
+
+def test_bonds_raise_the_peak(small_run, unbonded_run):
+    """The same specimen (seed, generation, consolidation) sheared with and without its
+    hydrate bonds: the bonds carry deviator stress on top of the sand's."""
+    assert small_run[2]["results"]["peak_q"] > 1.5 * unbonded_run[2]["results"]["peak_q"]
+
+
+def test_a_run_folder_holds_its_outputs(small_run):
+    config, out, summary = small_run
     for name in ("results.h5", "summary.json", "stress_strain.png", "broken_bonds.png", "vtk/particles.pvd",
                  "checkpoints/generate.h5", "checkpoints/consolidate.h5", "checkpoints/bond.h5",
                  "checkpoints/shear.h5"):
         assert (out / name).exists(), name
     with h5py.File(out / "results.h5", "r") as f:
         assert f.attrs["status"] == "complete"
-        q = f["observables/q"]
-        assert q["value"].attrs["unit"] == "Pa" and len(q["step"]) >= 8
+        assert f["observables/q/value"].attrs["unit"] == "Pa"
         for name in ("axial_strain", "volumetric_strain", "sigma1", "sigma3", "p", "intact_bonds",
                      "broken_shear", "coordination_contacts", "coordination_bonds", "kinetic_energy",
                      "unbalanced_force_ratio", "width", "height"):
             assert name in f["observables"], name
-        sigma3 = f["observables/sigma3/value"][()]
-    # lateral walls are servo-held at the confining stress
-    np.testing.assert_allclose(sigma3, config.confining_stress, rtol=0.05)
 
 
 def test_records_are_on_disk_while_shearing(tmp_path, device):
@@ -140,10 +239,18 @@ def test_records_are_on_disk_while_shearing(tmp_path, device):
 
 
 def test_resume_from_bond_checkpoint_matches(small_run, tmp_path):
+    """Resumed from the bonding checkpoint, the shear writes the records of the run again, to
+    the bit, and the same results; the results are the records' (a NaN would fail)."""
     config, out, summary = small_run
+    before = shear_records(out)
     again = resume(out / "checkpoints" / "bond.h5", log=None)
+    after = shear_records(out)
+    assert sorted(after) == sorted(before)
+    for name in before:
+        np.testing.assert_array_equal(after[name][0], before[name][0])
+        np.testing.assert_array_equal(after[name][1], before[name][1])
     np.testing.assert_equal(again["results"], summary["results"])  # bitwise the same numbers
-    assert np.isfinite(summary["results"]["max_dilatancy"])
+    assert again["results"]["peak_q"] == np.max(after["q"][1])
 
 
 def copied_with_config(run, copy, name, **changes):
@@ -490,15 +597,18 @@ def test_friction_in_generation_keeps_the_layers_from_densifying(generated_1000,
     assert with_friction > without + 0.01, results
 
 
-def test_a_scene_chooses_its_stages(tmp_path, device):
-    """run.stages: without 'bond' the shear runs on the unbonded specimen; a list the stages
-    cannot run is refused before any work."""
-    config = load_scene(None, **dict(SMALL, stages=["generate", "consolidate", "shear"]))
-    summary = Pipeline(config, tmp_path, device=device, log=None).run()
-    assert "bonding" not in summary and summary["results"]["peak_q"] > 0
-    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["consolidate.h5", "generate.h5",
-                                                                           "shear.h5"]
-    assert (tmp_path / "results.h5").exists()
+def test_a_scene_chooses_its_stages(small_run, unbonded_run, tmp_path, device):
+    """run.stages: without 'bond' the shear runs on the unbonded specimen, the consolidated
+    one of the run with bonds to the bit; a list the stages cannot run is refused before any
+    work."""
+    _, out, summary = unbonded_run
+    assert "bonding" not in summary
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["consolidate.h5", "generate.h5", "shear.h5"]
+    alone, bonded = (mhwarp.Simulation.from_checkpoint(run / "checkpoints" / "consolidate.h5")
+                     for run in (out, small_run[1]))
+    np.testing.assert_array_equal(alone.state().position, bonded.state().position)
+    sheared = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "shear.h5")
+    assert sheared.model.bond_count == 0
     for stages, words in ((["consolidate"], "needs generate"), (["generate", "consolidate", "shear", "shear"], "twice"),
                           (["generate", "melt"], "not a stage"), ([], "is empty"),
                           (["generate", "consolidate", "shear", "bond"], "comes after 'shear'")):
@@ -552,8 +662,16 @@ def test_rolling_resistance_runs_through_every_stage(tmp_path, device):
     summary = Pipeline(config, tmp_path, device=device, log=None).run()
     sim = mhwarp.Simulation.from_checkpoint(tmp_path / "checkpoints" / "shear.h5")
     assert sim.contact.rolling.coefficient == 0.2 and sim.model.history_slots == 2
-    assert np.count_nonzero(sim.contact_state().rolling_moment) > 0.5 * len(sim.contact_state().pairs)
-    assert summary["results"]["peak_q"] > 0
+    contacts = sim.contact_state()
+    assert np.count_nonzero(contacts.rolling_moment) > 0.5 * len(contacts.pairs)
+    # the rolling moment is capped at mu_r Rbar F_n, Rbar = R_a R_b / (R_a + R_b), and the
+    # shear drives some contacts to the cap (the observer's F_n is k_n times the overlap
+    # after the step; the kernel's, before it: 1e-3)
+    r = sim.scene.radius
+    ra, rb = r[contacts.pairs[:, 0]], r[contacts.pairs[:, 1]]
+    limit = sim.contact.rolling.coefficient * ra * rb / (ra + rb) * contacts.normal_force
+    assert np.all(np.abs(contacts.rolling_moment) <= limit * (1 + 1e-3))
+    assert np.count_nonzero(np.abs(contacts.rolling_moment) >= limit * (1 - 1e-3)) > 0
     # the pre-run estimate counts the rolling spring in the step (rel 5 %: the lightest disk
     # of the specimen against the smallest diameter of the grading)
     from mhwarp.biaxial.pipeline import estimate_shear

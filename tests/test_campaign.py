@@ -2,6 +2,7 @@
 
 import h5py
 import numpy as np
+import pytest
 
 from mhwarp.campaign import run_campaign
 
@@ -24,9 +25,15 @@ def test_campaign_gathers_results_and_reports_failures(tmp_path, device):
         runs = f["runs"][()]
         strength = f["strength"][()]
     assert len(runs) == 4 and runs["ok"].sum() == 3
-    # two confining pressures at S_Hb = 24 %: a Mohr-Coulomb fit exists there
+    # two confining pressures at S_Hb = 24 %: the Mohr-Coulomb line through their two peak
+    # states, t = c cos(phi) + s sin(phi) with s, t the centre and radius of each circle
     bonded = strength[strength["S_Hb"] == 0.24][0]
-    assert np.isfinite(bonded["cohesion"]) and np.isfinite(bonded["friction_angle"])
+    (s1, t1), (s2, t2) = ((0.5 * (r["sigma1_at_peak"] + r["sigma3_at_peak"]),
+                           0.5 * (r["sigma1_at_peak"] - r["sigma3_at_peak"]))
+                          for r in (summaries[name]["results"] for name in ("S24_p0.5MPa", "S24_p1MPa")))
+    sin_phi = (t2 - t1) / (s2 - s1)
+    assert bonded["friction_angle"] == pytest.approx(np.degrees(np.arcsin(sin_phi)), rel=1e-9)
+    assert bonded["cohesion"] == pytest.approx((t1 - s1 * sin_phi) / np.sqrt(1 - sin_phi**2), rel=1e-9)
     assert bonded["S_H"] == np.float64(0.24) + np.float64(0.3)  # S_Hp from the scene, not a default
     assert strength[strength["S_Hb"] == 0.0][0]["S_H"] == np.float64(0.3)  # S_H = S_Hb + S_Hp without bonds too
 
