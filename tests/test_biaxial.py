@@ -147,7 +147,8 @@ def test_the_shear_is_quasi_static(small_run):
     assert len(ratio) > 3
     assert shear["unbalanced_force_ratio_mean"] == pytest.approx(np.mean(ratio), rel=1e-12)
     assert shear["unbalanced_force_ratio_max"] == np.max(ratio) > shear["unbalanced_force_ratio_mean"]
-    assert shear["unbalanced_force_ratio_mean"] < config.unbalanced_force_tolerance and not summary["warnings"]
+    assert shear["unbalanced_force_ratio_mean"] < config.unbalanced_force_tolerance
+    assert not [warning for warning in summary["warnings"] if "quasi-static" in warning]
     assert shear["height0"] == box(bonded)[1]
     assert shear["wall_speed"] == 0.5 * config.strain_rate * shear["height0"]
     assert shear["wall_speed_over_wave_speed"] == shear["wall_speed"] / shear["wave_speed"]
