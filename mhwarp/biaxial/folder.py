@@ -111,7 +111,7 @@ def prune_series(folder, keep):
     ``keep(step)``: their entries and files (a resumed run writes them again)."""
     import re
 
-    from ..io.vtk import read_pvd, write_pvd
+    from ..io.vtp import read_pvd, write_pvd
 
     for pvd in sorted(Path(folder).glob("*.pvd")):
         try:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 from ...errors import SceneError, StageError
+from ..settings import CONTACT_LAW_KEYS
 from .shear_run import ShearRun
 
 
@@ -14,8 +15,7 @@ from .shear_run import ShearRun
 # the bond formation; without shear_local_damping the damping the consolidation leaves
 BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_strain", "record_every_strain",
                 "shear_dt_fraction", "shear_local_damping", "frame_every_strain", "checkpoint_every_strain",
-                "bond_formation", "normal_stiffness", "shear_stiffness", "friction", "rolling_coefficient",
-                "rolling_stiffness", "rolling_damping_ratio")
+                "bond_formation", *CONTACT_LAW_KEYS)
 
 
 def check_batchable(configs):

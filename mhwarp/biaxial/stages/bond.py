@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...engine.geometry import pairs_within
+from ...geometry import pairs_within
 from ...physics.bonds import Bonds, beta_for_saturation, bonding_saturation
 from ...simulation import Simulation
 from ..specimen import void_ratio

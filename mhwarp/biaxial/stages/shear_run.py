@@ -17,11 +17,11 @@ import numpy as np
 from ...errors import StageError
 from ...io.triggers import Increment
 from ...io.writers import Writer, fire
-from ...physics.bonds import BREAK_MODE_NAMES
+from ...kernels import BREAK_MODE_NAMES
 from ...progress import Progress
 from .base import BOTTOM, LEFT, RIGHT, TOP, box_dimensions, compression_wave_speed, wall_stresses
 
-BROKEN_LABELS = [BREAK_MODE_NAMES[k] for k in (1, 2, 3, 4)]  # tension, compression, shear, rolling
+BROKEN_LABELS = list(BREAK_MODE_NAMES[1:])  # tension, compression, shear, rolling
 DENSE_RECORDS = 10  # record intervals at the start of the shear recorded ten times as often
 
 UNITS = {"step": "1", "time": "s", "axial_strain": "1", "lateral_strain": "1", "volumetric_strain": "1",
@@ -37,7 +37,7 @@ def mean_coordination(count, contacts, bonds=None):
     ``coordination_bonds`` = 2 B / N over the B intact bonds, ``coordination`` = 2 P / N over
     the P pairs that touch or are bonded, each pair once (a bonded pair that also touches
     counts once: the mean degree of a planar graph, below 6 by Euler's formula)."""
-    from ...io.vtk import neighbour_pairs
+    from ...io.measures import neighbour_pairs
 
     touching = len(contacts.pairs) if contacts is not None else 0
     intact = int(np.count_nonzero(bonds.intact)) if bonds is not None and len(bonds.pairs) else 0
