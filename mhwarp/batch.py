@@ -25,6 +25,7 @@ import numpy as np
 
 from .engine.observe import force_ratio, kinetic_energy
 from .errors import NonFiniteStateError
+from .io.writers import fire
 from .simulation import Simulation
 
 WALLS = 4  # walls of a member (Walls.box: left, right, bottom, top)
@@ -32,8 +33,8 @@ WALLS = 4  # walls of a member (Walls.box: left, right, bottom, top)
 
 class MemberBonds:
     """The bonds of a batch: each member's Bonds (or None) with its pairs shifted by the
-    member's first disk; read by the Model like one Bonds (pairs, initial forces,
-    formation, properties, power laws: 9 (c, p) rows a member)."""
+    member's first disk; read by the Model like one Bonds (pairs, initial forces, rest
+    lengths, formation, properties, power laws: 9 (c, p) rows a member)."""
 
     def __init__(self, bonds, starts):
         present = [b for b in bonds if b is not None]
@@ -55,6 +56,11 @@ class MemberBonds:
         self.pairs += offsets[:, None].astype(np.int64)
         self.initial_normal_force = joined(lambda b: b.initial_normal_force, np.zeros(0))
         self.initial_shear_force = joined(lambda b: b.initial_shear_force, np.zeros(0))
+        # where each member's bonds formed (its scene_now keeps them), not the distances now
+        if any(b.rest_length is None for b in present):
+            raise ValueError("a member's bonds have no rest lengths: batch members' scenes of scene_now(bonds="
+                             "sim.scene.bonds), which keeps them")
+        self.rest_length = joined(lambda b: b.rest_length, np.zeros(0))
 
     def member_bond_ranges(self):
         """(M + 1,) first bond of each member, then the bond count."""
@@ -168,64 +174,61 @@ class Batch:
         self._cache = None  # {step: ..., what: ...} while caching
 
     def _carry(self, sims, step):
-        """The members' bond records and rest lengths, contact histories, disk-wall
-        histories and last forces, and their step and time."""
+        """The members' state, loaded into the batch's Simulation through its state dict:
+        bond records, contact histories (the rows, shifted to the batch's disk numbers, as
+        the list saved before a build, then built), disk-wall histories, last forces and
+        wall sums, their step and simulated time. (Their rest lengths are in the batch's
+        Model already: each member's scene_now keeps its bonds'.)"""
         import warp as wp
 
         from .kernels import STATUS_STEP
 
-        sim, s, m = self.sim, self.sim.state_data, self.sim.model
+        sim, m = self.sim, self.sim.model
+        for x in sims:
+            x.solver.state_dict()  # its wall sums made current, then saved with its State
+        states = [x.state_data.state_dict() for x in sims]
 
-        def join(get):
-            return np.concatenate([get(x) for x in sims])
+        def join(name):
+            return np.concatenate([st[name] for st in states])
 
+        carried = {}
         if m.bond_count:
-            bonded = [x for x in sims if x.model.bond_count]
-            for name in ("bond_intact", "bond_normal_force", "bond_shear_force", "bond_moment", "bond_break_step",
-                         "bond_break_position", "bond_break_mode"):
-                getattr(s, name).assign(np.concatenate([getattr(x.state_data, name).numpy() for x in bonded]))
-            m.bond_rest_length.assign(np.concatenate([x.model.bond_rest_length.numpy() for x in bonded]))
-            s.spread_bond_state(m)
-        # the neighbour rows, shifted to the batch's disk numbers, as the list saved before a build
-        capacity = max(max(x.state_data.capacity for x in sims), s.capacity)
-        if capacity > s.capacity:
-            s.allocate_neighbors(m, capacity)
+            bonded = [st for st, x in zip(states, sims) if x.model.bond_count]
+            for name in sim.state_data.BOND_RECORD:
+                carried[name] = np.concatenate([st[name] for st in bonded])
+        capacity = max(max(st["capacity"] for st in states), sim.neighbor_capacity)
         slots = m.history_slots
         index = np.zeros((m.particle_count, capacity), np.int32)
         history = np.zeros((m.particle_count, capacity, slots))
         count = np.zeros(m.particle_count, np.int32)
-        for x, start in zip(sims, self.starts[:-1]):
-            rows, counts, hist = x.observe.neighbor_rows()
-            n, c = rows.shape
+        for st, start in zip(states, self.starts[:-1]):
+            c = st["capacity"]
+            rows = st["neighbor_index"].reshape(-1, c)
+            n = len(rows)
             index[start:start + n, :c] = rows + start
-            history[start:start + n, :c] = hist
-            count[start:start + n] = counts
-        s.previous_index.assign(index.ravel())
-        s.previous_history.assign(history.ravel())
-        s.previous_count.assign(count)
-        sim.solver.rebuild_from_previous()
-        for name in ("force", "torque"):
-            getattr(s, name).assign(join(lambda x: getattr(x.state_data, name).numpy()))
-        if s.wall_shear.shape[0]:
-            s.wall_shear.assign(join(lambda x: x.state_data.wall_shear.numpy() if x.state_data.wall_shear.shape[0]
-                                     else np.zeros(x.model.particle_count * WALLS * m.wall_history_slots)))
-        # the wall sums of each member's last evaluation (and a GPU's per-disk wall columns)
-        walls = [x.wall_state() for x in sims]
-        s.wall_force.assign(np.concatenate([w.force for w in walls]))
-        s.wall_contacts.assign(np.concatenate([w.contacts for w in walls]).astype(np.int32))
-        if s.wall_particle_force.shape[0] and not m.half_pairs:
-            # (half pairs make their columns anew at every evaluation)
-            columns = [x.state_data.wall_particle_force.numpy().reshape(WALLS, -1) for x in sims]
-            s.wall_particle_force.assign(np.concatenate(columns, axis=1).ravel())
-        sim.solver.wall_force_current = True
+            history[start:start + n, :c] = st["neighbor_history"].reshape(n, c, slots)
+            count[start:start + n] = st["neighbor_count"]
+        carried.update(capacity=capacity, previous_index=index.ravel(), previous_history=history.ravel(),
+                       previous_count=count, force=join("force"), torque=join("torque"),
+                       wall_force=join("wall_force"), wall_contacts=join("wall_contacts"))
+        if m.has_wall_friction:
+            carried["wall_shear"] = np.concatenate([
+                st["wall_shear"] if len(st["wall_shear"]) else np.zeros(x.model.particle_count * WALLS
+                                                                        * m.wall_history_slots)
+                for st, x in zip(states, sims)])
+        if not m.half_pairs:
+            # a GPU's per-disk wall columns (half pairs make theirs anew at every evaluation)
+            columns = [st["wall_particle_force"].reshape(WALLS, -1) for st in states]
+            carried["wall_particle_force"] = np.concatenate(columns, axis=1).ravel()
         status = sim.solver.status()
         status[STATUS_STEP] = step
-        s.status.assign(status)
-        sim.step_count = step
+        carried["status"] = status
         time_now = sims[0].time
-        sim.control.time_segments = [seg for seg in sims[0].control.time_segments if seg[0] < step] + [
-            (step, time_now, sim.dt)]
-        sim.solver.invalidate()
+        segments = [seg for seg in sims[0].control.state_dict()["time_segments"] if seg[0] < step] + [
+            [step, time_now, sim.dt]]
+        sim.load_state_dict({"state": carried, "control": {"time_segments": segments},
+                             "solver": {"wall_force_current": True}, "step_count": step}, strict=False)
+        sim.solver.rebuild_from_previous()  # the list, from the rows and histories carried
         wp.synchronize_device(sim.device)
 
     # -- observations of the whole batch ------------------------------------------------------
@@ -285,6 +288,20 @@ class MemberView:
         self.model = SimpleNamespace(bond_count=self.bond_stop - self.bond_start, wall_count=WALLS,
                                      has_rolling=bm.has_rolling, particle_count=self.stop - self.start,
                                      precision=batch.sim.features["precision"])
+        self.writers = []
+
+    def add_writer(self, writer):
+        """Attach a writer of the events its caller emits on the member ('record',
+        'stage_start', 'stage_end'); it writes through the member (no output folder)."""
+        if writer.kind != "callable" or writer.trigger.next_step(self.step_count) is not None:
+            raise ValueError("a member of a batch runs callable writers at the events emitted on it, not on "
+                             "steps or into files: attach step writers to batch.sim")
+        self.writers.append(writer)
+        return writer
+
+    def emit(self, event):
+        """Run the member's writers whose trigger fires at ``event`` (as Simulation.emit)."""
+        fire(self.writers, self, event)
 
     def __getattr__(self, name):
         # only called for what a member lacks: say what to use instead

@@ -6,11 +6,19 @@
   (contact law, damping, dt and the accumulated time, wall targets, loads).
 - ``solver`` (mhwarp.engine.solver.Solver): kernel choice, launches, graphs, list growth.
 - ``observe`` (mhwarp.engine.observe.Observer): read-only state, energies, contacts.
-- ``writers`` (mhwarp.io.writers): outputs run on triggers.
+- ``writers`` (mhwarp.io.writers): outputs run on triggers, fired at one place (``emit``).
+
+Each owner saves and restores itself (``state_dict`` / ``load_state_dict``; the Model,
+never changed, is made anew by ``Model.from_state_dict``); ``Simulation.state_dict`` is
+theirs together with the run's settings and step, what checkpoints (mhwarp.io.checkpoint)
+and batches (mhwarp.batch) use.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import dataclasses
 import math
 import numbers
 import sys
@@ -20,13 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from .engine.control import Control
-from .engine.model import Model
+from .engine.model import Model, StateDictError
 from .engine.observe import Observer
 from .engine.solver import Solver, resolve_device
 from .engine.timestep import critical_time_step
 from .errors import NonFiniteStateError, SceneError
 from .io import checkpoint
-from .io.writers import fire
+from .io.writers import fire, writer_from_state_dict
 from .physics.bonds import Bonds
 
 __all__ = ["Simulation", "resolve_device"]
@@ -128,7 +136,7 @@ class Simulation:
     def __init__(self, scene, dt=None, device="cpu", skin=None, rebuild="skin", allow_unstable=False,
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
                  specialize=True, output_dir=None, writers=None, seed=None, parameters=None, half_pairs=None,
-                 threads=None, _resume=False):
+                 threads=None, _model_state=None):
         check_arguments(scene, dt=dt, skin=skin, rebuild=rebuild, allow_unstable=allow_unstable,
                         graph_steps=graph_steps, neighbor_capacity=neighbor_capacity, cell_capacity=cell_capacity,
                         use_graph=use_graph, max_initial_overlap=max_initial_overlap, specialize=specialize,
@@ -136,7 +144,14 @@ class Simulation:
         self.scene = scene
         self.device = resolve_device(device)
         critical_dt, reason = critical_time_step(scene)
-        self.model = Model(scene, self.device, generic=not specialize, half_pairs=half_pairs)
+        if _model_state is None:
+            self.model = Model(scene, self.device, generic=not specialize, half_pairs=half_pairs)
+        else:  # (from_state_dict)
+            try:
+                self.model = Model.from_state_dict(_model_state, scene, self.device, generic=not specialize,
+                                                   half_pairs=half_pairs)
+            except StateDictError as error:
+                raise error.within("model") from None
         self.state_data = self.model.state(scene, int(neighbor_capacity))
         self.control = Control(self.model, scene, 0.5 * critical_dt if dt is None else dt, critical_dt, reason,
                                allow_unstable)
@@ -159,7 +174,7 @@ class Simulation:
         self.output_dir = None if output_dir is None else Path(output_dir)
         self.writers = []
         for writer in writers or []:
-            self.add_writer(writer, resume=_resume)
+            self.add_writer(writer)
 
     # -- the facade's read-only views ---------------------------------------------------------
     dt = property(lambda self: self.control.dt, doc="Time step [s].")
@@ -185,15 +200,92 @@ class Simulation:
 
     @property
     def settings(self):
-        """Run settings, as a checkpoint stores them."""
+        """The arguments it was made with that a restored run keeps (JSON-ready)."""
         return {"dt": self.dt, "allow_unstable": self.allow_unstable, "device": str(self.device), "skin": self.skin,
                 "rebuild": self.solver.rebuild_policy, "graph_steps": self.graph_steps,
-                "cell_capacity": self.state_data.cell_capacity, "control": self.control.settings(),
                 "output_dir": None if self.output_dir is None else str(self.output_dir),
-                "writers": [w.spec() for w in self.writers if w.spec() is not None],
                 "seed": self.seed, "parameters": self.parameters,
                 # the both-sided evaluation on the CPU is the one choice to keep
                 "half_pairs": False if self.device.is_cpu and not self.model.half_pairs else None}
+
+    # -- saving and restoring ---------------------------------------------------------------------
+    OWNERS = ("model", "state", "control", "solver")  # the state dict's entries of the owners
+
+    def state_dict(self):
+        """What a run is restored from, with the scene it was made from
+        (Simulation.from_state_dict): ``settings``, ``step_count``, each owner's state dict
+        (``model``, ``state``, ``control``, ``solver``: numpy arrays and plain values) and
+        ``writers``: those a checkpoint makes anew (VTK, results, checkpoints; a plain
+        callable's action is code: its state is its own Writer.state_dict)."""
+        solver = self.solver.state_dict()  # first: the wall sums the State then holds are current
+        return {"settings": self.settings, "step_count": self.step_count, "model": self.model.state_dict(),
+                "state": self.state_data.state_dict(), "control": self.control.state_dict(), "solver": solver,
+                "writers": [w.state_dict() for w in self.writers if w.restorable]}
+
+    def load_state_dict(self, state, strict=True):
+        """Restore ``state`` (a Simulation.state_dict of this scene; ``strict=False``: the
+        entries it holds, as a batch sets its members' state): the State, Control and
+        Solver load theirs, the Model must equal its own, the step count is set and the
+        restorable writers attached (as many, of the same kinds) load their triggers'
+        state. StateDictError names a wrong entry by its path ('/state/position')."""
+        for group, owner in (("model", None), ("state", self.state_data), ("control", self.control),
+                             ("solver", self.solver)):
+            if group not in state:
+                if strict:
+                    raise StateDictError(f"/{group}", "is missing")
+                continue
+            try:
+                if owner is None:
+                    own = self.model.state_dict()
+                    for name, value in state[group].items():
+                        if name in own and np.asarray(value).dtype == own[name].dtype \
+                                and not np.array_equal(value, own[name]):
+                            raise StateDictError(name, "is not what its scene gives (a Model never changes)")
+                else:
+                    owner.load_state_dict(state[group], strict=strict)
+            except StateDictError as error:
+                raise error.within(group) from None
+        if "step_count" in state or strict:
+            step = state.get("step_count")
+            if isinstance(step, bool) or not isinstance(step, numbers.Integral) or step < 0:
+                raise StateDictError("step_count", f"= {step!r} is not a count of steps")
+            self.step_count = int(step)
+        restorable = [w for w in self.writers if w.restorable]
+        if restorable and "writers" in state:
+            saved = state["writers"]
+            if [w.kind for w in restorable] != [d.get("kind") for d in saved]:
+                raise StateDictError("writers", f"{[d.get('kind') for d in saved]} are not the writers attached "
+                                     f"{[w.kind for w in restorable]}")
+            for writer, part in zip(restorable, saved):
+                writer.load_state_dict(part)
+
+    @classmethod
+    def from_state_dict(cls, state, scene, device=None, half_pairs=None, threads=None, output_dir=None):
+        """The Simulation of ``state`` (a Simulation.state_dict) and ``scene``, the scene it
+        was made from (in another precision: the state rounded or widened into it): bitwise
+        the saved one, under its contact law and damping in force. Its writers are made
+        anew into ``output_dir``, continuing their files (None: without writers).
+        ``device``, ``half_pairs``, ``threads``: as for a new Simulation (default: the
+        saved device and pair evaluation)."""
+        settings, control = state["settings"], state["control"]
+        stored_half_pairs = settings.get("half_pairs")
+        if stored_half_pairs not in (None, False):  # only the CPU's both-sided evaluation is a choice kept
+            raise StateDictError("settings half_pairs", f"= {stored_half_pairs!r} (None or false)")
+        scene = copy.copy(scene)  # the law and damping in force when it was saved
+        scene.contact = type(scene.contact).from_dict(control["contact"])
+        scene.local_damping = float(control["local_damping"])
+        capacity = state["state"].get("capacity")
+        sim = cls(scene, dt=settings["dt"], device=device or settings["device"], skin=settings["skin"],
+                  rebuild=settings["rebuild"], allow_unstable=bool(settings.get("allow_unstable")),
+                  graph_steps=settings["graph_steps"], neighbor_capacity=12 if capacity is None else int(capacity),
+                  seed=settings["seed"], parameters=settings["parameters"],
+                  half_pairs=stored_half_pairs if half_pairs is None else half_pairs, threads=threads,
+                  output_dir=output_dir, _model_state=state["model"])
+        sim.load_state_dict(state)
+        if output_dir is not None:
+            for part in state.get("writers", []):
+                sim.add_writer(writer_from_state_dict(part), resume=True)
+        return sim
 
     def scene_parameters(self):
         return scene_parameters(self.scene, self.contact)
@@ -209,8 +301,24 @@ class Simulation:
         self.writers.append(writer)
         return writer
 
+    def remove_writer(self, writer):
+        """Detach ``writer`` (its files stay as they are: close them with writer.close)."""
+        self.writers.remove(writer)
+
+    @contextlib.contextmanager
+    def attached(self, writers):
+        """Within it, ``writers`` are attached too (e.g. what a pipeline writes at the end
+        of each stage, whose Simulation the next stage may continue)."""
+        writers = [self.add_writer(w) for w in writers]
+        try:
+            yield writers
+        finally:
+            for writer in writers:
+                self.remove_writer(writer)
+
     def emit(self, event):
-        """Run the writers whose trigger fires at ``event`` (e.g. 'stage_end')."""
+        """Run the writers whose trigger fires at ``event`` ('step' after each chunk of
+        steps, 'record', 'stage_start', 'stage_end'): the one place writers are fired."""
         fire(self.writers, self, event)
 
     def save_checkpoint(self, path=None, extra=None):
@@ -298,7 +406,9 @@ class Simulation:
 
     def scene_now(self, bonds=None):
         """A Scene of the current disk and wall state and contact law (for a following
-        stage), with ``bonds``."""
+        stage), with ``bonds``: new ones (formed at the positions now), or this
+        simulation's own (``self.scene.bonds``), which keep their rest lengths (the
+        distances they formed at, not the ones now)."""
         from .scene import Scene, Walls
 
         if self.model.batched:
@@ -326,6 +436,9 @@ class Simulation:
             walls.ramp_rate = c.wall_ramp_rate.numpy().astype(np.float64)
             walls.servo_relaxation, walls.servo_max_speed = old.walls.servo_relaxation, old.walls.servo_max_speed
             scene.walls = walls
+        if bonds is not None and bonds is self.scene.bonds:
+            rest = self.model.bond_rest_length.numpy().astype(np.float64)
+            bonds = dataclasses.replace(bonds, rest_length=rest)
         scene.bonds = bonds
         return scene
 

@@ -14,7 +14,7 @@ from ..errors import SceneError
 from ..io.checkpoint import CheckpointError, read_extra
 from ..io.files import atomic_file
 from ..io.triggers import OnEvent
-from ..io.writers import Writer, fire
+from ..io.writers import Writer
 from ..simulation import Simulation
 from .config import MAX_DISKS, BiaxialConfig, short
 from .stages import STAGE_TYPES, UNITS
@@ -305,7 +305,8 @@ class Pipeline:
             self.progress = None
             sim = stage.run(self, sim, resume if index == start else None)
             self.stage = stage.name
-            fire(self.writers, sim, "stage_end")
+            with sim.attached(self.writers):  # after the stage's own writers (the shear's final frame)
+                sim.emit("stage_end")
         return self.finish(sim, time.perf_counter() - started)
 
     def is_complete(self):

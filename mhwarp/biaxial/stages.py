@@ -19,7 +19,7 @@ from ..engine.geometry import pairs_within
 from ..engine.timestep import pair_springs
 from ..errors import SceneError, StageError
 from ..io.triggers import Increment
-from ..io.writers import Writer, fire
+from ..io.writers import Writer
 from ..physics.bonds import BREAK_MODE_NAMES, Bonds, beta_for_saturation, bonding_saturation
 from ..progress import Progress
 from ..simulation import Simulation
@@ -624,13 +624,13 @@ class ShearRun:
         self.dense_record_steps = max(1, self.record_steps // 10)
         # the ramp applies half its strain: half a ramp more reaches final_axial_strain
         self.total_steps = round((c.final_axial_strain + 0.5 * c.shear_ramp_strain) / (c.strain_rate * sim.dt))
-        self.writers = Shear.writers(pipeline, progress, checkpoints=not batched)
+        self.writers = [sim.add_writer(w) for w in Shear.writers(pipeline, progress, checkpoints=not batched)]
         self.records = 0
         self.timer = Progress(self.total_steps, self.steps_done)
         self.logged_percent = math.floor(100 * pipeline.records["axial_strain"][-1]) \
             if pipeline.records.get("axial_strain") else -1
         if resume is None:
-            fire(self.writers, sim, "stage_start")  # the frame at 0 % axial strain of a shear that starts
+            sim.emit("stage_start")  # the frame at 0 % axial strain of a shear that starts
 
     @property
     def steps_done(self):
@@ -651,7 +651,7 @@ class ShearRun:
         row = Shear.measure(sim, self.progress["width0"], self.progress["height0"], self.inertial)
         for name, value in row.items():
             records.setdefault(name, []).append(value)
-        fire(self.writers, sim, "record")
+        sim.emit("record")
         self.records += 1
         percent = math.floor(100 * row["axial_strain"])
         if percent > self.logged_percent or self.done:  # a line per 1 % of axial strain
@@ -664,7 +664,6 @@ class ShearRun:
         """The final frame and the shear's summary; ``seconds``: the time the shear took
         (default since this run started)."""
         sim, c, pipeline = self.sim, self.config, self.pipeline
-        fire(self.writers, sim, "stage_end")  # the frame at the final strain
         seconds = time.perf_counter() - self.started if seconds is None else seconds
         quasi_static = Shear.quasi_static(pipeline.records, c, self.speed, self.wave_speed)
         pipeline.summary["shear"] = {
@@ -749,6 +748,7 @@ class BatchedShear:
                     r.record()
         seconds = time.perf_counter() - started
         for p, r in zip(pipelines, runs):
+            r.sim.emit("stage_end")  # the frame at the final strain (a run alone: its Pipeline emits it)
             r.finish(seconds)
             p.summary["shear"]["batch"] = {"members": len(runs), "particles": batch.sim.model.particle_count,
                                            "particle_steps_per_s": r.total_steps * batch.sim.model.particle_count

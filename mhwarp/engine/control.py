@@ -17,6 +17,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError, StabilityError
+from .model import StateDictError, device_arrays, load_arrays
 
 WALL_SPEED, WALL_SERVO = 0, 1
 
@@ -216,7 +217,60 @@ class Control:
                                  f"give finite loads of shape {shape} [N/m, N m/m]")
             target.assign(wp.array(value, dtype=target.dtype, device=self.device))
 
-    def settings(self):
-        """Host values a checkpoint stores."""
-        return {"contact": self.contact.to_dict(), "local_damping": self.local_damping, "dt": self.dt,
-                "allow_unstable": self.allow_unstable, "time_segments": [list(s) for s in self.time_segments]}
+    # -- saving and restoring ------------------------------------------------------------------
+    def state_dict(self):
+        """Its arrays (numpy copies: wall modes and targets, loads, the contact parameters)
+        and host values: the contact law (ContactLaw.to_dict), damping, dt, allow_unstable
+        and the record of simulated time."""
+        arrays = {name: array.numpy() for name, array in device_arrays(self).items()}
+        return dict(arrays, contact=self.contact.to_dict(), local_damping=self.local_damping, dt=self.dt,
+                    allow_unstable=self.allow_unstable, time_segments=[list(s) for s in self.time_segments])
+
+    def load_state_dict(self, state, strict=True):
+        """Restore ``state`` (a Control.state_dict; ``strict=False``: the entries it holds).
+        Another contact law or damping is set as set_contact and set_local_damping set it;
+        the contact parameters must be what the law gives (in another precision: the law's
+        in this one); the captured kernels are made anew."""
+        state = dict(state)
+        allow_unstable = bool(state.pop("allow_unstable", self.allow_unstable))
+        contact = state.pop("contact", None)
+        if contact is not None and contact != self.contact.to_dict():
+            self.set_contact(type(self.contact).from_dict(contact), allow_unstable=allow_unstable)
+        if "local_damping" in state and float(state["local_damping"]) != self.local_damping:
+            self.set_local_damping(state["local_damping"])
+        state.pop("local_damping", None)
+        if "dt" in state:
+            self.dt = self._checked_dt(state.pop("dt"), allow_unstable or self.allow_unstable)
+        self.allow_unstable = allow_unstable or self.allow_unstable
+        if "time_segments" in state:
+            self.time_segments = self._checked_segments(state.pop("time_segments"))
+        elif strict:
+            raise StateDictError("time_segments", "is missing")
+        if self.time_segments[-1][2] != self.dt:
+            raise StateDictError("time_segments", f"end at dt = {self.time_segments[-1][2]!r} s, not the dt in force "
+                                 f"{self.dt!r} s")
+        saved = state.pop("contact_parameters", None)
+        if saved is not None:
+            saved, own = np.asarray(saved), self.contact_parameters.numpy()
+            if saved.dtype == own.dtype and not np.array_equal(saved, own):
+                raise StateDictError("contact_parameters", "is not what its contact law gives")
+        elif strict:
+            raise StateDictError("contact_parameters", "is missing")
+        load_arrays(device_arrays(self, {"contact_parameters"}), state, strict)
+        self._wall_mode_host = self.wall_mode.numpy().copy()
+        self.kernels_changed = True
+
+    @staticmethod
+    def _checked_segments(segments):
+        """[(first step, time at it [s], dt [s])]: from step 0 at time 0, steps increasing,
+        times and steps finite and positive."""
+        try:
+            segments = [(int(a), float(b), float(c)) for a, b, c in segments]
+        except (TypeError, ValueError):
+            raise StateDictError("time_segments", f"= {str(segments)[:60]} are not (step, time, dt) triples") from None
+        steps = [a for a, _, _ in segments]
+        if not segments or segments[0][:2] != (0, 0.0) or any(b <= a for a, b in zip(steps, steps[1:])) or \
+                not all(math.isfinite(t) and t >= 0.0 and math.isfinite(dt) and dt > 0.0 for _, t, dt in segments):
+            raise StateDictError("time_segments", f"= {str(segments)[:60]} do not start at step 0 and time 0 with "
+                                 "increasing steps and positive time steps")
+        return segments

@@ -16,6 +16,45 @@ from ..scene import BOX_NORMALS
 INT_MAX = int(np.iinfo(np.int32).max)
 
 
+class StateDictError(ValueError):
+    """A state dict that its owner cannot load: ``name`` (the entry), ``problem``."""
+
+    def __init__(self, name, problem):
+        super().__init__(f"{name} {problem}")
+        self.name, self.problem = name, problem
+
+    def within(self, group):
+        """The same error, its entry named inside ``group`` ('/state/position')."""
+        return StateDictError(f"/{group}/{self.name.lstrip('/')}", self.problem)
+
+
+def device_arrays(obj, skip=()):
+    """{name: wp.array} of ``obj``'s attributes, but those named in ``skip``."""
+    return {name: value for name, value in vars(obj).items() if isinstance(value, wp.array) and name not in skip}
+
+
+def load_arrays(arrays, state, strict, sized=()):
+    """Assign ``state``'s numpy arrays to the wp.arrays ``arrays`` {name: array} (in their
+    dtype: values of another precision are rounded or widened). ``strict``: every array
+    must be in ``state``; ``sized``: names whose length depends on the device's layout, left
+    as they are when ``state``'s is another (returns those names)."""
+    missing = [name for name in arrays if name not in state]
+    if strict and missing:
+        raise StateDictError(missing[0], f"is missing{f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''}")
+    skipped = []
+    for name, array in arrays.items():
+        if name not in state:
+            continue
+        data = np.asarray(state[name])
+        if data.shape[:1] != array.shape[:1]:
+            if name in sized:
+                skipped.append(name)
+                continue
+            raise StateDictError(name, f"has {data.shape[0] if data.ndim else 'no'} rows, expected {array.shape[0]}")
+        array.assign(wp.array(data, dtype=array.dtype, device=array.device))
+    return skipped
+
+
 def warp_types(precision: str):
     """(scalar dtype, 2-vector dtype) of the forces and state of a precision name."""
     dtype = wp.float64 if precision == "float64" else wp.float32
@@ -52,7 +91,12 @@ class Model:
     values 18m ... 18m + 17 of ``bond_power_laws``. ``disk_walls``: the walls a disk meets
     (its member's four in a batch, else all). What changes between steps (wall targets,
     the contact law's parameters, loads, dt) is in mhwarp.engine.control.Control.
+    Nothing changes a Model after its creation: ``state_dict()`` gives its arrays, and
+    ``Model.from_state_dict`` makes a new one of a scene that must give them.
     """
+
+    # derived on the host for a batch, or the scene's own servo limit: not in its state dict
+    NOT_SAVED = frozenset({"disk_member", "member_start_device", "wall_servo_max_speed"})
 
     def __init__(self, scene, device, generic=False, half_pairs=None):
         self.device = device
@@ -130,11 +174,14 @@ class Model:
         self.bond_pairs = pairs
         if self.bond_count:
             props = bonds.properties(scene.radius)
-            # the distance of the positions as the device holds them
-            x = scene.position.astype(np.float32 if self.pdtype == wp.float32 else np.float64)
-            distance = np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1).astype(np.float64)
-            # F_n = K_n (d0 - d) starts at the given initial normal force
-            rest = distance + bonds.initial_normal_force / props.normal_stiffness
+            if bonds.rest_length is not None:
+                rest = bonds.rest_length  # bonds formed before this scene (Simulation.scene_now)
+            else:
+                # the distance of the positions as the device holds them
+                x = scene.position.astype(np.float32 if self.pdtype == wp.float32 else np.float64)
+                distance = np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1).astype(np.float64)
+                # F_n = K_n (d0 - d) starts at the given initial normal force
+                rest = distance + bonds.initial_normal_force / props.normal_stiffness
         else:
             props = None
             rest = np.zeros(0)
@@ -169,6 +216,35 @@ class Model:
     def state(self, scene, capacity: int) -> "State":
         return State(self, scene, capacity)
 
+    def state_dict(self):
+        """{name: numpy copy} of the device arrays (what its scene gives them)."""
+        return {name: array.numpy() for name, array in device_arrays(self, self.NOT_SAVED).items()}
+
+    @classmethod
+    def from_state_dict(cls, state, scene, device, generic=False, half_pairs=None):
+        """A new Model of ``scene`` holding ``state`` (a Model.state_dict): each array it
+        holds must be what the scene gives (StateDictError), but those saved in another
+        precision (a run continued in another): the scene's in this one, and the bonds'
+        rest lengths the saved ones rounded (they are where the bonds formed, which the
+        scene's positions need not be). An array it lacks (an older checkpoint's) is the
+        scene's."""
+        rest = state.get("bond_rest_length")
+        saved_pdtype = None if rest is None else np.asarray(rest).dtype
+        if (scene.bonds is not None and scene.bonds.rest_length is None and saved_pdtype is not None
+                and saved_pdtype != np.dtype(np.float32 if scene.precision == "float32" else np.float64)):
+            import copy
+            import dataclasses
+            scene = copy.copy(scene)
+            scene.bonds = dataclasses.replace(scene.bonds, rest_length=np.asarray(rest, dtype=np.float64))
+        model = cls(scene, device, generic=generic, half_pairs=half_pairs)
+        for name, value in model.state_dict().items():
+            if name not in state:
+                continue
+            saved = np.asarray(state[name])
+            if saved.dtype == value.dtype and not np.array_equal(saved, value):
+                raise StateDictError(name, "is not what its scene gives")
+        return model
+
 
 class State:
     """Time-varying data.
@@ -202,9 +278,24 @@ class State:
     working copy (2 bond_count, adjacency order), derived from the record.
     Cells: ``cell_count`` (grid_dim^2,), ``cell_particles`` (grid_dim^2 * cell_capacity,).
     ``status``: int32 flags and counters (layout in mhwarp.kernels); ``rebuild_flag`` (1,).
+    ``state_dict()``: every array but the scratch ones (rebuilt before use) and the end
+    copies (derived from the record), with ``capacity`` and ``cell_capacity``;
+    ``load_state_dict`` restores them.
     """
 
+    # rebuilt before use (cells; the split gather's hand-overs, made anew every evaluation)
+    # or derived from the bond record (each end's copy): not in the state dict
+    NOT_SAVED = frozenset({"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "pair_force",
+                           "pair_shear", "pair_moment", "bond_force", "wall_entry_force", "wall_entry_wall",
+                           "wall_entry_count", "wall_range_next"})
+    # their size depends on the device's layout (the CPU's half-pair reactions, the per-disk
+    # wall forces a GPU keeps): another layout's are not loaded (remade at the next evaluation)
+    DEVICE_SIZED = frozenset({"reaction_force", "reaction_torque", "wall_particle_force"})
+    BOND_RECORD = ("bond_intact", "bond_normal_force", "bond_shear_force", "bond_moment", "bond_break_step",
+                   "bond_break_position", "bond_break_mode")
+
     def __init__(self, model: Model, scene, capacity: int):
+        self.model = model
         device, dtype, vec = model.device, model.dtype, model.vec
         pdtype, pvec = model.pdtype, model.pvec
         n, w, b = model.particle_count, model.wall_count, model.bond_count
@@ -283,6 +374,41 @@ class State:
         self.status = wp.array(status, dtype=wp.int32, device=device)
         self.rebuild_flag = wp.ones(1, dtype=wp.int32, device=device)
 
+    def state_dict(self):
+        """{name: numpy copy} of the arrays, and ``capacity`` (neighbour slots a disk),
+        ``cell_capacity`` (slots a cell)."""
+        arrays = {name: array.numpy() for name, array in device_arrays(self, self.NOT_SAVED).items()}
+        return dict(arrays, capacity=self.capacity, cell_capacity=self.cell_capacity)
+
+    def load_state_dict(self, state, strict=True):
+        """Restore ``state`` (a State.state_dict; ``strict=False``: the entries it holds):
+        neighbour rows and cells grown or shrunk to its capacities, its arrays assigned in
+        this state's precision (rounded or widened), a pair's contact history copied into
+        both rows where this device reads both (from the CPU's half pairs, which keep it in
+        the lower row), each bond end's copy derived from the record. The device-sized
+        arrays of another layout are left (remade at the next force evaluation)."""
+        model, n = self.model, self.model.particle_count
+        state = dict(state)
+        capacity = state.pop("capacity", None)
+        if capacity is None and "neighbor_index" in state:
+            capacity = len(state["neighbor_index"]) // max(n, 1)
+        if capacity is not None:
+            if isinstance(capacity, bool) or not isinstance(capacity, (int, np.integer)) or capacity < 1:
+                raise StateDictError("capacity", f"= {capacity!r} is not a count of neighbour slots >= 1")
+            if int(capacity) != self.capacity:
+                self.allocate_neighbors(model, int(capacity))
+        cell_capacity = state.pop("cell_capacity", None)
+        if cell_capacity is not None and int(cell_capacity) != self.cell_capacity:
+            self.allocate_cells(model, self.grid_dim, int(cell_capacity))
+        if not model.half_pairs and all(k in state for k in ("neighbor_history", "neighbor_index", "neighbor_count")):
+            c = self.capacity
+            state["neighbor_history"] = symmetrize_history(
+                np.asarray(state["neighbor_index"]).reshape(-1, c), np.asarray(state["neighbor_count"]),
+                np.asarray(state["neighbor_history"]).reshape(-1, c, model.history_slots)).ravel()
+        load_arrays(device_arrays(self, self.NOT_SAVED), state, strict, sized=self.DEVICE_SIZED)
+        if any(name in state for name in self.BOND_RECORD):
+            self.spread_bond_state(model)
+
     def spread_bond_state(self, model: Model):
         """Every end's copy of its bond's intact flag, shear force and moment, from the
         bond record (after the record was set from the host: creation, checkpoint)."""
@@ -326,3 +452,25 @@ class State:
                                       device=device)
         self.previous_index = wp.zeros(size, dtype=wp.int32, device=device)
         self.previous_history = wp.zeros(size * model.history_slots, dtype=dtype, device=device)
+
+
+def symmetrize_history(index, count, history):
+    """Each pair's contact history (N, capacity[, slots]) copied from its lower disk's row
+    into the higher disk's row (the CPU's half-pair kernel keeps it in the lower row only;
+    GPUs read both)."""
+    capacity = index.shape[1]
+    n = len(count)
+    rows = np.repeat(np.arange(n), count)
+    cols = np.concatenate([np.arange(c) for c in count]) if n else np.zeros(0, int)
+    j = index[rows, cols]
+    lower = j > rows
+    i_low, k_low, j_high = rows[lower], cols[lower], j[lower]
+    # slot of i in row j: rows are sorted, so search each higher row for its partner
+    key = j_high.astype(np.int64) * n + i_low
+    flat_keys = rows.astype(np.int64) * n + j
+    order = np.argsort(flat_keys)
+    found = order[np.searchsorted(flat_keys[order], key)]
+    history = history.copy()
+    history[j_high, cols[found]] = history[i_low, k_low]
+    assert capacity == history.shape[1]
+    return history

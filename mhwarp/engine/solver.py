@@ -25,7 +25,7 @@ from ..kernels.integrate import make_fused_step, make_integrator
 from ..kernels.reduce import make_column_sum, make_listed_wall_sum
 from ..kernels.windows import pair_windows
 from ..kernels.walls import make_wall_kernels
-from .model import INT_MAX
+from .model import INT_MAX, StateDictError
 from .threads import Threads, resolve_threads
 
 
@@ -153,6 +153,24 @@ class Solver:
                          "external_load": c.has_external_load}
         self._graphs = {}
         c.kernels_changed = False
+
+    def state_dict(self):
+        """What the solver holds beyond the State's arrays: whether the State's wall sums
+        are those of the last force evaluation, made so first (so that a saved State
+        carries current wall sums in every layout)."""
+        if self.model.wall_count:
+            self.sum_wall_forces()
+        return {"wall_force_current": self.wall_force_current}
+
+    def load_state_dict(self, state, strict=True):
+        """After the State and Control were loaded: the wall sums stand as ``state`` says
+        (the per-disk wall forces may be another layout's), the captured graphs and the
+        split gather's windows are made anew, the kernels chosen again at the next step."""
+        if "wall_force_current" in state:
+            self.wall_force_current = bool(state["wall_force_current"])
+        elif strict:
+            raise StateDictError("wall_force_current", "is missing")
+        self.invalidate()
 
     def invalidate(self):
         """Drop the captured graphs (arrays were reallocated, or the rows set from the host)."""

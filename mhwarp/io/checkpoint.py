@@ -2,9 +2,13 @@
 (temporary file, then rename), so that a run killed while writing keeps its previous
 checkpoint. Loading refuses truncated, corrupt or wrong-version files with a clear error.
 
-Layout: attributes ``format`` = "mhwarp-checkpoint", ``format_version``, run settings;
-``/scene`` (the host scene: disks, laws, walls, bond configuration, JSON extras);
-``/model`` and ``/state``: every device array by name; ``/extra``: caller data (stage).
+What is saved is the Simulation's state dict (Simulation.state_dict: each owner's own)
+and the scene it was made from; nothing here reads or sets an owner's fields. Layout:
+attributes ``format`` = "mhwarp-checkpoint", ``format_version``, ``settings`` (JSON: the
+run's settings and step, the writers' state dicts, and each owner's plain values under its
+name: ``control``, ``state``, ``solver``); ``/scene`` (the host scene: disks, laws, walls,
+bond configuration); ``/model``, ``/state``, ``/control``: each owner's arrays by name;
+``/extra``: caller data (stage).
 """
 
 from __future__ import annotations
@@ -14,40 +18,30 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-import warp as wp
 
 FORMAT = "mhwarp-checkpoint"
-FORMAT_VERSION = 7  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
+FORMAT_VERSION = 8  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
 # 4: the engine split (control group, contact law sub-models and their history slots, accumulated time);
 # 5: bonds inside the force gather (bond power laws instead of per-bond properties, no bond_force);
 # 6: a dataset's CRC-32 covers its dtype and shape too (the same bytes read as another type or shape fail);
 # 7: the attribute CRC-32 covers the layout (each dataset's path, dtype, shape and CRC-32: no swapped,
 #    moved, added or dropped dataset passes)
-READ_VERSIONS = (4, 5, 6, 7)
-# what a version-4 file lacks, rebuilt from its scene; and its status array's retired last slot
-ADDED_IN_5 = {"bond_power_laws"}
-STATUS_SLOTS_4 = 9
+# 8: the owners' state dicts: settings.state (capacities) and settings.solver, every trigger's state
+#    (Increment, AnyOf), the bonds' rest lengths of a scene that keeps them (/scene/bonds/rest_length)
+READ_VERSIONS = (4, 5, 6, 7, 8)
+STATUS_SLOTS_4 = 9  # version 4's status array, with a retired last slot
+OWNERS = ("model", "state", "control", "solver")  # Simulation.OWNERS (no import of the facade here)
+MAX_CELL_CAPACITY = 4096
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint cannot be used: missing, truncated, corrupt or of another version."""
 
 
-def device_arrays(obj):
-    return {name: value for name, value in vars(obj).items() if isinstance(value, wp.array)}
-
-
-# Scratch arrays: rebuilt before use, not part of the state; and the bonds' end copies,
-# derived from the bond record on loading (State.spread_bond_state); and a batch's member
-# arrays, empty in every checkpoint (a batch has none: mhwarp.batch).
-SCRATCH = {"cell_count", "cell_particles", "end_intact", "end_shear", "end_moment", "disk_member",
-           "member_start_device", "wall_servo_max_speed",  # (this one: the scene's walls.servo_max_speed)
-           # the hand-overs of the half-pair gather on several threads, made anew every evaluation
-           "pair_force", "pair_shear", "pair_moment", "bond_force",
-           "wall_entry_force", "wall_entry_wall", "wall_entry_count", "wall_range_next"}
-# Arrays whose size depends on the device (the CPU's half-pair accumulators, the per-disk
-# wall forces that only a GPU keeps): another device's copy is not loaded.
-DEVICE_SIZED = {"reaction_force", "reaction_torque", "wall_particle_force"}
+def _split(values):
+    """(numpy arrays, plain values) of an owner's state dict."""
+    arrays = {k: v for k, v in values.items() if isinstance(v, np.ndarray)}
+    return arrays, {k: v for k, v in values.items() if k not in arrays}
 
 
 def save(sim, path, extra=None):
@@ -60,16 +54,22 @@ def save(sim, path, extra=None):
                          "specimens before batching them, and batch them again from there")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    state = sim.state_dict()
     with atomic_file(path) as tmp:
         scene = sim.scene
-        if sim.model.wall_count:
-            sim.solver.sum_wall_forces()  # the stored wall sums are current in every layout
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
             from .. import __version__
             f.attrs["mhwarp_version"] = __version__
-            settings = dict(sim.settings, step_count=sim.step_count)
+            settings = dict(state["settings"], step_count=state["step_count"], writers=state["writers"])
+            for group in OWNERS:
+                arrays, values = _split(state[group])
+                if values:
+                    settings[group] = values
+                gg = f.create_group(group)
+                for name, array in arrays.items():
+                    gg.create_dataset(name, data=array)
             f.attrs["settings"] = json.dumps(settings)
             f.attrs["complete"] = False
             g = f.create_group("scene")
@@ -92,6 +92,8 @@ def save(sim, path, extra=None):
                 bg.create_dataset("pairs", data=b.pairs)
                 bg.create_dataset("initial_normal_force", data=b.initial_normal_force)
                 bg.create_dataset("initial_shear_force", data=b.initial_shear_force)
+                if b.rest_length is not None:
+                    bg.create_dataset("rest_length", data=b.rest_length)
                 h, cal = b.hydrate, b.calibration
                 bg.attrs["config"] = json.dumps({
                     "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
@@ -99,11 +101,6 @@ def save(sim, path, extra=None):
                     "hydrate": [h.pore_pressure, h.temperature, h.density],
                     "calibration": [cal.name, cal.shear_factor, cal.shear_slope, cal.shear_exponent,
                                     cal.rolling_factor, cal.rolling_slope, cal.rolling_exponent]})
-            for group, obj in (("model", sim.model), ("state", sim.state_data), ("control", sim.control)):
-                gg = f.create_group(group)
-                for name, array in device_arrays(obj).items():
-                    if name not in SCRATCH:
-                        gg.create_dataset(name, data=array.numpy())
             f.create_group("extra").attrs["json"] = json.dumps(extra or {})
             f.visititems(_stamp_checksum)
             f.attrs["complete"] = True
@@ -227,28 +224,6 @@ def check_indices(data, path, particle_count, bond_count, wall_count):
                 fail(f"{name} holds non-finite values")
 
 
-def symmetrize_history(index, count, shear):
-    """Copy each pair's contact history (N, capacity[, slots]) from its lower disk's row into
-    the higher disk's row (the CPU's half-pair kernel keeps it in the lower row only; GPUs
-    read both)."""
-    capacity = index.shape[1]
-    n = len(count)
-    rows = np.repeat(np.arange(n), count)
-    cols = np.concatenate([np.arange(c) for c in count]) if n else np.zeros(0, int)
-    j = index[rows, cols]
-    lower = j > rows
-    i_low, k_low, j_high = rows[lower], cols[lower], j[lower]
-    # slot of i in row j: rows are sorted, so search each higher row for its partner
-    key = j_high.astype(np.int64) * n + i_low
-    flat_keys = rows.astype(np.int64) * n + j
-    order = np.argsort(flat_keys)
-    found = order[np.searchsorted(flat_keys[order], key)]
-    shear = shear.copy()
-    shear[j_high, cols[found]] = shear[i_low, k_low]
-    assert capacity == shear.shape[1]
-    return shear
-
-
 def _open(path):
     import h5py
 
@@ -301,12 +276,14 @@ def read_extra(path):
 
 def load(path, simulation_class, device=None, precision=None, half_pairs=None, threads=None):
     """(Simulation, extra dict) restored from ``path``; bitwise the saved state, or with
-    ``precision`` the saved state rounded to (or widened into) another precision."""
+    ``precision`` the saved state rounded to (or widened into) another precision. The file
+    is read into a Simulation.state_dict (an older version's converted to today's), its
+    indices and values checked, and handed to ``simulation_class.from_state_dict``."""
+    from ..engine.model import StateDictError
     from ..physics.bonds import Bonds, Calibration
     from ..physics.hydrate import HydrateState
     from ..physics.laws import ContactLaw
     from ..scene import Scene, Walls
-    from .writers import writer_from_spec
 
     Simulation = simulation_class  # given by Simulation.from_checkpoint: no import back up
     path = Path(path)
@@ -338,95 +315,32 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
                 walls.servo_relaxation, walls.servo_max_speed = json.loads(w.attrs["servo"])
                 scene.walls = walls
             if "bonds" in g:
-                config = json.loads(g["bonds"].attrs["config"])
-                scene.bonds = Bonds(pairs=g["bonds"]["pairs"][()], beta=config["beta"],
+                bg = g["bonds"]
+                config = json.loads(bg.attrs["config"])
+                scene.bonds = Bonds(pairs=bg["pairs"][()], beta=config["beta"],
                                     hydrate=HydrateState(*config["hydrate"]), thickness=config["thickness"],
                                     calibration=Calibration(*config["calibration"]),
                                     rolling_length=config["rolling_length"], formation=config["formation"],
-                                    initial_normal_force=g["bonds"]["initial_normal_force"][()],
-                                    initial_shear_force=g["bonds"]["initial_shear_force"][()])
+                                    initial_normal_force=bg["initial_normal_force"][()],
+                                    initial_shear_force=bg["initial_shear_force"][()],
+                                    rest_length=bg["rest_length"][()] if "rest_length" in bg else None)
             settings = json.loads(f.attrs["settings"])
-            # only the both-sided evaluation on the CPU is a choice a checkpoint carries
-            stored_half_pairs = settings.get("half_pairs")
-            if stored_half_pairs not in (None, False):
-                raise CheckpointError(f"checkpoint {path}: settings half_pairs = {stored_half_pairs!r} (None or false)")
-            if not isinstance(settings.get("step_count"), int) or settings["step_count"] < 0:
-                raise CheckpointError(f"checkpoint {path}: settings step_count = {settings.get('step_count')!r} "
-                                      "is not a count of steps")
-            control = settings["control"]
-            # the contact law and damping in force when the checkpoint was taken
-            scene.contact = ContactLaw.from_dict(control["contact"])
-            scene.local_damping = float(control["local_damping"])
-            sim = Simulation(scene, dt=settings["dt"], device=device or settings["device"], skin=settings["skin"],
-                             rebuild=settings["rebuild"], allow_unstable=bool(settings.get("allow_unstable")),
-                             graph_steps=settings["graph_steps"],
-                             neighbor_capacity=int(f["state"]["neighbor_index"].shape[0] // scene.count),
-                             seed=settings["seed"], parameters=settings["parameters"],
-                             half_pairs=stored_half_pairs if half_pairs is None else half_pairs, threads=threads)
-            sim.control.time_segments = [(int(a), float(b), float(c)) for a, b, c in control["time_segments"]]
-            state = sim.state_data
-            cell_capacity = int(settings["cell_capacity"])
-            if not 1 <= cell_capacity <= 4096:
-                raise CheckpointError(f"checkpoint {path}: cell_capacity {cell_capacity} outside [1, 4096]")
-            state.allocate_cells(sim.model, state.grid_dim, cell_capacity)
-            stored = {}
-            for group, obj in (("model", sim.model), ("state", state), ("control", sim.control)):
-                stored[group] = {}
-                for name in device_arrays(obj):
-                    if name in SCRATCH:
-                        continue
-                    if name not in f[group]:
-                        if group == "model" and name in ADDED_IN_5 and version == 4:
-                            continue  # rebuilt from the scene; the stored arrays are checked against it
-                        raise CheckpointError(f"checkpoint {path} lacks /{group}/{name}: truncated or corrupt")
-                    stored[group][name] = f[group][name][()]
-            check_indices(stored, path, scene.count, sim.model.bond_count, sim.model.wall_count)
-            converted = precision is not None and precision != str(g.attrs["precision"])
-            for name, array in device_arrays(sim.model).items():
-                if converted:
-                    continue  # rounded anew
-                if name in stored["model"] and not np.array_equal(stored["model"][name], array.numpy()):
-                    raise CheckpointError(f"checkpoint {path} is inconsistent: /model/{name} is not what its scene "
-                                          "gives")
-            if "contact_parameters" in stored["control"] and not converted and not np.array_equal(
-                    stored["control"]["contact_parameters"], sim.control.contact_parameters.numpy()):
-                raise CheckpointError(f"checkpoint {path} is inconsistent: /control/contact_parameters is not what "
-                                      "its contact law gives")
-            skipped_wall_columns = False
-            for group, obj in (("model", sim.model), ("state", state), ("control", sim.control)):
-                arrays = device_arrays(obj)
-                for name, array in arrays.items():
-                    if name in SCRATCH or name not in stored[group]:
-                        continue
-                    data = stored[group][name]
-                    if name == "neighbor_history" and not sim.model.half_pairs:
-                        capacity = state.capacity
-                        data = symmetrize_history(f["state"]["neighbor_index"][()].reshape(-1, capacity),
-                                                  f["state"]["neighbor_count"][()],
-                                                  data.reshape(-1, capacity, sim.model.history_slots)).ravel()
-                    if name == "status" and version == 4 and data.shape[0] == STATUS_SLOTS_4:
-                        data = data[:array.shape[0]]  # version 4's retired last slot
-                    if name in DEVICE_SIZED and data.shape[0] != array.shape[0]:
-                        skipped_wall_columns |= name == "wall_particle_force"
-                        continue  # another layout's: recomputed at the next force evaluation
-                    if data.shape[0] != array.shape[0]:
-                        raise CheckpointError(f"checkpoint {path}: /{group}/{name} has {data.shape[0]} rows, "
-                                              f"expected {array.shape[0]}")
-                    array.assign(wp.array(data, dtype=array.dtype, device=sim.device))
-            state.spread_bond_state(sim.model)
-            if skipped_wall_columns:
-                # the per-disk wall forces are another layout's: the stored wall sums (made
-                # current before saving) stand until the next force evaluation
-                sim.solver.wall_force_current = True
-            sim.step_count = int(settings["step_count"])
-            sim.control._wall_mode_host = sim.control.wall_mode.numpy().copy()
-            sim.control.kernels_changed = True
-            sim.solver.invalidate()
+            state = read_state(f, settings, version, scene.count)
+            cell_capacity = state["state"]["cell_capacity"]
+            if isinstance(cell_capacity, bool) or not isinstance(cell_capacity, int) or \
+                    not 1 <= cell_capacity <= MAX_CELL_CAPACITY:
+                raise CheckpointError(f"checkpoint {path}: cell_capacity {cell_capacity} outside "
+                                      f"[1, {MAX_CELL_CAPACITY}]")
+            check_indices({group: _split(state[group])[0] for group in ("model", "state", "control")}, path,
+                          scene.count, len(scene.bonds.pairs) if scene.bonds is not None else 0,
+                          scene.walls.count if scene.walls is not None else 0)
             # outputs go next to this checkpoint, wherever it was copied to
-            if settings["output_dir"] is not None:
-                sim.output_dir = path.resolve().parent
-                for spec in settings["writers"]:
-                    sim.add_writer(writer_from_spec(spec), resume=True)
+            output_dir = None if settings.get("output_dir") is None else path.resolve().parent
+            try:
+                sim = Simulation.from_state_dict(state, scene, device=device, half_pairs=half_pairs, threads=threads,
+                                                 output_dir=output_dir)
+            except StateDictError as error:
+                raise CheckpointError(f"checkpoint {path} is inconsistent: {error}") from None
             extra = json.loads(f["extra"].attrs["json"])
             if not isinstance(extra, dict):
                 raise CheckpointError(f"checkpoint {path} is inconsistent: /extra is not a JSON object")
@@ -437,3 +351,26 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
     finally:
         f.close()
     return sim, extra
+
+
+def read_state(f, settings, version, particle_count):
+    """The Simulation.state_dict that file ``f`` (of format ``version``, its ``settings``
+    attribute parsed) holds: each owner's arrays and plain values; an older version's
+    entries converted to today's (version 4's status slot; before version 8 the cell
+    capacity and the solver's word on the saved wall sums, which were made current before
+    saving, as today)."""
+    from ..kernels import STATUS_SIZE
+
+    state = {"settings": settings, "step_count": settings.get("step_count"), "writers": settings.get("writers", [])}
+    for group in OWNERS:
+        arrays = {name: f[group][name][()] for name in f[group]} if group in f else {}
+        state[group] = dict(arrays, **settings.get(group, {}))
+    if version < 8:
+        if "cell_capacity" not in state["state"]:
+            state["state"]["cell_capacity"] = settings["cell_capacity"]
+        state["solver"].setdefault("wall_force_current", True)
+    if version == 4 and len(state["state"].get("status", [])) == STATUS_SLOTS_4:
+        state["state"]["status"] = state["state"]["status"][:STATUS_SIZE]  # its retired last slot
+    if "neighbor_index" in state["state"]:
+        state["state"].setdefault("capacity", int(len(state["state"]["neighbor_index"]) // max(particle_count, 1)))
+    return state

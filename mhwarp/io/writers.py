@@ -1,27 +1,38 @@
 """Writers run on triggers (mhwarp.io.triggers): the VTK series, the results file and
-checkpoints of a Simulation, or any callable of the simulation. A Simulation runs its
-writers after each chunk of steps (stopping exactly at their periodic steps) and at the
-events its caller emits (``Simulation.emit('stage_end')``)."""
+checkpoints of a Simulation, or any callable of the simulation. Writers are registered with
+the Simulation (``add_writer``), which fires them at one place, ``Simulation.emit``: after
+each chunk of steps ('step'; the run stops exactly at their periodic steps) and at the
+events its caller emits (``sim.emit('record')``, 'stage_start', 'stage_end').
+
+A writer saves itself (``state_dict``: its kind, settings and its trigger's state);
+``writer_from_state_dict`` makes the VTK, results and checkpoint writers anew (a
+checkpoint restores them, resuming their files); a plain callable's action is code, so
+its state loads into the Writer that code makes again (``load_state_dict``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .triggers import Periodic, trigger_from_spec
+from .triggers import Periodic, trigger_from_state_dict
 
 
 def fire(writers, sim, event):
     """Run each of ``writers`` whose trigger fires at ``event`` ('step', 'record',
-    'stage_start', 'stage_end', ...) on ``sim``."""
-    for writer in writers:
-        if writer.trigger.fires(sim, event):
-            writer.write(sim)
+    'stage_start', 'stage_end', ...) on ``sim``; writers that save the simulation
+    (``saves_state``) after the others, so that a checkpoint holds every trigger's count
+    of its step whatever the order the writers were added in."""
+    for last in (False, True):
+        for writer in writers:
+            if writer.saves_state == last and writer.trigger.fires(sim, event):
+                writer.write(sim)
 
 
 class Writer:
     """``action(sim)`` whenever ``trigger`` fires."""
 
     kind = "callable"
+    restorable = False  # made anew from its state dict (a checkpoint's writers)
+    saves_state = False  # writes a checkpoint (run after the other writers of an event)
 
     def __init__(self, trigger, action=None):
         self.trigger = trigger
@@ -36,8 +47,19 @@ class Writer:
     def close(self, sim, status):
         """Called when the run ends (``status``: 'complete' or why not)."""
 
-    def spec(self):
-        return None  # a plain callable is not restored from checkpoints
+    def state_dict(self):
+        """Its kind, settings and trigger's state (JSON-ready); a writer a checkpoint
+        restores needs a trigger made anew from its state (a named Increment quantity)."""
+        if self.restorable and not self.trigger.restorable:
+            raise ValueError(f"a {self.kind} writer is restored from checkpoints, its trigger "
+                             f"({type(self.trigger).__name__}) is not: give Increment a named quantity "
+                             "(an attribute of the Simulation, e.g. 'time') instead of a callable")
+        return {"kind": self.kind, "trigger": self.trigger.state_dict()}
+
+    def load_state_dict(self, state):
+        if not isinstance(state, dict) or state.get("kind") != self.kind:
+            raise ValueError(f"a {self.kind} writer cannot load the state of {state!r}")
+        self.trigger.load_state_dict(state["trigger"])
 
 
 class VTKWriter(Writer):
@@ -45,6 +67,7 @@ class VTKWriter(Writer):
     (mhwarp.io.vtk)."""
 
     kind = "vtk"
+    restorable = True
 
     def __init__(self, trigger, vtk_format="pvd"):
         super().__init__(trigger)
@@ -59,14 +82,15 @@ class VTKWriter(Writer):
     def write(self, sim):
         self.series.write_sim(sim)  # displacement and rotation since the simulation's scene
 
-    def spec(self):
-        return {"kind": self.kind, "trigger": self.trigger.spec(), "vtk_format": self.vtk_format}
+    def state_dict(self):
+        return dict(super().state_dict(), vtk_format=self.vtk_format)
 
 
 class ResultsWriter(Writer):
     """Energies, wall and bond counts into ``output_dir/run.h5`` (mhwarp.io.results)."""
 
     kind = "results"
+    restorable = True
 
     def open(self, sim, resume=False):
         from .results import Results, provenance
@@ -106,31 +130,27 @@ class ResultsWriter(Writer):
     def close(self, sim, status):
         self.results.flush(status=status)
 
-    def spec(self):
-        return {"kind": self.kind, "trigger": self.trigger.spec()}
-
 
 class CheckpointWriter(Writer):
     """An atomic checkpoint ``output_dir/checkpoint.h5`` (mhwarp.io.checkpoint)."""
 
     kind = "checkpoint"
+    restorable = True
+    saves_state = True
 
     def write(self, sim):
         sim.save_checkpoint()
 
-    def spec(self):
-        return {"kind": self.kind, "trigger": self.trigger.spec()}
 
-
-def writer_from_spec(spec):
-    trigger = trigger_from_spec(spec["trigger"])
-    if spec["kind"] == "vtk":
-        return VTKWriter(trigger, spec.get("vtk_format", "pvd"))
-    if spec["kind"] == "results":
-        return ResultsWriter(trigger)
-    if spec["kind"] == "checkpoint":
-        return CheckpointWriter(trigger)
-    raise ValueError(f"unknown writer {spec!r}")
+def writer_from_state_dict(state):
+    """A new VTK, results or checkpoint writer of ``state`` (a Writer.state_dict)."""
+    kind = state.get("kind") if isinstance(state, dict) else None
+    if kind not in ("vtk", "results", "checkpoint"):
+        raise ValueError(f"writer {state!r} is not made from a state dict (kinds: vtk, results, checkpoint)")
+    trigger = trigger_from_state_dict(state["trigger"])
+    if kind == "vtk":
+        return VTKWriter(trigger, state.get("vtk_format", "pvd"))
+    return ResultsWriter(trigger) if kind == "results" else CheckpointWriter(trigger)
 
 
 def standard_writers(every=1000, checkpoint_every=None, vtk_format="pvd"):

@@ -188,6 +188,9 @@ class Bonds:
     for failure on its own forces (a stress-free bond, PFC's parallel-bond convention);
     'takeover': the intact bond replaces the contact, so a bond formed at a loaded contact
     should be given the contact's forces as its initial forces (nothing jumps).
+    rest_length: each bond's rest length d0 [m] when the bonds formed before the scene's
+    configuration (Simulation.scene_now of a simulation's own bonds); None (default): they
+    form in it, d0 = d + F_n0 / K_n.
     """
 
     pairs: np.ndarray
@@ -199,6 +202,7 @@ class Bonds:
     initial_normal_force: np.ndarray | None = None
     initial_shear_force: np.ndarray | None = None
     formation: str = "parallel"
+    rest_length: np.ndarray | None = None
 
     def __post_init__(self):
         if self.formation not in BOND_FORMATIONS:
@@ -221,6 +225,11 @@ class Bonds:
             setattr(self, name, value)
         # the shear force is defined on the second disk of the ordered pair
         self.initial_shear_force = np.where(flipped, -self.initial_shear_force, self.initial_shear_force)
+        if self.rest_length is not None:
+            rest = np.asarray(self.rest_length, dtype=np.float64).reshape(-1)
+            if rest.shape != (len(pairs),) or not np.all(np.isfinite(rest) & (rest > 0.0)):
+                raise ValueError("Bonds.rest_length: give one finite rest length > 0 [m] per pair, or None")
+            self.rest_length = rest
 
     @classmethod
     def at_contacts(cls, scene, beta=None, saturation=None, gap_tolerance=None, area=None,
