@@ -171,3 +171,33 @@ def test_a_batch_of_members_made_from_scene_now_keeps_their_bonds_rest_lengths(d
     x = first.state().position.astype(np.float32)
     pairs = first.scene.bonds.pairs
     assert not np.allclose(np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1), formed, rtol=1e-6, atol=0)
+
+
+def test_a_checkpoint_of_format_7_resumes_bitwise(device, tmp_path):
+    """A checkpoint in the layout of format version 7 (the cell capacity a top-level setting,
+    no state or solver settings, no /solver group) resumes to the bits of today's, with its
+    writers."""
+    from mhwarp.io.checkpoint import _attrs_checksum
+    from mhwarp.io.writers import standard_writers
+    sim = mhwarp.Simulation(bonded_box_scene(speed=0.2), dt=1.0e-7, device=device, output_dir=tmp_path,
+                            writers=standard_writers(100))
+    sim.set_wall_servo(3, 2.0e4)
+    sim.run(200)
+    now = sim.save_checkpoint(tmp_path / "now.h5")
+    old = tmp_path / "old.h5"
+    old.write_bytes(now.read_bytes())
+    with h5py.File(old, "r+") as f:
+        settings = json.loads(f.attrs["settings"])
+        settings["cell_capacity"] = settings.pop("state")["cell_capacity"]
+        del settings["solver"]
+        f.attrs["settings"] = json.dumps(settings)
+        del f["solver"]
+        f.attrs["format_version"] = 7
+        f.attrs["attrs_crc32"] = _attrs_checksum(f)
+    sim.run(300)
+    for path in (now, old):
+        resumed = mhwarp.Simulation.from_checkpoint(path, device=device)
+        assert [w.kind for w in resumed.writers] == ["vtk", "results"]
+        resumed.run(300)
+        assert np.array_equal(resumed.state().position, sim.state().position), path.name
+        assert np.array_equal(resumed.wall_state().force, sim.wall_state().force), path.name

@@ -163,9 +163,10 @@ class Solver:
         return {"wall_force_current": self.wall_force_current}
 
     def load_state_dict(self, state, strict=True):
-        """After the State and Control were loaded: the wall sums stand as ``state`` says
-        (the per-disk wall forces may be another layout's), the captured graphs and the
-        split gather's windows are made anew, the kernels chosen again at the next step."""
+        """After the State and Control were loaded (the Control asks for the kernels to be
+        chosen again): the wall sums stand as ``state`` says (the per-disk wall forces may
+        be another layout's), the captured graphs and the split gather's windows are made
+        anew."""
         if "wall_force_current" in state:
             self.wall_force_current = bool(state["wall_force_current"])
         elif strict:
