@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from .engine.control import Control
-from .engine.model import Model, StateDictError
+from .engine.model import Model
 from .engine.observe import Observer
 from .engine.solver import Solver, resolve_device
+from .engine.state_dict import StateDictError
 from .engine.timestep import critical_time_step
 from .errors import NonFiniteStateError, SceneError
 from .io import checkpoint
@@ -236,11 +237,7 @@ class Simulation:
                 continue
             try:
                 if owner is None:
-                    own = self.model.state_dict()
-                    for name, value in state[group].items():
-                        if name in own and np.asarray(value).dtype == own[name].dtype \
-                                and not np.array_equal(value, own[name]):
-                            raise StateDictError(name, "is not what its scene gives (a Model never changes)")
+                    self.model.check_state_dict(state[group])  # (a Model never changes)
                 else:
                     owner.load_state_dict(state[group], strict=strict)
             except StateDictError as error:

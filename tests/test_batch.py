@@ -76,8 +76,8 @@ def test_a_member_steps_bitwise_like_its_specimen_alone(device, half_pairs, monk
     they take two levels, as on a GPU)."""
     where_half = half_pairs if device == "cpu" else None
     if half_pairs is False:
-        import mhwarp.engine.model as model
-        monkeypatch.setattr(model, "reduction_group", lambda device: 16)
+        import mhwarp.engine.state as state
+        monkeypatch.setattr(state, "reduction_group", lambda device: 16)
     solos = at_one_dt(members(device, where_half), 120)
     batch = Batch(solos)
     assert batch.sim.model.member_count == 2 and batch.sim.model.wall_count == 8

@@ -74,7 +74,7 @@ def test_rows_sorted_and_symmetric(device, rng):
     index, count, shear = sim.neighbor_rows()
     if sim.device.is_cpu:
         # the CPU's half-pair kernel keeps a pair's history in the lower disk's row only
-        from mhwarp.engine.model import symmetrize_history
+        from mhwarp.engine.state import symmetrize_history
         shear = symmetrize_history(index, count, shear)
     lookup = {}
     for i in range(len(count)):

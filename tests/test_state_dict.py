@@ -12,7 +12,7 @@ import pytest
 
 import mhwarp
 from mhwarp.batch import Batch
-from mhwarp.engine.model import StateDictError
+from mhwarp.engine.state_dict import StateDictError
 from mhwarp.io.triggers import AnyOf, Increment, OnEvent, Periodic, trigger_from_state_dict
 from mhwarp.io.writers import CheckpointWriter, ResultsWriter, VTKWriter, Writer, writer_from_state_dict
 from test_batch import box_specimen, loaded

@@ -17,7 +17,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError, StabilityError
-from .model import StateDictError, device_arrays, load_arrays
+from .state_dict import StateDictError, device_arrays, load_arrays
 
 WALL_SPEED, WALL_SERVO = 0, 1
 

@@ -25,7 +25,8 @@ from ..kernels.integrate import make_fused_step, make_integrator
 from ..kernels.reduce import make_column_sum, make_listed_wall_sum
 from ..kernels.windows import pair_windows
 from ..kernels.walls import make_wall_kernels
-from .model import INT_MAX, StateDictError
+from .state import INT_MAX
+from .state_dict import StateDictError
 from .threads import Threads, resolve_threads
 
 

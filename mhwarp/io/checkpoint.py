@@ -279,7 +279,7 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
     ``precision`` the saved state rounded to (or widened into) another precision. The file
     is read into a Simulation.state_dict (an older version's converted to today's), its
     indices and values checked, and handed to ``simulation_class.from_state_dict``."""
-    from ..engine.model import StateDictError
+    from ..engine.state_dict import StateDictError
     from ..physics.bonds import Bonds, Calibration
     from ..physics.hydrate import HydrateState
     from ..physics.laws import ContactLaw
