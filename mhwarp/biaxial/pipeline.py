@@ -13,7 +13,7 @@ from ..errors import SceneError
 from ..io.checkpoint import CheckpointError
 from ..io.files import atomic_file
 from ..io.triggers import OnEvent
-from ..io.writers import Writer, fire
+from ..io.writers import Writer
 from ..simulation import Simulation
 from .config import MAX_DISKS, BiaxialConfig
 from .extra import check_extra, other_runs_checkpoints, without_removed
@@ -131,7 +131,9 @@ class Pipeline:
         not ``checkpoint``: a member of a batch has none of its own) and its stage frame."""
         self.state.stage = name
         if checkpoint:
-            fire(self.writers, sim, "stage_end")
+            # the simulation's own writers (a shear's final frame), then the pipeline's
+            with sim.attached(self.writers):
+                sim.emit("stage_end")
         else:
             self.stage_frame(sim)
 

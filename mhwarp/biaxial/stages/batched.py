@@ -84,6 +84,7 @@ class BatchedShear:
                     r.record()
         seconds = time.perf_counter() - started
         for p, r in zip(pipelines, runs):
+            r.sim.emit("stage_end")  # the frame at the final strain (a run alone: its Pipeline emits it)
             r.finish(seconds)
             p.summary[self.stage.report]["batch"] = {
                 "members": len(runs), "particles": batch.sim.model.particle_count,
