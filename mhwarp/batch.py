@@ -22,10 +22,13 @@ import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
+import warp as wp
 
 from .engine.observe import force_ratio, kinetic_energy
 from .errors import NonFiniteStateError
 from .io.writers import fire
+from .kernels import STATUS_STEP
+from .scene import Scene, Walls
 from .simulation import Simulation
 
 WALLS = 4  # walls of a member (Walls.box: left, right, bottom, top)
@@ -91,8 +94,6 @@ def _agree(values, what, fix):
 def batch_scene(sims):
     """One Scene of the present state of the Simulations ``sims`` (box walls each), member
     by member; ``scene.members``: the first disk of each member, then the disk count."""
-    from .scene import Scene, Walls
-
     scenes = [sim.scene_now(bonds=sim.scene.bonds) for sim in sims]
     _agree([s.precision for s in scenes], "precision", "batch specimens of one precision")
     _agree([tuple(float(g) for g in s.gravity) for s in scenes], "gravity", "batch specimens under one gravity")
@@ -179,10 +180,6 @@ class Batch:
         the list saved before a build, then built), disk-wall histories, last forces and
         wall sums, their step and simulated time. (Their rest lengths are in the batch's
         Model already: each member's scene_now keeps its bonds'.)"""
-        import warp as wp
-
-        from .kernels import STATUS_STEP
-
         sim, m = self.sim, self.sim.model
         for x in sims:
             x.solver.state_dict()  # its wall sums made current, then saved with its State

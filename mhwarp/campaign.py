@@ -9,12 +9,24 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 import traceback
 from pathlib import Path
 
+import warp as wp
+
+from .biaxial import Pipeline
+from .biaxial.extra import normalized
+from .biaxial.folder import claim_output_folder
+from .biaxial.pipeline import from_checkpoint, resume
+from .biaxial.schema import load_scene
+from .biaxial.stages import batched_stage, check_batchable
 from .campaign_summary import write_summary
+from .errors import SceneError
+from .io.checkpoint import CheckpointError, read_extra
+from .progress import without_cuda_driver_line
 
 
 def run_name(saturation, pressure, seed=None):
@@ -28,13 +40,8 @@ def run_one(name, scene, overrides, output_dir, device, overwrite=False, until=N
     before that stage (Pipeline.run); ``threads``: the CPU threads of the run; ``resume``:
     a finished run in its folder is kept (its summary returned), a stopped one goes on from
     its newest checkpoint, and a folder with neither starts afresh."""
-    import warp as wp
-
-    from .biaxial import Pipeline, load_scene
-
     wp.config.log_level = wp.LOG_WARNING
     if str(device).startswith("cpu"):  # a worker process's Warp says no CUDA driver was found: noise on the CPU
-        from .progress import without_cuda_driver_line
         without_cuda_driver_line(wp.init)
     config = load_scene(scene, **overrides)
     pipeline = Pipeline(config, Path(output_dir) / name, device=device, log=None, threads=threads)
@@ -50,8 +57,6 @@ def resumed(pipeline, device, threads):
     """The summary of the run in ``pipeline``'s folder: a finished run's (kept, even with its
     checkpoints removed), else that of the run resumed from its newest checkpoint; None where
     it has neither. A run of other settings is refused (check_kept)."""
-    from .biaxial.pipeline import resume
-
     newest = check_kept(pipeline.output_dir, pipeline.config)
     if pipeline.is_complete():
         return json.loads((pipeline.output_dir / "summary.json").read_text())
@@ -65,11 +70,7 @@ def check_kept(folder, config):
     """What a resumed campaign keeps of the run in ``folder``: refused in one line where its
     finished results (results.h5) or its newest stage checkpoint hold other settings than
     ``config``; returns that checkpoint (None if it has none)."""
-    import h5py
-
-    from .biaxial.extra import normalized
-    from .errors import SceneError
-    from .io.checkpoint import CheckpointError, read_extra
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     folder = Path(folder)
     checkpoints = sorted((folder / "checkpoints").glob("*.h5"), key=lambda p: p.stat().st_mtime)
@@ -123,8 +124,6 @@ def share_cores(workers, threads, runs, device, scheduler=None, cores=None):
     fill the cores this process may use and no more; runs on a GPU use one CPU thread each.
     ``workers`` or ``threads`` given (>= 1) are kept and the other fills the cores; both
     given, a product above the cores is kept and said."""
-    import os
-
     cores = cores or len(os.sched_getaffinity(0))
     if device != "cpu":
         workers = min(workers or cores, max(runs, 1))
@@ -155,8 +154,6 @@ def run_batch(out, ready, stage, starts, device, log, threads=1):
     ``device``, each run from its checkpoint ``starts[name]`` in ``out``/<name>: (summaries,
     failures) by name. A run that fails to load or to write is reported alone; a batch that
     fails fails for all."""
-    from .biaxial.pipeline import from_checkpoint
-
     names, pipelines, sims, failures = [], [], [], {}
     for name in ready:
         try:  # the batch's progress is shown as its first run's
@@ -206,20 +203,15 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
     failures) by run name."""
     log = sys.stderr if log == "stderr" else log
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster, as_completed  # lazy: dask.distributed takes 1 s to import
     except ImportError:
         raise SystemExit("mhwarp campaign needs dask.distributed: pip install -e '.[campaign]'") from None
-    from .biaxial.schema import load_scene
-
     out = Path(output)
-    from .biaxial.folder import claim_output_folder
     if resume and (overwrite or batched):
-        from .errors import SceneError
         raise SceneError("--resume", f"goes with neither {'--overwrite' if overwrite else '--batched'}",
                          "resume a campaign of one process a run, keeping its runs")
     for name in ("campaign.md", "campaign.h5"):
         if (out / name).exists() and not overwrite and not resume:
-            from .errors import SceneError
             raise SceneError("--output", f"{out} holds another campaign ({name})",
                              "give a new folder, or pass --overwrite to replace it")
     tasks = {}
@@ -231,17 +223,14 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                                     final_axial_strain=final_axial_strain))
     count = base.seeds if seeds is None else seeds
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 1000:
-        from .errors import SceneError
         raise SceneError("--seeds", f"{count!r} is not a whole number of specimens from 1 to 1000",
                          "give --seeds K with K >= 1 (run.seeds in a scene)")
     if base.seed + count - 1 > 2**63 - 1:
-        from .errors import SceneError
         raise SceneError("run.seed", f"{base.seed} + {count} replicate seeds pass 2**63 - 1", "give a smaller seed")
     replicate_seeds = [base.seed + k for k in range(count)]
     for flag, values in (("--saturations", saturations), ("--pressures", pressures)):
         bad = [v for v in values if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)]
         if bad or not values:
-            from .errors import SceneError
             raise SceneError(flag, f"{bad[0]!r} is not a finite number" if bad else "is empty",
                              "give finite values: saturations as fractions (0.24), pressures in Pa (1e6)")
     for saturation in saturations:
@@ -249,7 +238,6 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
             for seed in replicate_seeds:
                 name = run_name(saturation, pressure, seed if count > 1 else None)
                 if name in named:
-                    from .errors import SceneError
                     raise SceneError("--saturations/--pressures", f"S_Hb = {named[name][0]:g}, sigma3 = "
                                      f"{named[name][1]:g} Pa and S_Hb = {saturation:g}, sigma3 = {pressure:g} Pa "
                                      f"both name run {name}",
@@ -263,10 +251,8 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
                 config = load_scene(scene, **fields)
                 pore_filling[name] = config.pore_filling_saturation
                 if batched:  # the last stage as one batch, from the checkpoint of the stage before it
-                    from .biaxial.stages import batched_stage
                     stage = batched_stage(config.stages)
                     if batch_stage not in (None, stage):
-                        from .errors import SceneError
                         raise SceneError("run.stages", f"run {name} ends with {stage.name} where run "
                                          f"{next(iter(tasks))} ends with {batch_stage.name}",
                                          "batch runs that end with one stage")
@@ -277,14 +263,12 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
               f"{'specimen' if count == 1 else 'specimens (seeds ' + f'{replicate_seeds[0]}-{replicate_seeds[-1]})'}"
               f" = {len(tasks)} runs")
     if batched and configs:
-        from .biaxial.stages import check_batchable
         check_batchable(configs)  # before any run starts
         if device == "cpu":
             say("  --batched on a CPU: the batch's shear will be slower than one process per core (one "
                 "thread steps every member in turn)", log)
     for name, value in (("--workers", workers), ("--threads", threads)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
-            from .errors import SceneError
             raise SceneError(name, f"{value!r} is not a whole number >= 0",
                              f"give {name} N with N >= 1 (or 0 to fill the cores)")
     if resume:  # every kept run is of these settings, before any run starts
@@ -297,7 +281,6 @@ def run_campaign(scene, output, saturations, pressures, scheduler=None, workers=
         try:  # a wrong address is one line, in seconds
             client = Client(scheduler, timeout="10s")
         except (OSError, ValueError, TypeError, TimeoutError) as error:
-            from .errors import SceneError
             raise SceneError("--scheduler", f"{scheduler!r} could not be reached ({_failure(error).splitlines()[-1]})",
                              "give the address of a running dask scheduler (tcp://host:8786), or leave --scheduler "
                              "out for a local cluster") from None

@@ -10,6 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .biaxial.analysis import run_observables
+from .biaxial.ensemble import mohr_coulomb_fit, secant_angle, spread
+from .io.files import atomic_file
+from .plotting import have_matplotlib, pyplot
 
 # the observables of a campaign's summary, each reported over the seeds (name, unit, scale
 # to the unit of the tables, format)
@@ -24,9 +28,7 @@ OBSERVABLES = (("peak_q", "MPa", 1e-6, ".3f"), ("axial_strain_at_peak", "%", 100
 def run_rows(out, tasks, summaries):
     """One row per run: its settings, status and observables (run_observables of its
     results.h5 records; NaN for a failed run)."""
-    import h5py
-
-    from .biaxial.analysis import run_observables
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     rows = []
     for name, overrides in tasks.items():
@@ -49,8 +51,6 @@ def run_rows(out, tasks, summaries):
 
 def group_stats(rows):
     """{(S_Hb, sigma3): {observable: spread over the seeds' runs that finished}}."""
-    from .biaxial.ensemble import spread
-
     groups = {}
     for row in rows:
         groups.setdefault((row["S_Hb"], row["sigma3"]), []).append(row)
@@ -63,8 +63,6 @@ def strength_stats(rows, pore_filling):
     """Per S_Hb: the Mohr-Coulomb fit of each seed over the pressures, their spread, the
     pooled fit of every peak state with its standard errors (mhwarp.biaxial.ensemble), and
     the secant angle per pressure."""
-    from .biaxial.ensemble import mohr_coulomb_fit, secant_angle, spread
-
     strength = []
     for saturation in sorted({row["S_Hb"] for row in rows}):
         ok = [row for row in rows if row["S_Hb"] == saturation and row["status"] == "ok"]
@@ -107,9 +105,7 @@ def spread_text(s, scale=1.0, spec=".3f"):
 def write_summary(out, tasks, summaries, failures, seconds, pore_filling):
     """campaign.md and campaign.h5 (every run, every observable over the seeds of each
     (S_Hb, sigma3), the strength fits) and the figures; ``pore_filling``: S_Hp of each run."""
-    import h5py
-
-    from .io.files import atomic_file
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     rows = run_rows(out, tasks, summaries)
     groups = group_stats(rows)
@@ -204,9 +200,6 @@ def plot_campaign(out, rows, strength):
     """campaign_stress_strain.png (at 1 MPa, else the middle pressure: each S_Hb's seeds thin,
     their mean thick with +- 1 std shaded) and campaign_strength.png (c and phi against S_H:
     the pooled fit with 2 standard errors, each seed's fit as a dot)."""
-    from .plotting import have_matplotlib, pyplot
-    from .io.files import atomic_file
-
     if not have_matplotlib():
         return
     plt = pyplot()

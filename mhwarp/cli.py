@@ -5,11 +5,31 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
+import os
 import re
 import signal
 import sys
 import time
+import warnings
+from pathlib import Path
+
+import warp as wp
+
+from .biaxial import Pipeline
+from .biaxial.folder import claim_output_folder
+from .biaxial.pipeline import check_fits, check_room, estimate_shear, resume
+from .biaxial.schema import DEFAULT_SCENE, load_scene
+from .biaxial.stages import stages_of
+from .campaign import run_campaign
+from .engine.threads import resolve_threads
+from .errors import NonFiniteStateError, SceneError, StageError
+from .io.checkpoint import CheckpointError, read_extra
+from .io.export import export
+from .progress import without_cuda_driver_line
+from .simulation import Simulation, resolve_device
+from .view import view
 
 
 def _device(value):
@@ -39,22 +59,14 @@ def add_threads_option(p):
 def _quiet_warp(device=None):
     """Warp's log at warnings; on the CPU (``device`` None or 'cpu') without the line Warp
     prints where no CUDA driver is found ("Could not find or load the NVIDIA CUDA driver")."""
-    import warp as wp
     wp.config.log_level = wp.LOG_WARNING
     if device is None or str(device).startswith("cpu"):
-        from .progress import without_cuda_driver_line
         without_cuda_driver_line(wp.init)
 
 
 def cmd_run(args):
-    from .biaxial import Pipeline
-    from .biaxial.schema import load_scene
-
     config = load_scene(args.scene, particle_count=args.particles, final_axial_strain=args.final_strain,
                         precision=args.precision)
-    from .biaxial.folder import claim_output_folder
-    from .biaxial.pipeline import check_fits, check_room, estimate_shear
-    from .biaxial.stages import stages_of
     check_fits(config, args.device)  # before anything is computed
     if not args.overwrite:
         claim_output_folder(args.output)
@@ -93,17 +105,11 @@ def cmd_run(args):
 def _thread_note(args):
     if args.device != "cpu":
         return ""
-    from .engine.threads import resolve_threads
-    import warp as wp
     count = resolve_threads(args.threads, wp.get_device('cpu'))
     return f" ({count} thread{'s' * (count > 1)})"
 
 
 def cmd_resume(args):
-    from .biaxial.pipeline import resume
-    from .simulation import Simulation
-
-    from .io.checkpoint import read_extra
     _quiet_warp()
     extra = read_extra(args.checkpoint)  # checksums verified first: one line for a missing or broken file
     if extra.get("pipeline") == "biaxial":
@@ -122,23 +128,18 @@ def cmd_resume(args):
 
 
 def cmd_check(args):
-    from .biaxial.schema import load_scene
-
     config = load_scene(args.scene)
     print(json.dumps(config.to_dict(), indent=2))
     return 0
 
 
 def cmd_default(args):
-    from .biaxial.schema import DEFAULT_SCENE
     try:
         sys.stdout.write(DEFAULT_SCENE)
         sys.stdout.flush()
     except BrokenPipeError:
         raise
     except OSError as error:  # `mhwarp default > /dev/full`: said in one line, not at exit as a traceback
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
         print(f"mhwarp default: the scene could not be written to standard output ({error.strerror or error})",
               file=sys.stderr)
@@ -147,8 +148,6 @@ def cmd_default(args):
 
 
 def cmd_campaign(args):
-    from .campaign import run_campaign
-
     _quiet_warp()
     summaries, failures = run_campaign(args.scene, args.output, saturations=args.saturations,
                                        pressures=args.pressures, scheduler=args.scheduler, workers=args.workers,
@@ -164,12 +163,10 @@ def cmd_campaign(args):
 
 
 def cmd_view(args):
-    from .view import view
     return view(args.output, screenshot=args.screenshot, frame=args.frame, show=args.show)
 
 
 def cmd_export(args):
-    from .io.export import export
     return export(args.output, csv=args.csv, time=args.time)
 
 
@@ -202,7 +199,6 @@ def sigterm_raises():
 
 
 def main(argv=None):
-    import warnings
     with warnings.catch_warnings():  # restored on return (tests call main in-process)
         warnings.showwarning = _one_line_warning
         return _main(argv)
@@ -294,17 +290,13 @@ def _main(argv=None):
     if problem:
         print(f"mhwarp: {problem}", file=sys.stderr)
         return 2
-    from .errors import SceneError
     if getattr(args, "device", None):
-        from .simulation import resolve_device
         _quiet_warp(args.device)
         try:
             resolve_device(args.device)
         except ValueError as error:
             print(f"mhwarp: {error}", file=sys.stderr)
             return 2
-    from .io.checkpoint import CheckpointError
-    from .errors import NonFiniteStateError, StageError
     try:
         with sigterm_raises():
             return args.func(args)
@@ -324,8 +316,6 @@ def _main(argv=None):
         if getattr(args, "command", None) not in ("default", "check"):
             raise
         # the reader of a printed scene went away (`mhwarp default | head`): nothing lost
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (OSError, RuntimeError) as error:
@@ -342,23 +332,19 @@ def _environment_problem(command):
     """What of the environment would fail a run only after its work, found before it: a
     Warp kernel cache that cannot be written (kernels compile into it), an MPLBACKEND that
     matplotlib refuses (the plots at the end). None when there is nothing to say."""
-    import os
-    from pathlib import Path
-
     if command not in ("run", "resume", "campaign"):
         return None
     backend = os.environ.get("MPLBACKEND")
     if backend:
         try:
             import matplotlib  # noqa: F401  (reads MPLBACKEND on import)
-            from matplotlib import rcsetup
+            from matplotlib import rcsetup  # lazy: matplotlib is optional and slow to import
             rcsetup.validate_backend(backend)  # where matplotlib was imported before MPLBACKEND was set
         except ValueError:
             return (f"MPLBACKEND={backend[:40]!r} is not a matplotlib backend (the run's plots would fail at its "
                     "end). Fix: unset MPLBACKEND, or set it to Agg")
         except ImportError:
             pass  # no matplotlib: the run writes no plots
-    import warp as wp
     folder = wp.config.kernel_cache_dir
     if folder is None and os.environ.get("WARP_CACHE_PATH"):
         folder = os.path.join(os.path.realpath(os.environ["WARP_CACHE_PATH"]), wp.config.version)
@@ -381,8 +367,6 @@ def _environment_problem(command):
 def _write_failure(error):
     """One line for an output that could not be written (OSError, or h5py's RuntimeError
     that carries the errno), None for any other error."""
-    import errno
-
     full = (errno.ENOSPC, errno.EDQUOT)
     if isinstance(error, OSError) and error.errno is not None:
         where = f" ({error.filename})" if error.filename else ""
@@ -399,8 +383,6 @@ def _write_failure(error):
 
 def _resume_hint(args):
     """How to go on after Ctrl-C: the newest stage checkpoint of the run, if any."""
-    from pathlib import Path
-
     command = getattr(args, "command", None)
     folder = Path(getattr(args, "output", None) or "")
     if command == "resume":

@@ -26,17 +26,21 @@ import time as _time
 from pathlib import Path
 
 import numpy as np
+import warp as wp
 
 from .engine.control import Control
 from .engine.model import Model
 from .engine.observe import Observer
 from .engine.solver import Solver, resolve_device
+from .engine.state import State
 from .engine.state_dict import StateDictError
 from .engine.timestep import critical_time_step
 from .errors import NonFiniteStateError, SceneError
 from .io import checkpoint
 from .io.writers import fire, writer_from_state_dict
+from .kernels import STATUS_REBUILDS
 from .physics.bonds import Bonds
+from .scene import Scene, Walls
 
 __all__ = ["Simulation", "resolve_device"]
 
@@ -77,8 +81,6 @@ def _time_step(name, value):
 def check_arguments(scene, **arguments):
     """The arguments of a Simulation, refused as the command line refuses a scene file's
     values: a wrong type is named, not coerced (dt="1e-8", graph_steps=1.5, use_graph="no")."""
-    from .scene import Scene
-
     if not isinstance(scene, Scene):
         raise SceneError("scene", f"is a {type(scene).__name__}, not an mhwarp.Scene", "give mhwarp.Scene(...)")
     a = arguments
@@ -147,7 +149,7 @@ class Simulation:
                                                    half_pairs=half_pairs)
             except StateDictError as error:
                 raise error.within("model") from None
-        self.state_data = self.model.state(scene, int(neighbor_capacity))
+        self.state_data = State(self.model, scene, int(neighbor_capacity))
         self.control = Control(self.model, scene, 0.5 * critical_dt if dt is None else dt, critical_dt, reason,
                                allow_unstable)
         self.solver = Solver(self.model, self.state_data, self.control, scene,
@@ -190,7 +192,6 @@ class Simulation:
 
     @property
     def rebuild_count(self) -> int:
-        from .kernels import STATUS_REBUILDS
         return int(self.solver.status()[STATUS_REBUILDS])
 
     @property
@@ -374,7 +375,6 @@ class Simulation:
 
     def set_state(self, position=None, velocity=None, angular_velocity=None):
         """Overwrite part of the disk state (numpy arrays), then rebuild and re-evaluate forces."""
-        import warp as wp
         s = self.state_data
         for name, value in (("position", position), ("velocity", velocity),
                             ("angular_velocity", angular_velocity)):
@@ -400,8 +400,6 @@ class Simulation:
         stage), with ``bonds``: new ones (formed at the positions now), or this
         simulation's own (``self.scene.bonds``), which keep their rest lengths (the
         distances they formed at, not the ones now)."""
-        from .scene import Scene, Walls
-
         if self.model.batched:
             raise ValueError("scene_now of a batch would join its members into one specimen: take each "
                              "member's state through batch.members instead")

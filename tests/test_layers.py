@@ -19,8 +19,6 @@ import tokenize
 from functools import lru_cache
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = (("mhwarp", ROOT / "mhwarp"), ("mhwarp.kernels", ROOT / "kernels"))
 
@@ -46,34 +44,6 @@ LAYERS = (
 # import (seconds of `import mhwarp` otherwise, for a file format or a plot few runs make)
 # and its line says why in a comment. Everything else is imported at the top of its module.
 LAZY = {"h5py", "pyvista", "matplotlib", "distributed", "dask", "fcntl"}
-
-# Imports inside functions in modules that other branches of the issue-#31 redesign are
-# rewriting at the same time (engine, simulation, batch, biaxial, cli, campaign, and the
-# checkpoint and writer modules): left for the merge, which moves them to the top or gives
-# them a reason and empties this table. Module -> what it imports inside functions.
-PENDING_INSIDE = {
-    "mhwarp.batch": {"mhwarp.kernels", "mhwarp.scene", "warp"},
-    "mhwarp.simulation": {"mhwarp.kernels", "mhwarp.scene", "warp"},
-    "mhwarp.engine.control": {"copy", "mhwarp.engine.timestep", "mhwarp.physics.laws"},
-    "mhwarp.engine.timestep": {"copy"},
-    "mhwarp.io.checkpoint": {"h5py", "mhwarp.io.files", "mhwarp.io.writers", "mhwarp.physics.bonds",
-                             "mhwarp.physics.hydrate", "mhwarp.physics.laws", "mhwarp.scene", "mhwarp.version"},
-    "mhwarp.io.writers": {"mhwarp.io.results", "mhwarp.io.vtk"},
-    "mhwarp.cli": {"errno", "matplotlib", "mhwarp.biaxial", "mhwarp.biaxial.pipeline", "mhwarp.biaxial.schema",
-                   "mhwarp.campaign", "mhwarp.engine.threads", "mhwarp.errors", "mhwarp.io.checkpoint",
-                   "mhwarp.io.export", "mhwarp.progress", "mhwarp.simulation", "mhwarp.view", "os", "pathlib",
-                   "warnings", "warp"},
-    "mhwarp.campaign": {"distributed", "h5py", "mhwarp.biaxial", "mhwarp.biaxial.analysis", "mhwarp.biaxial.ensemble",
-                        "mhwarp.biaxial.pipeline", "mhwarp.biaxial.schema", "mhwarp.biaxial.stages", "mhwarp.errors",
-                        "mhwarp.io.checkpoint", "mhwarp.io.files", "mhwarp.plotting", "mhwarp.progress", "os", "warp"},
-    "mhwarp.biaxial.config": {"mhwarp.biaxial.stages", "mhwarp.engine.timestep", "mhwarp.physics.bonds"},
-    "mhwarp.biaxial.pipeline": {"contextlib", "h5py", "mhwarp.biaxial.analysis", "mhwarp.biaxial.schema",
-                                "mhwarp.biaxial.settings", "mhwarp.io.checkpoint", "mhwarp.io.files",
-                                "mhwarp.io.results", "mhwarp.io.vtk", "os", "re", "shutil", "warp"},
-    "mhwarp.biaxial.stages": {"mhwarp.batch", "mhwarp.biaxial.settings", "mhwarp.io.measures", "mhwarp.io.results",
-                              "mhwarp.io.triggers", "mhwarp.io.vtk", "shutil"},
-}
-
 
 def module_files():
     """{module name: (path, is a package)} of every module of mhwarp and its kernels."""
@@ -288,7 +258,7 @@ def test_imports_inside_functions_have_a_reason():
     for name in MODULES:
         notes = None
         for target, _, node, lazy in imports(name):
-            if not lazy or target in PENDING_INSIDE.get(name, ()):
+            if not lazy:
                 continue
             if notes is None:
                 notes = comments(name)
@@ -298,13 +268,3 @@ def test_imports_inside_functions_have_a_reason():
                 unexplained.append(f"{where(name, node)}: {ast.unparse(node)}"
                                    + ("" if target in LAZY else " (import it at the top of the module)"))
     assert not unexplained, "imports inside functions without a reason:\n" + "\n".join(unexplained)
-
-
-@pytest.mark.parametrize("module", sorted(PENDING_INSIDE))
-def test_pending_entries_are_still_needed(module):
-    """Every entry of PENDING_INSIDE names a module that is still imported inside a
-    function there: the table only shrinks."""
-    assert module in MODULES, f"PENDING_INSIDE names {module}, which is gone"
-    lazy = {target for target, _, _, inside in imports(module) if inside}
-    assert PENDING_INSIDE[module] <= lazy, f"{module}: no longer imported inside a function: " \
-                                           f"{sorted(PENDING_INSIDE[module] - lazy)}: remove from PENDING_INSIDE"

@@ -11,11 +11,14 @@ import warnings
 
 import numpy as np
 
+from ..engine.timestep import lattice_max_frequency
 from ..errors import SceneError
+from ..physics.bonds import bond_area_factor
 from ..physics.hydrate import HydrateState
 from ..physics.laws import BOUND_OVERLAP, ContactLaw
 from .settings import BY_NAME, CONTACT_SETTINGS, SETTINGS
 from .specimen import gradation_table
+from .stages import check_stage_list, stages_of
 
 MIN_GRAINS_PER_LAYER = 3      # the height of one generation layer, in largest diameters
 MAX_DISKS = 120_000_000       # neighbour slots are indexed i * capacity + k in int32
@@ -119,7 +122,6 @@ class _Checks:
             if getattr(self, name) >= self.final_axial_strain:
                 self._fail(name, f"{getattr(self, name)} is not below final_axial_strain = {self.final_axial_strain}",
                            "give an interval smaller than the final strain")
-        from .stages import check_stage_list
         check_stage_list(self.stages)
         if self.particle_count > MAX_DISKS:
             self._fail("particle_count", f"{self.particle_count:,} disks exceed the {MAX_DISKS:,} that the int32 "
@@ -218,11 +220,7 @@ class _Checks:
         springs (mhwarp.engine.timestep), with bond springs of beta = 1 when ``bonded``
         (default: a stage that forms bonds is run at S_Hb > 0): the step the stages take fractions of,
         known before any disk exists."""
-        from ..engine.timestep import lattice_max_frequency
-        from ..physics.bonds import bond_area_factor
-
         if bonded is None:
-            from .stages import stages_of
             bonded = any(stage.forms_bonds for stage in stages_of(self.stages)) and self.bonding_saturation > 0
         radius = 0.5 * self.grain_sizes()[0]
         mass = self.grain_density * math.pi * radius**2
@@ -250,7 +248,6 @@ class _Checks:
                 self._fail(name, f"{fraction!r} of dt_crit is below {MIN_DT_FRACTION:g}: the stage would take "
                            f"over {1 / MIN_DT_FRACTION:,.0f} times the steps of a stable step for the same motion",
                            "give a fraction of dt_crit in [1e-06, 1], e.g. 0.8")
-        from .stages import stages_of
         if not any(stage.loads_specimen for stage in stages_of(self.stages)):
             return
         steps, dt = self.shear_steps_estimate()

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..errors import SceneError
 from ..io.checkpoint import CheckpointError, read_extra
 from .config import BiaxialConfig, short
+from .schema import REMOVED
 from .stages import STAGE_TYPES
 
 
@@ -32,8 +33,6 @@ def other_runs_checkpoints(folder, path, config):
 def without_removed(stored):
     """A stored run config without the keys of earlier versions (schema.REMOVED; no stage
     reads them)."""
-    from .schema import REMOVED
-
     removed = {name.split(".")[-1] for name in REMOVED}
     return {k: v for k, v in stored.items() if k not in removed}
 

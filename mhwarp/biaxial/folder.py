@@ -5,12 +5,17 @@ checkpoint."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import shutil
 from pathlib import Path
 
 from ..errors import SceneError
 from ..io.checkpoint import CheckpointError
+from ..io.files import FolderBusy, hold_run_folder
+from ..io.vtp import read_pvd, write_pvd
 from .config import short
-
 
 # what a run writes into its folder (mhwarp.io, Pipeline.write_results, plot_run)
 RUN_OUTPUTS = ("results.h5", "results.csv", "summary.json", "stress_strain.png", "broken_bonds.png", "checkpoints",
@@ -24,10 +29,6 @@ LONGEST_OUTPUT = "vtk-stages/contacts/.frame_000000000.vtp.partial"
 def held_folder(folder, role):
     """hold_run_folder(folder) (mhwarp.io.files: one process per run folder), its refusals
     as one line: ``role`` '--output' for a new run, 'resume' for one resumed there."""
-    import contextlib
-
-    from ..io.files import FolderBusy, hold_run_folder
-
     @contextlib.contextmanager
     def held():
         try:
@@ -53,8 +54,6 @@ def held_folder(folder, role):
 def claim_output_folder(folder, overwrite=False):
     """Make ``folder`` this run's: refuse one with another run's outputs (they would mix:
     results overwritten, VTK series appended), or with ``overwrite`` remove those outputs."""
-    import shutil
-
     folder = check_output_folder(folder)
     found = [name for name in RUN_OUTPUTS if (folder / name).exists()]
     if not found:
@@ -72,8 +71,6 @@ def check_output_folder(folder):
     missing). The current folder and those above it are refused (removing their outputs
     would reach into what is not the run's), as is a path whose outputs would exceed the
     system's length limit."""
-    import os
-
     folder = Path(folder)
     if str(folder) in ("", "."):
         raise SceneError("--output", f"{str(folder)!r} is not a folder of its own", "give a new folder name")
@@ -109,10 +106,6 @@ def check_output_folder(folder):
 def prune_series(folder, keep):
     """Drop the frames of the .pvd series in ``folder`` whose step (frame_<step>.vtp) fails
     ``keep(step)``: their entries and files (a resumed run writes them again)."""
-    import re
-
-    from ..io.vtp import read_pvd, write_pvd
-
     for pvd in sorted(Path(folder).glob("*.pvd")):
         try:
             entries = read_pvd(pvd)

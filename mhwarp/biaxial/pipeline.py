@@ -5,26 +5,31 @@ the shear) from which ``resume`` continues (its /extra checked by mhwarp.biaxial
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
+import warp as wp
+
 from ..errors import SceneError
-from ..io.checkpoint import CheckpointError
-from ..io.files import atomic_file
+from ..io.checkpoint import CheckpointError, _open
+from ..io.files import DiskFull, atomic_file, ensure_space
+from ..io.results import Results, provenance, read_particle_frame, snapshot, strain_at_steps
 from ..io.triggers import OnEvent
+from ..io.vtk import VTKSeries
 from ..io.writers import Writer
 from ..simulation import Simulation
+from .analysis import plot_run, summarize_run
 from .config import MAX_DISKS, BiaxialConfig
 from .extra import check_extra, other_runs_checkpoints, without_removed
 from .folder import check_output_folder, claim_output_folder, held_folder, prune_series, run_folder
+from .settings import SETTINGS
 from .stages import STAGE_TYPES, UNITS, RunState, stages_of
 
 
 def check_room(config, folder):
     """Refuse, before any work, a run whose outputs the disk of ``folder`` cannot hold."""
-    from ..io.files import DiskFull
-
     try:
         Pipeline(config, folder, log=None).ensure_space("the run's checkpoints, results and VTK frames", total=True)
     except DiskFull as error:
@@ -47,8 +52,6 @@ def estimate_shear(config, device):
     step from dt_crit of the lightest disk the scene makes (its gradation, when given) with
     bond springs of beta = 1 (beta comes from the specimen), the rate from
     SHEAR_RATE_ESTIMATE. The config has refused a step count that is not finite or too large."""
-    import warp as wp
-
     steps, _ = config.shear_steps_estimate()
     kind = "cuda" if wp.get_device(device).is_cuda else "cpu"
     return steps, steps * config.particle_count / SHEAR_RATE_ESTIMATE[kind]
@@ -56,10 +59,6 @@ def estimate_shear(config, device):
 
 def check_fits(config, device):
     """Refuse a specimen that cannot fit the machine, before anything is allocated."""
-    import os
-
-    import warp as wp
-
     count = config.particle_count
     if count > MAX_DISKS:
         raise SceneError("specimen.particle_count", f"{count:,} disks exceed the {MAX_DISKS:,} that the int32 "
@@ -143,8 +142,6 @@ class Pipeline:
         displacement and rotation since the start of the stage's own Simulation)."""
         if not self.config.output_vtk:
             return
-        from ..io.vtk import VTKSeries
-
         folder = self.output_dir / "vtk-stages"
         series = VTKSeries(folder, resume=(folder / "particles.pvd").exists(), precision=self.config.precision,
                            every_series=True)  # bonds and breaks at every stage, empty before the bonds
@@ -184,8 +181,6 @@ class Pipeline:
         """Refuse to write on a disk too full for it (DiskFull, one line), before h5py meets
         the full disk mid-write. ``total``: room for the whole run (checked before a new run
         starts), else for a checkpoint, results.h5 and the frames until the next checkpoint."""
-        from ..io.files import ensure_space
-
         c = self.config
         checkpoint, results, frame = self.output_sizes()
         if total:
@@ -230,7 +225,7 @@ class Pipeline:
 
     def is_complete(self):
         """Whether the run folder holds the results of a finished run."""
-        import h5py
+        import h5py  # lazy: h5py takes 0.2 s to import
 
         if not (self.output_dir / "summary.json").exists():
             return False
@@ -256,7 +251,6 @@ class Pipeline:
             if self.shear_start_frame(from_results=True) is None:
                 self.state.shear_start = self.shear_start_frame()
                 if self.state.shear_start is not None:
-                    from ..io.results import snapshot
                     self.state.shear_end = snapshot(sim)
                     self.write_results(status="running")
 
@@ -264,8 +258,6 @@ class Pipeline:
         """The disks at the start of the shear (the stage that loads the specimen): frame 0
         of results.h5 when it is that step, else (unless ``from_results``) the end of the
         stage before the shear, from its checkpoint; None when neither holds it."""
-        from ..io.results import read_particle_frame, snapshot
-
         start_step = self.summary.get("shear_start_step")
         frame = read_particle_frame(self.output_dir / "results.h5", 0)
         if frame is not None and frame["step"] == start_step:
@@ -283,8 +275,6 @@ class Pipeline:
     def complete(self, sim):
         """Finish a run whose last stage ended (its checkpoint written) but whose results,
         summary, plots or last stage frame were not: what a stop at the very end left out."""
-        from ..io.results import snapshot
-
         started = time.perf_counter()
         self.state.stage = self.config.stages[-1]
         self.stage_frame(sim)
@@ -295,7 +285,6 @@ class Pipeline:
 
     def finish(self, sim, seconds):
         """The run's results after its last stage (``seconds``: the time it took)."""
-        from .analysis import summarize_run
         self.summary["total_seconds"] = seconds
         self.summary["device"] = str(sim.device)
         self.summary["results"] = summarize_run(self.records)
@@ -311,10 +300,6 @@ class Pipeline:
         'running', so a long run can be followed (and a killed one keeps its records). The
         disks (particles/all) at the start of the shear and now (``sim``, else the end of
         the shear), and the breaks table with each break's axial strain."""
-        from ..io.results import Results, provenance, strain_at_steps
-        from .analysis import plot_run
-        from .settings import SETTINGS
-
         c = self.config
         self.ensure_space("results.h5" + (", summary.json and the plots" if status == "complete" else ""))
         parameters = dict(c.to_dict(), summary=json.dumps(self.summary, default=str))
@@ -329,7 +314,6 @@ class Pipeline:
                 results.record(name, step, t, value, UNITS.get(name, "1"))
         now = self.state.shear_end
         if sim is not None:
-            from ..io.results import snapshot
             now = snapshot(sim)
         if now is not None:
             start = self.state.shear_start
@@ -378,8 +362,6 @@ def resume(checkpoint_path, device=None, log="stderr", threads=None):
     """Continue a pipeline from a stage checkpoint (after that stage, or inside it); from
     the last stage's, finish what the run had not written (results, summary, plots). The run
     folder is this process's meanwhile (held_folder)."""
-    from ..io.checkpoint import _open
-
     _open(checkpoint_path).close()  # a missing or broken file is named before the folder is locked
     with held_folder(run_folder(checkpoint_path), "resume"):
         pipeline, sim, extra = from_checkpoint(checkpoint_path, device, log, threads=threads)

@@ -9,6 +9,7 @@ captures anew.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import numbers
@@ -17,7 +18,9 @@ import numpy as np
 import warp as wp
 
 from ..errors import SceneError, StabilityError
+from ..physics.laws import ContactLaw
 from .state_dict import StateDictError, device_arrays, load_arrays
+from .timestep import critical_time_step
 
 WALL_SPEED, WALL_SERVO = 0, 1
 
@@ -111,11 +114,6 @@ class Control:
         """A new contact law for the next steps; histories are kept. The same sub-models
         keep the compiled kernel (only their parameters change); others recompile. The
         stable step is taken again for the new law, and a dt above it is refused."""
-        import copy
-
-        from ..physics.laws import ContactLaw
-        from .timestep import critical_time_step
-
         if not isinstance(contact, ContactLaw):
             raise TypeError(f"set_contact takes a ContactLaw (e.g. mhwarp.LinearContact(...)), not {contact!r}")
         kinds_changed = contact.kernel_kinds != self.contact.kernel_kinds

@@ -6,12 +6,14 @@ compiled out.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 import warp as wp
 
 from ..errors import SceneError
 from ..scene import BOX_NORMALS
-from .state import State
 from .state_dict import StateDictError, device_arrays
 
 
@@ -177,9 +179,6 @@ class Model:
         self.bond_id = array(ids[order].astype(np.int32), wp.int32)
         self.bond_partner = array(partners[order].astype(np.int32), wp.int32)
 
-    def state(self, scene, capacity: int) -> "State":
-        return State(self, scene, capacity)
-
     def state_dict(self):
         """{name: numpy copy} of the device arrays (what its scene gives them)."""
         return {name: array.numpy() for name, array in device_arrays(self, self.NOT_SAVED).items()}
@@ -196,8 +195,6 @@ class Model:
         saved_pdtype = None if rest is None else np.asarray(rest).dtype
         if (scene.bonds is not None and scene.bonds.rest_length is None and saved_pdtype is not None
                 and saved_pdtype != np.dtype(np.float32 if scene.precision == "float32" else np.float64)):
-            import copy
-            import dataclasses
             scene = copy.copy(scene)
             scene.bonds = dataclasses.replace(scene.bonds, rest_length=np.asarray(rest, dtype=np.float64))
         model = cls(scene, device, generic=generic, half_pairs=half_pairs)

@@ -15,6 +15,7 @@ the stable step four times. A disk on a wall has at most three neighbours beside
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -102,8 +103,6 @@ def critical_time_step(scene):
     never touch."""
     members = getattr(scene, "member_scenes", None)
     if members:
-        import copy
-
         def under_batch_law(member):  # the law in force is the batch's (Control.set_contact)
             member = copy.copy(member)
             member.contact = scene.contact

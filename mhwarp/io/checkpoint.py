@@ -19,6 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine.state_dict import StateDictError
+from ..kernels import STATUS_SIZE
+from ..physics.bonds import Bonds, Calibration
+from ..physics.hydrate import HydrateState
+from ..physics.laws import ContactLaw
+from ..scene import Scene, Walls
+from ..version import __version__
+from .files import atomic_file
+
 FORMAT = "mhwarp-checkpoint"
 FORMAT_VERSION = 8  # 2: float64 positions in 'mixed', wall ramps, bond formation; 3: CRC-32s;
 # 4: the engine split (control group, contact law sub-models and their history slots, accumulated time);
@@ -45,9 +54,7 @@ def _split(values):
 
 
 def save(sim, path, extra=None):
-    import h5py
-
-    from .files import atomic_file
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     if sim.model.batched:
         raise ValueError("a batch (mhwarp.batch) has no checkpoint of its own: checkpoint its members' "
@@ -60,7 +67,6 @@ def save(sim, path, extra=None):
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
-            from ..version import __version__
             f.attrs["mhwarp_version"] = __version__
             settings = dict(state["settings"], step_count=state["step_count"], writers=state["writers"])
             for group in OWNERS:
@@ -118,7 +124,7 @@ def _checksum(data, version=FORMAT_VERSION):
 def _attrs_checksum(f):
     """CRC-32 of every attribute of the file (settings, scene, extra) but this one, and
     (version 7) of the layout: each dataset's path, dtype, shape and stamped CRC-32."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     parts = []
     layout = int(f.attrs.get("format_version", FORMAT_VERSION)) >= 7
@@ -135,7 +141,7 @@ def _attrs_checksum(f):
 
 
 def _stamp_checksum(name, obj):
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
     if isinstance(obj, h5py.Dataset):
         obj.attrs["crc32"] = _checksum(obj[()])
 
@@ -143,7 +149,7 @@ def _stamp_checksum(name, obj):
 def verify_checksums(f, path):
     """Every dataset's CRC-32 against the one stamped when it was written, and the CRC-32
     of every attribute (settings, scene, /extra): before anything of the file is used."""
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     bad = []
     version = int(f.attrs["format_version"])
@@ -225,7 +231,7 @@ def check_indices(data, path, particle_count, bond_count, wall_count):
 
 
 def _open(path):
-    import h5py
+    import h5py  # lazy: h5py takes 0.2 s to import
 
     path = Path(path)
     if not path.exists():
@@ -279,12 +285,6 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
     ``precision`` the saved state rounded to (or widened into) another precision. The file
     is read into a Simulation.state_dict (an older version's converted to today's), its
     indices and values checked, and handed to ``simulation_class.from_state_dict``."""
-    from ..engine.state_dict import StateDictError
-    from ..physics.bonds import Bonds, Calibration
-    from ..physics.hydrate import HydrateState
-    from ..physics.laws import ContactLaw
-    from ..scene import Scene, Walls
-
     Simulation = simulation_class  # given by Simulation.from_checkpoint: no import back up
     path = Path(path)
     f = _open(path)
@@ -359,8 +359,6 @@ def read_state(f, settings, version, particle_count):
     entries converted to today's (version 4's status slot; before version 8 the cell
     capacity and the solver's word on the saved wall sums, which were made current before
     saving, as today)."""
-    from ..kernels import STATUS_SIZE
-
     state = {"settings": settings, "step_count": settings.get("step_count"), "writers": settings.get("writers", [])}
     for group in OWNERS:
         arrays = {name: f[group][name][()] for name in f[group]} if group in f else {}

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .results import Results, box_edges, provenance, snapshot
 from .triggers import Periodic, trigger_from_state_dict
+from .vtk import VTKSeries
 
 
 def fire(writers, sim, event):
@@ -74,7 +76,6 @@ class VTKWriter(Writer):
         self.vtk_format = vtk_format
 
     def open(self, sim, resume=False):
-        from .vtk import VTKSeries
         self.series = VTKSeries(sim.output_dir, self.vtk_format, resume=resume, precision=sim.scene.precision)
         if not resume:
             self.write(sim)
@@ -93,8 +94,6 @@ class ResultsWriter(Writer):
     restorable = True
 
     def open(self, sim, resume=False):
-        from .results import Results, provenance
-
         parameters = dict(sim.parameters, **sim.scene_parameters(), dt=sim.dt, critical_dt=sim.critical_dt,
                           skin=sim.skin, rebuild=sim.solver.rebuild_policy)
         self.results = Results(sim.output_dir / "run.h5", parameters,
@@ -116,13 +115,11 @@ class ResultsWriter(Writer):
                      "1 (tension, compression, shear, rolling)")
             r.set_breaks(bonds)
         # the disks at the start (the scene) and now, as H5MD particles
-        from .results import snapshot
         scene = sim.scene
         start = {"step": 0, "time": 0.0, "position": scene.position, "velocity": scene.velocity,
                  "angle": scene.angle, "angular_velocity": scene.angular_velocity}
         now = snapshot(sim)
         if "edges" in now.frame:
-            from .results import box_edges
             start["edges"] = box_edges(scene.walls.normal, scene.walls.position)
         r.set_particles([start] if step == 0 else [start, now.frame], scene.radius, scene.mass)
         r.flush()

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import time
 
+from ...batch import Batch
 from ...errors import SceneError, StageError
-from ..settings import CONTACT_LAW_KEYS
+from ..settings import CONTACT_LAW_KEYS, SETTINGS
 from .shear_run import ShearRun
-
 
 # the settings every member of a batched shear shares (the rest may differ: sigma3, S_Hb,
 # seed, size, hydrate, ...): the shear's strain path, outputs and damping, the contact law,
@@ -21,7 +21,6 @@ BATCH_SHARED = ("precision", "strain_rate", "final_axial_strain", "shear_ramp_st
 def check_batchable(configs):
     """Refuse runs ({name: BiaxialConfig}) whose shears cannot be one batch, naming the
     first run and setting (as the scene file names it) that differs from the first run's."""
-    from ..settings import SETTINGS
     section = {s.name: s.section for s in SETTINGS}
 
     def shared(c):
@@ -60,8 +59,6 @@ class BatchedShear:
         self.stage = stage
 
     def run(self, pipelines, sims):
-        from ...batch import Batch
-
         first = pipelines[0].config
         check_batchable({p.output_dir.name: p.config for p in pipelines})
         started = time.perf_counter()

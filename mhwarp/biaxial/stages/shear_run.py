@@ -10,12 +10,16 @@ eps_v = eps_a + eps_l > 0 is contraction, dilation is negative. SI units.
 from __future__ import annotations
 
 import math
+import shutil
 import time
 
 import numpy as np
 
 from ...errors import StageError
-from ...io.triggers import Increment
+from ...io.measures import neighbour_pairs
+from ...io.results import read_particle_frame, snapshot, strain_at_steps
+from ...io.triggers import AnyOf, Increment, OnEvent
+from ...io.vtk import VTKSeries
 from ...io.writers import Writer
 from ...kernels import BREAK_MODE_NAMES
 from ...progress import Progress
@@ -37,8 +41,6 @@ def mean_coordination(count, contacts, bonds=None):
     ``coordination_bonds`` = 2 B / N over the B intact bonds, ``coordination`` = 2 P / N over
     the P pairs that touch or are bonded, each pair once (a bonded pair that also touches
     counts once: the mean degree of a planar graph, below 6 by Euler's formula)."""
-    from ...io.measures import neighbour_pairs
-
     touching = len(contacts.pairs) if contacts is not None else 0
     intact = int(np.count_nonzero(bonds.intact)) if bonds is not None and len(bonds.pairs) else 0
     pairs = len(neighbour_pairs(count, contacts, bonds))
@@ -54,12 +56,6 @@ def writers(pipeline, stage, progress, checkpoints=True):
     shear continues its series; a shear that starts replaces an older one. The disks at
     the start of the shear (the reference of the frames' displacement and rotation) are
     kept in results.h5 and read back on resume."""
-    import shutil
-
-    from ...io.results import read_particle_frame, snapshot, strain_at_steps
-    from ...io.triggers import AnyOf, OnEvent
-    from ...io.vtk import VTKSeries
-
     c = pipeline.config
     fresh = "last_checkpoint" not in progress and "last_frame" not in progress
     if fresh:
