@@ -30,7 +30,8 @@ LAYERS = (
                "mhwarp.paraview",
                "mhwarp.pvpython", "mhwarp.picture")),      # the package's API, command line, campaign, views
     ("biaxial", ("mhwarp.biaxial", "mhwarp.biaxial.*")),   # the paper's test, an application of the engine
-    ("simulation", ("mhwarp.simulation", "mhwarp.batch")),  # the facades that wire the engine and the outputs
+    ("simulation", ("mhwarp.simulation", "mhwarp.arguments", "mhwarp.batch")),  # the facades that wire the engine
+    # and the outputs; the checks of a Simulation's arguments
     ("io", ("mhwarp.io", "mhwarp.io.*")),                  # files, results, VTK, checkpoints, writers, triggers
     ("engine", ("mhwarp.engine", "mhwarp.engine.*")),      # Model, State, Control, Solver, observers, step
     ("scene", ("mhwarp.scene",)),                          # the host-side scene (holds a ContactLaw)
