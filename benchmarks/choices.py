@@ -130,22 +130,34 @@ def paired(base, alt, key):
     return out
 
 
+def borrowed_of(info):
+    return f" {info['note']}" if info.get("note") else ""
+
+
 def report(args):
     root = keep_folder(args)
     found = {name: load(root / name) for name in ALTERNATIVES if (root / name / "campaign.h5").exists()}
     if "defaults" not in found:
         raise SystemExit(f"no finished defaults campaign under {root} (run --run defaults first)")
     table, meta = {}, {"commit": commit(), "particles": args.particles, "alternatives": {}}
+    base_runs = found["defaults"][0]
     for name, (runs, strength) in found.items():
+        own, borrowed = runs, ""
+        if name != "defaults" and ALTERNATIVES[name][0].startswith("[bonds]") and not np.any(runs["S_Hb"] == 0):
+            # a change of the bonds does not act on a specimen without bonds: its S_Hb = 0 runs are the defaults'
+            unbonded = base_runs[(base_runs["S_Hb"] == 0) & np.isin(base_runs["sigma3"], runs["sigma3"])]
+            runs = np.concatenate([unbonded, runs])
+            borrowed = " S_Hb = 0 from the defaults (no bonds: a change of the bonds does not act there)."
         rows = rows_of(runs, strength)
         seeds = sorted({int(s) for s in runs["seed"]})
-        meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds}
+        meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds,
+                                      "note": borrowed.strip()}
         entry = {"rows": rows}
         if name != "defaults":
             base = found["defaults"][0]
             entry["paired"] = {}
             for key in KEYS:
-                d = paired(base, runs, key)
+                d = paired(base, own, key)
                 entry["paired"][key] = {f"{s:g}@{p / 1e6:g}": {"mean": float(np.mean(v)), "n": len(v),
                                                                "se": float(np.std(v, ddof=1) / math.sqrt(len(v)))
                                                                if len(v) > 1 else None}
@@ -159,7 +171,7 @@ def report(args):
     for name, entry in table.items():
         info = meta["alternatives"][name]
         seeds = ", ".join(map(str, info["seeds"]))
-        lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.", "",
+        lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.{borrowed_of(info)}", "",
                   "| finding | measured | reproduced |", "|---|---|---|"]
         lines += [f"| {r['finding']} | {r['measured']} | {'yes' if r['reproduced'] else 'no'} |" for r in entry["rows"]]
         if "paired" in entry:
