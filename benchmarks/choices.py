@@ -32,6 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, commit  # noqa: E402
 from findings import rows_of  # noqa: E402
+from merge_campaigns import summarize_in_place  # noqa: E402
 
 # name -> (scene lines, what it changes). The paper is silent or ambiguous on each.
 ALTERNATIVES = {
@@ -75,9 +76,8 @@ def keep_finished(out, kept):
                 shutil.copy(run / name, partial / name)
             shutil.rmtree(kept / run.name, ignore_errors=True)
             partial.rename(kept / run.name)
-    for name in ("campaign.h5", "campaign.md"):
-        if (out / name).exists():
-            shutil.copy(out / name, kept / name)
+    # the alternative's tables from every run kept so far (a campaign command may have run only some)
+    summarize_in_place(kept)
 
 
 def run(args):

@@ -28,6 +28,11 @@
 #                                           # batched, then (LIMIT2) seeds 2-3 of every S_Hb at 1 MPa
 #   bash benchmarks/device_session.sh v4c   # the choice study (benchmarks/choices.py) at 1,500 disks,
 #                                           # one batch an alternative (ALTS, LIMIT seconds each)
+#   bash benchmarks/device_session.sh v4d   # issue 28 at once, one process each on the GPU side by side:
+#                                           # seeds 2-4 of every S_Hb at 1 MPa (6,000 disks), the
+#                                           # campaign with mu_r = 0.151 (6,000), the choice study's
+#                                           # defaults, takeover and ell-common-radius (1,500), and the
+#                                           # CUDA suite of the tree in main/ (if sent); LIMIT each
 #   bash benchmarks/device_session.sh million # the whole biaxial test at 1,000,000 disks: runs
 #                                           # within LIMIT, then each later call made while the
 #                                           # machine is still warm resumes it from its newest
@@ -127,6 +132,30 @@ v4c)
     pack
   done
   python benchmarks/choices.py --report --particles 1500 --results $res 2>&1 | tail -n 5; pack
+  ;;
+v4d)
+  dask
+  seed=$(python -c "from mhwarp.biaxial import load_scene; print(load_scene(None).seed + 1)")
+  printf '[run]\noutput_vtk = false\nseed = %s\n' "$seed" > /tmp/seeds.toml
+  printf '[run]\noutput_vtk = false\n[contact]\nrolling_coefficient = 0.151\n' > /tmp/roll151.toml
+  lim=${LIMIT:-500}
+  SCENE=/tmp/seeds.toml gpu_campaign /tmp/seeds "$lim" --pressures 1e6 --seeds 3 > $res/v4d-seeds.txt 2>&1 &
+  SCENE=/tmp/roll151.toml gpu_campaign /tmp/roll151 "$lim" > $res/v4d-roll151.txt 2>&1 &
+  for alt in ${ALTS:-defaults takeover ell-common-radius}; do
+    ( start=$(date +%s.%N)
+      timeout "$lim" python benchmarks/choices.py --run $alt --device cuda:0 --batched --particles 1500 \
+        --seeds "${SEEDS:-3}" --out /tmp/mhwarp-choices-$alt --results /tmp/chres > $res/choices-$alt.log 2>&1
+      echo "choices $alt rc=$? $(python -c "print(round($(date +%s.%N) - $start, 1))") s"; tail -n 4 $res/choices-$alt.log
+      mkdir -p /tmp/chh5/$alt; cp -r /tmp/chres/choices-1500/$alt/. /tmp/chh5/$alt/ 2>/dev/null
+      tar czf "$out/choices-$alt-h5.tgz" -C /tmp/chh5/$alt . ) > $res/v4d-choices-$alt.txt 2>&1 &
+  done
+  if [[ -d main ]]; then
+    ( python3 -m venv /tmp/mainvenv && cp /tmp/mhvenv/lib/python3*/site-packages/mh-base.pth \
+        /tmp/mainvenv/lib/python3*/site-packages/ && cd main && /tmp/mainvenv/bin/python -m pip install -q --no-deps \
+        --no-build-isolation --no-index -e . && timeout 300 /tmp/mainvenv/bin/python -m pytest -q -rs tests \
+        --device cuda:0 -p no:cacheprovider ) > $res/pytest-cuda-main-$(cat main/.commit 2>/dev/null).txt 2>&1 &
+  fi
+  wait; cat $res/v4d-*.txt; tail -n 5 $res/pytest-cuda-main-*.txt; pack
   ;;
 v1)
   suite=$res/pytest-cuda-$MHWARP_COMMIT.txt  # the name benchmarks/targets.py reads

@@ -46,6 +46,27 @@ def same(a, b):
         return a == b
 
 
+def finished(folder):
+    """The finished runs (summary.json and results.h5) directly under ``folder``."""
+    return [d for d in sorted(Path(folder).iterdir()) if (d / "summary.json").exists() and (d / "results.h5").exists()]
+
+
+def summarize_in_place(folder):
+    """campaign.md, campaign.h5 and figures of ``folder`` written again from every finished run
+    in it (each run under its own name), whichever campaign commands made them."""
+    tasks, summaries, pore_filling = {}, {}, {}
+    for run in finished(folder):
+        p = parameters(run / "results.h5")
+        tasks[run.name] = {"bonding_saturation": float(p["bonding_saturation"]),
+                           "confining_stress": float(p["confining_stress"]), "seed": int(p["seed"])}
+        summaries[run.name] = json.loads((run / "summary.json").read_text())
+        pore_filling[run.name] = float(p["pore_filling_saturation"])
+    if tasks:
+        seconds = sum(s.get("total_seconds", 0.0) for s in summaries.values())
+        write_summary(Path(folder), tasks, summaries, {}, seconds, pore_filling)
+    return len(tasks)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("campaigns", nargs="+", help="folders of finished runs (each run a folder of its own)")
@@ -54,7 +75,7 @@ def main(argv=None):
     out = Path(args.output)
     runs, shared = {}, None
     for folder in map(Path, args.campaigns):
-        found = [d for d in sorted(folder.iterdir()) if (d / "summary.json").exists() and (d / "results.h5").exists()]
+        found = finished(folder)
         if not found:
             raise SystemExit(f"{folder}: no finished run (a folder with summary.json and results.h5)")
         for run in found:

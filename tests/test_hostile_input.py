@@ -222,8 +222,8 @@ def test_an_unwritable_output_is_refused_before_any_work(tmp_path, capsys):
 
 
 def test_the_campaign_exit_status_tells_failure(monkeypatch, tmp_path, capsys):
-    import mhwarp.campaign as campaign
-    monkeypatch.setattr(campaign, "run_campaign", lambda *a, **k: ({"S00_p1MPa": {}}, {"S24_p1MPa": "boom"}))
+    import mhwarp.cli as cli  # where the command looks the campaign up
+    monkeypatch.setattr(cli, "run_campaign", lambda *a, **k: ({"S00_p1MPa": {}}, {"S24_p1MPa": "boom"}))
     code, err = run(["campaign", "--output", str(tmp_path)], capsys)
     assert code == 1 and "1 of 2 runs failed (S24_p1MPa)" in err
 
@@ -531,12 +531,12 @@ def test_a_run_folder_belongs_to_one_process(finished_run, tmp_path, capsys):
 
 
 def test_resume_into_a_folder_it_cannot_write_is_one_line(finished_run, monkeypatch, capsys):
-    import mhwarp.io.files as files
+    import mhwarp.biaxial.folder as folder  # where a run takes its folder
     out, device = finished_run
 
-    def read_only(folder):
+    def read_only(path):
         raise PermissionError(13, "Permission denied")
-    monkeypatch.setattr(files, "hold_run_folder", read_only)
+    monkeypatch.setattr(folder, "hold_run_folder", read_only)
     code, err = run(["resume", str(out / "checkpoints" / "bond.h5"), "--device", device], capsys)
     assert code == 2 and "cannot be written (Permission denied)" in err and "copy the run folder" in err
 
