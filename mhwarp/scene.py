@@ -7,6 +7,7 @@ PFC2D], stresses [Pa]. Every field is validated when set; errors name the field 
 
 from __future__ import annotations
 
+import copy
 import numbers
 
 import numpy as np
@@ -89,13 +90,15 @@ class Walls:
 
     A disk of radius r touching wall w meets it through the scene's contact law, with
     ``stiffness[w]`` as the normal law's stiffness (the linear law:
-    ``stiffness[w] * (r - (n . x - position))`` [N/m] along n) and, with ``friction[w] > 0``,
+    ``stiffness[w] * (r - (n . x - position))`` [N/m] along n; the Hertz-type law: k_h
+    [N/m^1.5]; None: the default of the scene's normal law, 3e8 N/m or 6e10 N/m^1.5, taken
+    when a Simulation is made) and, with ``friction[w] > 0``,
     the tangential law of the contact's shear stiffness capped at ``friction[w] * F_n``. Each wall is either driven at a
     speed along its normal [m/s] or servo-controlled toward a target stress [Pa] over its
     length, the gap between two opposite walls (``length_walls``) or a fixed length [m].
     """
 
-    def __init__(self, normal, position, stiffness=3.0e8, friction=0.0):
+    def __init__(self, normal, position, stiffness=None, friction=0.0):
         normal = _finite_array("walls.normal", normal, (2,))
         lengths = np.linalg.norm(normal, axis=1)
         if np.any(lengths == 0.0):
@@ -103,8 +106,9 @@ class Walls:
         self.normal = normal / lengths[:, None]
         count = len(self.normal)
         self.position = _finite_array("walls.position", _broadcast("walls.position", position, count), ())
-        self.stiffness = np.array([_positive("walls.stiffness", s, "N/m")
-                                   for s in _broadcast("walls.stiffness", stiffness, count).astype(float)])
+        self.stiffness = None if stiffness is None else np.array(
+            [_positive("walls.stiffness", s, "N/m or N/m^1.5, the normal law's")
+             for s in _broadcast("walls.stiffness", stiffness, count).astype(float)])
         self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
                                   for f in _broadcast("walls.friction", friction, count).astype(float)])
         self.velocity = np.zeros(count)
@@ -125,7 +129,7 @@ class Walls:
         return len(self.normal)
 
     @classmethod
-    def box(cls, xmin, xmax, ymin, ymax, stiffness=3.0e8, friction=0.0) -> "Walls":
+    def box(cls, xmin, xmax, ymin, ymax, stiffness=None, friction=0.0) -> "Walls":
         """Four walls: 0 left, 1 right, 2 bottom, 3 top, lengths from the opposite pair."""
         if not (xmax > xmin and ymax > ymin):
             raise SceneError("walls.box", f"x [{xmin}, {xmax}], y [{ymin}, {ymax}] is empty",
@@ -133,6 +137,14 @@ class Walls:
         walls = cls(normal=BOX_NORMALS,
                     position=[xmin, -xmax, ymin, -ymax], stiffness=stiffness, friction=friction)
         walls.length_walls[:] = [[2, 3], [2, 3], [0, 1], [0, 1]]
+        return walls
+
+    def with_stiffness(self, stiffness):
+        """A copy whose stiffness left at None is ``stiffness`` (the normal law's default)."""
+        if self.stiffness is not None:
+            return self
+        walls = copy.copy(self)
+        walls.stiffness = np.full(self.count, float(stiffness))
         return walls
 
     def set_velocity(self, wall, speed):

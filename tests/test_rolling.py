@@ -241,3 +241,13 @@ def test_a_frictionless_wall_turns_no_disk_whatever_the_others(device):
         assert sim.wall_state().contacts[2] == 1  # on the floor
         spins.append(sim.state().angular_velocity[0])
     assert spins[0] == 30.0 and spins[1] == 30.0
+
+
+def test_no_rolling_spring_stores_no_energy():
+    """Under K'_s = 0 an unset rolling stiffness is 0 (k_roll = K'_s): no spring, so no
+    energy (0, not 0/0), while a rolling spring of its own stores M^2 / (2 k_roll Rbar^2)."""
+    law = mhwarp.LinearContact(shear_stiffness=0.0, rolling=0.1)
+    moment, rbar = np.array([0.0, 2.0e-3]), np.array([1.0e-3, 1.0e-3])
+    np.testing.assert_array_equal(law.rolling.energy(moment, rbar, law), [0.0, 0.0])
+    own = mhwarp.LinearContact(shear_stiffness=0.0, rolling=mhwarp.RollingResistance(0.1, 1.0e8))
+    np.testing.assert_allclose(own.rolling.energy(moment, rbar, own), [0.0, 0.5 * 4.0e-6 / (1.0e8 * 1.0e-6)])

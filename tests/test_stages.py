@@ -4,6 +4,7 @@ stage is known by its name outside its own module."""
 
 import ast
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -141,3 +142,34 @@ def test_no_stage_is_tested_by_its_name_outside_the_stages():
     # the check finds what it looks for
     assert named_stage_tests(ast.parse('if "shear" in config.stages or stages[-2:] != ["bond", "x"]: pass'),
                              names) == [1, 1]
+
+
+def test_a_stage_after_the_shear_runs_without_the_shears_writers(relax, tmp_path):
+    """Listed after the shear, the relaxation continues the sheared specimen, but the
+    shear's frames and snapshots ended with the shear: its stage end writes no frame into
+    vtk/ and leaves results.h5's end-of-shear disks where the shear ended."""
+    import h5py
+    short = dict(final_axial_strain=0.004, shear_ramp_strain=0.0004, frame_every_strain=0.002,
+                 record_every_strain=0.0005, checkpoint_every_strain=0.002)
+    config = load_scene(None, **dict(SMALL, output_vtk=True), **short,
+                        stages=["generate", "consolidate", "shear", "relax"])
+    Pipeline(config, tmp_path, device="cpu", log=io.StringIO()).run()
+    sheared = mhwarp.Simulation.from_checkpoint(tmp_path / "checkpoints" / "shear.h5")
+    relaxed = mhwarp.Simulation.from_checkpoint(tmp_path / "checkpoints" / "relax.h5")
+    assert relaxed.step_count == sheared.step_count + RELAX_STEPS
+    times = [float(t) for t in re.findall(r'timestep="([0-9.e+-]+)"', (tmp_path / "vtk" / "particles.pvd").read_text())]
+    assert max(times) <= sheared.time * (1 + 1e-9)  # no frame of the relaxation
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        last = f["particles/all/position/step"][()][-1]
+    assert last == sheared.step_count
+
+
+def test_a_batch_starts_where_its_facts_hold_whatever_stands_between(relax):
+    """The batched shear starts from bonded specimens: a relaxation between the bonds and
+    the shear keeps them (it undoes nothing), so the list batches; without the bond stage
+    it is refused in one line naming the stage to list."""
+    from mhwarp.biaxial.stages.registry import batched_stage
+    assert batched_stage(["generate", "consolidate", "bond", "relax", "shear"]).name == "shear"
+    with pytest.raises(SceneError, match="does not end with bond, shear") as refused:
+        batched_stage(["generate", "consolidate", "relax", "shear"])
+    assert "\n" not in str(refused.value)

@@ -4,6 +4,7 @@ uninterrupted one; a batch of members made from scene_now keeps their bonds' res
 
 import json
 import re
+from pathlib import Path
 from types import SimpleNamespace
 
 import h5py
@@ -201,3 +202,43 @@ def test_a_checkpoint_of_format_7_resumes_bitwise(device, tmp_path):
         resumed.run(300)
         assert np.array_equal(resumed.state().position, sim.state().position), path.name
         assert np.array_equal(resumed.wall_state().force, sim.wall_state().force), path.name
+
+
+def test_a_checkpoint_written_by_format_7_code_resumes_to_its_bits(tmp_path):
+    """tests/data/checkpoint-format7.h5 was written by the code of format 7 (commit 3823715,
+    tests/data/make_format7.py): loaded today it has its writers back, and 50 more steps
+    reach the positions that code reached (no wall parameter rows in the file: they are the
+    law's)."""
+    import shutil
+    data = Path(__file__).parent / "data"
+    path = tmp_path / "checkpoint-format7.h5"
+    shutil.copy(data / "checkpoint-format7.h5", path)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format_version"] == 7 and "wall_contact_parameters" not in f["control"]
+    sim = mhwarp.Simulation.from_checkpoint(path, device="cpu")
+    assert [w.kind for w in sim.writers] == ["vtk", "results"]
+    sim.run(50)
+    np.testing.assert_array_equal(sim.state().position, np.load(data / "checkpoint-format7-after50.npy"))
+
+
+def test_a_state_of_a_stiffer_law_and_its_smaller_dt_loads(device):
+    """A Simulation whose dt is above the stable step of a stiffer law takes a state saved
+    under that law with its smaller dt: the saved dt is checked against the saved law, not
+    against the law in force while loading (and a dt above the saved law's step is refused)."""
+    from mhwarp.errors import StabilityError
+    scene = mhwarp.Scene(position=[[0.0, 0.0], [0.0074, 0.0]], radius=[0.00375, 0.00375])
+    stiff = mhwarp.LinearContact(normal_stiffness=3.0e10)
+    scene_stiff = mhwarp.Scene(position=scene.position, radius=scene.radius)
+    scene_stiff.contact = stiff
+    saved = mhwarp.Simulation(scene_stiff, device=device)
+    saved.run(10)
+    soft = mhwarp.Simulation(scene, device=device)
+    assert soft.dt > saved.critical_dt  # soft's dt is unstable under the stiff law
+    soft.load_state_dict(saved.state_dict())
+    assert soft.dt == saved.dt and soft.control.contact == stiff and soft.step_count == 10
+    np.testing.assert_array_equal(soft.state().position, saved.state().position)
+    state = saved.state_dict()
+    state["control"]["dt"] = 2.0 * saved.critical_dt
+    state["control"]["time_segments"] = [[0, 0.0, 2.0 * saved.critical_dt]]
+    with pytest.raises(StabilityError, match="critical step"):
+        mhwarp.Simulation(scene, device=device).load_state_dict(state)

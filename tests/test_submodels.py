@@ -2,6 +2,7 @@
 normal law, the Hertz-type spring F_n = k_h u^1.5, acts between disks and at walls against
 its closed forms, is chosen by a scene key, and is named in no file but the sub-model ones."""
 
+import json
 import math
 import re
 import warnings
@@ -144,3 +145,30 @@ def test_the_variant_is_named_only_in_the_sub_model_files():
         if re.search(r"hertz", path.read_text(), flags=re.IGNORECASE):
             naming.add(path.relative_to(ROOT).as_posix())
     assert naming == {"kernels/contact_laws.py", "mhwarp/physics/laws.py"}
+
+
+def test_walls_of_no_given_stiffness_take_the_normal_laws_default(tmp_path):
+    """Walls.box() under the Hertz law meets disks with the Hertz law's default k_h (not the
+    linear law's 3e8 N/m), its results file names the unit N/m^1.5; under the linear law
+    the same walls take 3e8 N/m; a run cannot change its normal model (the walls' stiffness
+    and the servo are that law's): set_contact refuses it in one line."""
+    import h5py
+    from mhwarp.io.writers import ResultsWriter
+    from mhwarp.io.triggers import Periodic
+    for law, stiffness, unit in ((HERTZ, HertzNormal.stiffness, "N/m^1.5"), (mhwarp.LinearContact(), 3.0e8, "N/m")):
+        scene = mhwarp.Scene(position=[[0.01, 0.01]], radius=[R], density=RHO)
+        scene.contact = law
+        scene.walls = mhwarp.Walls.box(0.0, 0.02, 0.0, 0.02)
+        out = tmp_path / law.normal.model
+        sim = mhwarp.Simulation(scene, dt=1e-8, device="cpu", output_dir=out, writers=[ResultsWriter(Periodic(10))])
+        assert scene.walls.stiffness is None  # the scene given is left as it was
+        np.testing.assert_array_equal(sim.scene.walls.stiffness, [stiffness] * 4)
+        sim.run(10)
+        sim.close()
+        with h5py.File(out / "run.h5", "r") as f:
+            assert json.loads(f["parameters"].attrs["units"])["wall_stiffness"] == unit
+    hertz = mhwarp.Scene(position=[[0.01, 0.01]], radius=[R], density=RHO)
+    hertz.contact = HERTZ
+    with pytest.raises(ValueError, match="normal model 'hertz' cannot become 'linear'") as refused:
+        mhwarp.Simulation(hertz, dt=1e-8, device="cpu").set_contact(mhwarp.LinearContact())
+    assert "\n" not in str(refused.value)

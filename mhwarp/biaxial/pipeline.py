@@ -219,8 +219,13 @@ class Pipeline:
             stage = STAGE_TYPES[names[index]]
             if self.log:
                 print(f"stage {index + 1}/{len(names)}: {stage.name}", file=self.log, flush=True)
+            before = list(sim.writers) if sim is not None else []
             sim = stage.run(self, sim, resume if index == start else None)
             self.end_stage(stage.name, sim)
+            if index + 1 < len(names):  # a stage's own writers (the shear's frames) end with it
+                for writer in [w for w in sim.writers if w not in before]:
+                    sim.remove_writer(writer)
+                    writer.close(sim, "complete")
         return self.finish(sim, time.perf_counter() - started)
 
     def is_complete(self):

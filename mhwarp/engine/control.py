@@ -117,6 +117,10 @@ class Control:
         if not isinstance(contact, ContactLaw):
             raise TypeError(f"set_contact takes a ContactLaw (e.g. mhwarp.LinearContact(...)), not {contact!r}")
         kinds_changed = contact.kernel_kinds != self.contact.kernel_kinds
+        if type(contact.normal) is not type(self.contact.normal):
+            raise ValueError(f"set_contact: the normal model {self.contact.normal.model!r} cannot become "
+                             f"{contact.normal.model!r} in a run (the walls' stiffness and the servo are the normal "
+                             "law's); make a new Simulation (Simulation.scene_now() with the new law)")
         if kinds_changed and contact.history_slots != self.contact.history_slots:
             raise ValueError("a contact law with other history slots needs a new Simulation "
                              "(Simulation.scene_now() and carry_contacts_from())")
@@ -239,12 +243,12 @@ class Control:
         allow_unstable = bool(state.pop("allow_unstable", self.allow_unstable))
         contact = state.pop("contact", None)
         if contact is not None and contact != self.contact.to_dict():
-            self.set_contact(type(self.contact).from_dict(contact), allow_unstable=allow_unstable)
+            # the saved dt is checked against the saved law below, not against the law in force
+            self.set_contact(type(self.contact).from_dict(contact), allow_unstable=True)
         if "local_damping" in state and float(state["local_damping"]) != self.local_damping:
             self.set_local_damping(state["local_damping"])
         state.pop("local_damping", None)
-        if "dt" in state:
-            self.dt = self._checked_dt(state.pop("dt"), allow_unstable or self.allow_unstable)
+        self.dt = self._checked_dt(state.pop("dt", self.dt), allow_unstable or self.allow_unstable)
         self.allow_unstable = allow_unstable or self.allow_unstable
         if "time_segments" in state:
             self.time_segments = self._checked_segments(state.pop("time_segments"))
@@ -253,14 +257,18 @@ class Control:
         if self.time_segments[-1][2] != self.dt:
             raise StateDictError("time_segments", f"end at dt = {self.time_segments[-1][2]!r} s, not the dt in force "
                                  f"{self.dt!r} s")
-        saved = state.pop("contact_parameters", None)
-        if saved is not None:
-            saved, own = np.asarray(saved), self.contact_parameters.numpy()
-            if saved.dtype == own.dtype and not np.array_equal(saved, own):
-                raise StateDictError("contact_parameters", "is not what its contact law gives")
-        elif strict:
-            raise StateDictError("contact_parameters", "is missing")
-        load_arrays(device_arrays(self, {"contact_parameters"}), state, strict)
+        # the law's parameter rows, of pairs and of walls, are the law's: checked against it in
+        # the same precision, never loaded (files before format 8 have no wall rows)
+        for name in ("contact_parameters", "wall_contact_parameters"):
+            saved, own = state.pop(name, None), getattr(self, name).numpy()
+            if saved is not None:
+                saved = np.asarray(saved)
+                if saved.dtype == own.dtype and not np.array_equal(saved, own):
+                    raise StateDictError(name, "is not what its contact law gives: load it into a Simulation of "
+                                         "the scene and law that saved it")
+            elif strict and name == "contact_parameters":
+                raise StateDictError(name, "is missing: the file is not a whole state dict of a Simulation")
+        load_arrays(device_arrays(self, {"contact_parameters", "wall_contact_parameters"}), state, strict)
         self._wall_mode_host = self.wall_mode.numpy().copy()
         self.kernels_changed = True
 

@@ -88,7 +88,7 @@ def pair_springs(scene):
             normal, shear, rolling = max(normal, bn), max(shear, bs), max(rolling, br)
             what = "bond"
     if scene.walls is not None and scene.walls.count:
-        normal = max(normal, float(np.max(c.wall_stiffness_bounds(scene.walls.stiffness, radius))))
+        normal = max(normal, float(np.max(c.wall_stiffness_bounds(walls_stiffness(scene), radius))))
     return normal, shear, rolling, what
 
 
@@ -123,3 +123,10 @@ def critical_time_step(scene):
                    f"springs K_n = {normal:.4g} N/m, K_s = {shear:.4g} N/m, K_m = {rolling:.4g} N m/rad: "
                    f"omega_max = {omega:.4g} rad/s, {dt / single:.3f} of the single-spring step 2 sqrt(m/K_n)")
     return dt, description
+
+
+def walls_stiffness(scene):
+    """The walls' stiffness, the normal law's default where none was given (Walls(stiffness=None))."""
+    if scene.walls.stiffness is not None:
+        return scene.walls.stiffness
+    return np.full(scene.walls.count, scene.contact.wall_stiffness_parameter.default)

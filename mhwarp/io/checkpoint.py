@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine.state_dict import StateDictError
-from ..kernels import STATUS_SIZE
+from ..kernels import BREAK_MODE_NAMES, STATUS_SIZE
 from ..physics.bonds import Bonds, Calibration
 from ..physics.hydrate import HydrateState
 from ..physics.laws import ContactLaw
@@ -215,8 +215,9 @@ def check_indices(data, path, particle_count, bond_count, wall_count):
                 fail("/state/neighbor_bond names a bond of another pair")
         if np.any((state["bond_intact"] != 0) & (state["bond_intact"] != 1)):
             fail("/state/bond_intact holds values other than 0 and 1")
-        if np.any((state["bond_break_mode"] < 0) | (state["bond_break_mode"] > 4)):
-            fail("/state/bond_break_mode outside the break modes 0-4")
+        last = len(BREAK_MODE_NAMES) - 1
+        if np.any((state["bond_break_mode"] < 0) | (state["bond_break_mode"] > last)):
+            fail(f"/state/bond_break_mode outside the break modes 0-{last}")
     if wall_count:
         if np.any((data["control"]["wall_mode"] != 0) & (data["control"]["wall_mode"] != 1)):
             fail("/control/wall_mode holds values other than 0 (driven) and 1 (servo)")
@@ -340,7 +341,8 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
                 sim = Simulation.from_state_dict(state, scene, device=device, half_pairs=half_pairs, threads=threads,
                                                  output_dir=output_dir)
             except StateDictError as error:
-                raise CheckpointError(f"checkpoint {path} is inconsistent: {error}") from None
+                raise CheckpointError(f"checkpoint {path} is inconsistent: {error}. Fix: resume it with the mhwarp "
+                                      "commit that wrote it, or from an earlier checkpoint of the run") from None
             extra = json.loads(f["extra"].attrs["json"])
             if not isinstance(extra, dict):
                 raise CheckpointError(f"checkpoint {path} is inconsistent: /extra is not a JSON object")

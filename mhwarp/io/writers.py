@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kernels import BREAK_MODE_NAMES
 from .results import Results, box_edges, provenance, snapshot
 from .triggers import Periodic, trigger_from_state_dict
 from .vtk import VTKSeries
@@ -96,8 +97,10 @@ class ResultsWriter(Writer):
     def open(self, sim, resume=False):
         parameters = dict(sim.parameters, **sim.scene_parameters(), dt=sim.dt, critical_dt=sim.critical_dt,
                           skin=sim.skin, rebuild=sim.solver.rebuild_policy)
+        units = {"wall_stiffness": sim.scene.contact.wall_stiffness_parameter.unit}  # the normal law's
         self.results = Results(sim.output_dir / "run.h5", parameters,
-                               provenance(str(sim.device), sim.seed, device_name=sim.device.name), resume=resume)
+                               provenance(str(sim.device), sim.seed, device_name=sim.device.name), resume=resume,
+                               units=units)
         if not resume:
             self.write(sim)
 
@@ -111,8 +114,9 @@ class ResultsWriter(Writer):
             r.record("wall_position", step, t, walls.position, "m")
         if len(bonds.pairs):
             r.record("intact_bonds", step, t, np.count_nonzero(bonds.intact), "1")
-            r.record("broken_bonds_by_mode", step, t, [np.count_nonzero(bonds.break_mode == k) for k in (1, 2, 3, 4)],
-                     "1 (tension, compression, shear, rolling)")
+            modes = range(1, len(BREAK_MODE_NAMES))  # the break modes (0: intact)
+            r.record("broken_bonds_by_mode", step, t, [np.count_nonzero(bonds.break_mode == k) for k in modes],
+                     f"1 ({', '.join(BREAK_MODE_NAMES[1:])})")
             r.set_breaks(bonds)
         # the disks at the start (the scene) and now, as H5MD particles
         scene = sim.scene

@@ -22,6 +22,15 @@ def meaning(fact):
     return FACTS.get(fact) or f"what {' or '.join(providers(fact)) or 'no stage'} provides"
 
 
+def holds_after(names):
+    """The facts that hold after the stages ``names`` ran in order."""
+    holds = set()
+    for name in names:
+        stage = STAGE_TYPES[name]
+        holds = (holds - set(stage.undoes)) | set(stage.provides)
+    return holds
+
+
 def check_stage_list(names):
     """Refuse a stage list the stages cannot run, in one line naming the fix: an unknown
     name, a repeat, a stage whose ``needs`` no stage before it provides or a stage before it
@@ -56,8 +65,9 @@ def check_stage_list(names):
 
 def batched_stage(names):
     """The stage a batched campaign runs as one batch for runs of the stage list ``names``:
-    its last, refused in one line unless it can be batched (``Stage.batch``) and the stage
-    before it provides what the batch starts from (its checkpoint is where the batch starts)."""
+    its last, refused in one line unless it can be batched (``Stage.batch``) and what the
+    batch starts from holds after the stages before it (the checkpoint of the stage before
+    it is where the batch starts)."""
     stages = stages_of(names)
     last = stages[-1]
     if not last.batchable:
@@ -65,7 +75,7 @@ def batched_stage(names):
         raise SceneError("run.stages", f"{list(names)} does not end with a stage that runs as a batch "
                          f"({', '.join(batchable)})", "batch runs that end with one, or run without --batched")
     fact = last.batch.starts_after
-    if len(stages) < 2 or fact not in stages[-2].provides:
+    if fact not in holds_after(names[:-1]):
         before = " or ".join(providers(fact)) or fact
         raise SceneError("run.stages", f"{list(names)} does not end with {before}, {last.name}",
                          f"batch runs that {before}, then {last.name} (the batch starts from the checkpoint of "
