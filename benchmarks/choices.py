@@ -41,6 +41,8 @@ ALTERNATIVES = {
                  "bonds take their contacts over, starting at the contacts' forces"),
     "ell-common-radius": ('[bonds]\nrolling_length = "common_radius"\n',
                           "the rolling strength's length ell = Rbar instead of the bond width B"),
+    "thickness-4": ("[bonds]\nbond_thickness_factor = 4.0\n",
+                    "bond thickness t = 4 A_b / B: the bond stiffnesses a quarter of the defaults' (t = A_b / B)"),
     "damping-0.35": ("[shear]\nshear_local_damping = 0.35\n", "Cundall alpha 0.35 while shearing (0.7 by default)"),
     "rate-0.025": ("[shear]\nstrain_rate = 0.025\n", "half the shear strain rate (0.05 /s by default)"),
     "rolling-0.151": ("[contact]\nrolling_coefficient = 0.151\n",
@@ -55,10 +57,18 @@ def keep_folder(args):
     return Path(args.results) / f"choices-{args.particles}"
 
 
-def bring_back(kept, out):
+def kept_name(run_name, first_seed):
+    """A run's name among the kept ones: the campaign's, with the seed where --first-seed gave it."""
+    return run_name if first_seed is None else f"{run_name}_seed{first_seed}"
+
+
+def bring_back(kept, out, first_seed=None):
     """Finished runs kept in the repository into the campaign folder (where --resume keeps them)."""
+    suffix = "" if first_seed is None else f"_seed{first_seed}"
     for run in sorted(kept.glob("S*")):
-        target = out / run.name
+        if suffix and not run.name.endswith(suffix) or not suffix and "_seed" in run.name:
+            continue  # a run of other seeds
+        target = out / run.name.removesuffix(suffix) if suffix else out / run.name
         if (run / "summary.json").exists() and not (target / "summary.json").exists():
             target.mkdir(parents=True, exist_ok=True)
             shutil.copy(run / "results.h5", target / "results.h5.partial")
@@ -66,16 +76,17 @@ def bring_back(kept, out):
             shutil.copy(run / "summary.json", target / "summary.json")
 
 
-def keep_finished(out, kept):
+def keep_finished(out, kept, first_seed=None):
     for run in sorted(out.glob("S*")):
-        if (run / "summary.json").exists() and not (kept / run.name / "summary.json").exists():
-            partial = kept / f"{run.name}.partial"
+        name = kept_name(run.name, first_seed)
+        if (run / "summary.json").exists() and not (kept / name / "summary.json").exists():
+            partial = kept / f"{name}.partial"
             shutil.rmtree(partial, ignore_errors=True)
             partial.mkdir(parents=True)
             for name in ("results.h5", "summary.json"):
                 shutil.copy(run / name, partial / name)
-            shutil.rmtree(kept / run.name, ignore_errors=True)
-            partial.rename(kept / run.name)
+            shutil.rmtree(kept / name, ignore_errors=True)
+            partial.rename(kept / name)
     # the alternative's tables from every run kept so far (a campaign command may have run only some)
     summarize_in_place(kept)
 
@@ -85,13 +96,16 @@ def run(args):
     for name in args.run:
         if name not in ALTERNATIVES:
             raise SystemExit(f"--run: no alternative {name!r} (have: {', '.join(ALTERNATIVES)})")
-        out, kept = Path(args.out) / f"n{args.particles}" / name, keep_folder(args) / name
+        first = args.first_seed
+        out = Path(args.out) / f"n{args.particles}" / (name if first is None else f"{name}-seed{first}")
+        kept = keep_folder(args) / name
         out.mkdir(parents=True, exist_ok=True)
         kept.mkdir(parents=True, exist_ok=True)
         if not args.batched:  # a batch runs whole in one call (--resume is for one process a run)
-            bring_back(kept, out)
-        scene = out.parent / f"{name}.toml"
-        scene.write_text("[run]\noutput_vtk = false\n" + ALTERNATIVES[name][0])
+            bring_back(kept, out, first)
+        scene = out.parent / f"{out.name}.toml"
+        seed = "" if first is None else f"seed = {first}\n"
+        scene.write_text("[run]\noutput_vtk = false\n" + seed + ALTERNATIVES[name][0])
         command = [mhwarp, "campaign", str(scene), "--overwrite" if args.batched else "--resume", "--output",
                    str(out), "--particles", str(args.particles), "--seeds", str(args.seeds), "--device", args.device,
                    "--pressures", *args.pressures, "--saturations", *args.saturations]
@@ -104,12 +118,12 @@ def run(args):
                 try:
                     process.wait(timeout=60)
                 except subprocess.TimeoutExpired:
-                    keep_finished(out, kept)
+                    keep_finished(out, kept, first)
         finally:
             if process.poll() is None:
                 process.terminate()
                 process.wait()
-            keep_finished(out, kept)
+            keep_finished(out, kept, first)
         print(f"{name}: campaign rc={process.returncode}", flush=True)
 
 
@@ -128,6 +142,13 @@ def paired(base, alt, key):
         if k in index:
             out.setdefault(k[:2], []).append(float(r[key]) - float(index[k][key]))
     return out
+
+
+def verdict(row):
+    """yes / no, or what the runs cannot tell (a strength fit needs several pressures)."""
+    if "nan" in row["measured"]:
+        return "not measured (one pressure: no Mohr-Coulomb fit)"
+    return "yes" if row["reproduced"] else "no"
 
 
 def borrowed_of(info):
@@ -173,7 +194,7 @@ def report(args):
         seeds = ", ".join(map(str, info["seeds"]))
         lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.{borrowed_of(info)}", "",
                   "| finding | measured | reproduced |", "|---|---|---|"]
-        lines += [f"| {r['finding']} | {r['measured']} | {'yes' if r['reproduced'] else 'no'} |" for r in entry["rows"]]
+        lines += [f"| {r['finding']} | {r['measured']} | {verdict(r)} |" for r in entry["rows"]]
         if "paired" in entry:
             lines += ["", "Change from the defaults, specimen by specimen (mean +- SE over seeds):", "",
                       "| S_Hb @ sigma3 [MPa] | " + " | ".join(KEYS) + " |", "|---|" + "---|" * len(KEYS)]
@@ -196,6 +217,8 @@ def main(argv=None):
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--particles", type=int, default=1500)
     parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--first-seed", type=int, default=None,
+                        help="the first seed (default the scene's); its runs are kept as <run>_seed<N>")
     parser.add_argument("--pressures", nargs="+", default=["5e5", "1e6", "2e6"])
     parser.add_argument("--saturations", nargs="+", default=["0", "0.15", "0.24", "0.41"])
     parser.add_argument("--workers", type=int, default=2)
@@ -207,6 +230,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if not args.run and not args.report:
         parser.error("give --run ALTERNATIVE... or --report")
+    if args.first_seed is not None and args.seeds != 1:
+        raise SystemExit("--first-seed goes with --seeds 1 (one seed a call: its runs are kept as <run>_seed<N>)")
     if args.run:
         run(args)
     if args.report:

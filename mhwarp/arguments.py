@@ -38,6 +38,7 @@ def scene_parameters(scene, contact=None):
     elif scene.bonds is not None:
         b = scene.bonds
         params.update(bond_count=len(b.pairs), bond_beta=b.beta, bond_thickness=str(b.thickness),
+                      bond_thickness_factor=b.thickness_factor,
                       bond_rolling_length=b.rolling_length, bond_calibration=b.calibration.name,
                       hydrate_pore_pressure=b.hydrate.pore_pressure, hydrate_temperature=b.hydrate.temperature,
                       hydrate_density=b.hydrate.density, hydrate_young_modulus=b.hydrate.young_modulus,

@@ -115,3 +115,39 @@ def test_bonds_at_contacts():
     assert bonding_saturation(bonds.beta, [0.004, 0.004], area, (area - solid) / solid) == pytest.approx(0.001)
     with pytest.raises(ValueError, match="itself"):
         Bonds(pairs=[(1, 1)], beta=1.0)
+
+
+def test_the_thickness_factor_scales_the_bond_stiffnesses_alone():
+    """bonds.bond_thickness_factor f: t = f A_b / B, so K_n = B E / t, K_s and k_r fall as
+    1 / f while the strengths stay; the power laws the device reads follow; the scene key
+    is read and checked."""
+    from mhwarp.biaxial.schema import config_from_toml
+    from mhwarp.physics.bonds import KERNEL_PROPERTIES
+    rng = np.random.default_rng(3)
+    radius = rng.uniform(0.003, 0.0045, size=20)
+    pairs = np.stack([np.arange(0, 20, 2), np.arange(1, 20, 2)], axis=1)
+    one, four = (Bonds(pairs=pairs, beta=0.7, thickness_factor=f).properties(radius) for f in (1.0, 4.0))
+    np.testing.assert_allclose(four.thickness, 4.0 * one.thickness, rtol=1e-15)
+    for name in ("normal_stiffness", "shear_stiffness", "rolling_stiffness"):
+        np.testing.assert_allclose(getattr(four, name), getattr(one, name) / 4.0, rtol=1e-14, err_msg=name)
+    for name in ("tensile_strength", "compressive_strength", "rolling_coefficient"):
+        np.testing.assert_array_equal(getattr(four, name), getattr(one, name))
+    bonds = Bonds(pairs=pairs, beta=0.7, thickness_factor=4.0)
+    for (c, p), name in zip(bonds.power_laws(), KERNEL_PROPERTIES):
+        np.testing.assert_allclose(c * four.common_radius**p, getattr(four, name), rtol=1e-12, err_msg=name)
+    assert config_from_toml("[bonds]\nbond_thickness_factor = 4.0\n").bond_thickness_factor == 4.0
+    with pytest.raises(mhwarp.SceneError, match="bonds.bond_thickness_factor"):
+        config_from_toml("[bonds]\nbond_thickness_factor = 0.0\n")
+    with pytest.raises(ValueError, match="thickness factor"):
+        Bonds(pairs=pairs, beta=0.7, thickness_factor=-1.0).properties(radius)
+
+
+def test_a_checkpoint_keeps_the_thickness_factor(tmp_path):
+    scene = mhwarp.Scene(position=[[0.0, 0.0], [0.0075, 0.0]], radius=[0.00375, 0.00375])
+    scene.bonds = Bonds(pairs=[[0, 1]], beta=0.7, thickness_factor=4.0)
+    sim = mhwarp.Simulation(scene, device="cpu")
+    sim.run(5)
+    back = mhwarp.Simulation.from_checkpoint(sim.save_checkpoint(tmp_path / "c.h5"), device="cpu")
+    assert back.scene.bonds.thickness_factor == 4.0
+    np.testing.assert_array_equal(back.model.bond_properties.normal_stiffness,
+                                  sim.model.bond_properties.normal_stiffness)

@@ -143,6 +143,9 @@ SETTINGS = (
       low_open=True),
     S("rolling_length", "bonds", "str", "width", "", "length `ell` of the bonds' rolling strength `R_rb`: the "
       "bond width `B` or the common radius `Rbar`", choices=("width", "common_radius")),
+    S("bond_thickness_factor", "bonds", "float", 1.0, "1", "the bond thickness `t` as a multiple of `A_b / B` "
+      "(the mean thickness of the bond area); the bond stiffnesses `K_n = B E / t` scale with its inverse",
+      low=0.0, high=100.0, low_open=True),
     S("bond_gap_tolerance", "bonds", "float", 0.0, "m", "pairs whose gap is at most this are bonded too (0: the "
       "touching contacts only; at most half the smallest diameter)", low=0.0, high=1.0),
     S("bond_formation", "bonds", "str", "parallel", "", "`parallel`: stress-free bonds acting beside their "

@@ -103,7 +103,7 @@ def save(sim, path, extra=None):
                 h, cal = b.hydrate, b.calibration
                 bg.attrs["config"] = json.dumps({
                     "beta": b.beta, "thickness": b.thickness, "rolling_length": b.rolling_length,
-                    "formation": b.formation,
+                    "formation": b.formation, "thickness_factor": b.thickness_factor,
                     "hydrate": [h.pore_pressure, h.temperature, h.density],
                     "calibration": [cal.name, cal.shear_factor, cal.shear_slope, cal.shear_exponent,
                                     cal.rolling_factor, cal.rolling_slope, cal.rolling_exponent]})
@@ -324,7 +324,8 @@ def load(path, simulation_class, device=None, precision=None, half_pairs=None, t
                                     rolling_length=config["rolling_length"], formation=config["formation"],
                                     initial_normal_force=bg["initial_normal_force"][()],
                                     initial_shear_force=bg["initial_shear_force"][()],
-                                    rest_length=bg["rest_length"][()] if "rest_length" in bg else None)
+                                    rest_length=bg["rest_length"][()] if "rest_length" in bg else None,
+                                    thickness_factor=float(config.get("thickness_factor", 1.0)))
             settings = json.loads(f.attrs["settings"])
             state = read_state(f, settings, version, scene.count)
             cell_capacity = state["state"]["cell_capacity"]

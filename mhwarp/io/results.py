@@ -60,7 +60,8 @@ PARTICLE_UNITS = {"position": "m", "velocity": "m/s", "angle": "rad", "angular_v
 PARAMETER_UNITS = {"dt": "s", "critical_dt": "s", "skin": "m", "radius_min": "m", "radius_max": "m",
                    "density": "kg/m^3", **contact_parameter_units(), "local_damping": "1", "gravity": "m/s^2",
                    "wall_stiffness": "N/m", "particle_count": "disks", "wall_count": "walls", "bond_count": "bonds",
-                   "bond_beta": "1", "hydrate_pore_pressure": "Pa", "hydrate_temperature": "degC",
+                   "bond_beta": "1", "bond_thickness_factor": "1", "hydrate_pore_pressure": "Pa",
+                   "hydrate_temperature": "degC",
                    "hydrate_density": "kg/m^3", "hydrate_young_modulus": "Pa", "hydrate_compressive_strength": "Pa",
                    "hydrate_tensile_strength": "Pa"}
 

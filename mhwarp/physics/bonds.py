@@ -12,6 +12,7 @@ Units: m, N/m, N m/m, Pa (2D quantities per metre of thickness).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,11 +117,13 @@ class BondProperties:
 
 
 def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=None,
-                    calibration: Calibration = CEMENT, rolling_length: str = "width") -> BondProperties:
+                    calibration: Calibration = CEMENT, rolling_length: str = "width",
+                    thickness_factor: float = 1.0) -> BondProperties:
     """Geometry, stiffness and strength of bonds between disks of radii ``radius_1`` and
     ``radius_2`` [m] (arrays or scalars) for one ``beta`` and hydrate state.
 
-    thickness: bond thickness t [m]; default A_b / B (docs/physics.md fix).
+    thickness: bond thickness t [m]; default ``thickness_factor`` A_b / B (docs/physics.md
+    fix; the factor 1 by default: K_n = B E / t scales with its inverse).
     rolling_length: ``"width"`` (ell = B, default) or ``"common_radius"`` (ell = Rbar).
     """
     r1 = np.atleast_1d(np.asarray(radius_1, dtype=np.float64))
@@ -132,8 +135,10 @@ def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=N
         raise ValueError(f"beta = {beta:g} must lie in (0, 2]")
     rbar = 2.0 * r1 * r2 / (r1 + r2)
     width = beta * rbar
+    if not (math.isfinite(thickness_factor) and thickness_factor > 0.0):
+        raise ValueError(f"bond thickness factor = {thickness_factor} must be a positive number")
     if thickness is None:
-        t = rbar**2 * bond_area_factor(beta) / width
+        t = thickness_factor * (rbar**2 * bond_area_factor(beta) / width)
     else:
         t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), rbar.shape).copy()
         if np.any(t <= 0.0):
@@ -180,9 +185,10 @@ class Bonds:
     """Hydrate bonds of a scene: disk pairs, one ``beta`` and the hydrate state.
 
     pairs: (bond_count, 2) disk indices; beta: B / Rbar; thickness: t [m] or None for
-    A_b / B; calibration: envelope record (CEMENT for MH); rolling_length: 'width' or
-    'common_radius'. The bonds form in the scene's initial configuration; their forces
-    start at ``initial_normal_force`` and ``initial_shear_force`` [N/m] (default zero).
+    ``thickness_factor`` A_b / B (factor 1 by default); calibration: envelope record
+    (CEMENT for MH); rolling_length: 'width' or 'common_radius'. The bonds form in the
+    scene's initial configuration; their forces start at ``initial_normal_force`` and
+    ``initial_shear_force`` [N/m] (default zero).
     formation: 'parallel' (default): the unbonded contact of a bonded pair keeps acting
     beside the intact bond, which carries only what happens after bonding and is tested
     for failure on its own forces (a stress-free bond, PFC's parallel-bond convention);
@@ -203,6 +209,7 @@ class Bonds:
     initial_shear_force: np.ndarray | None = None
     formation: str = "parallel"
     rest_length: np.ndarray | None = None
+    thickness_factor: float = 1.0
 
     def __post_init__(self):
         if self.formation not in BOND_FORMATIONS:
@@ -259,7 +266,8 @@ class Bonds:
             raise SceneError("bonds.pairs", f"names disk {int(self.pairs.max())}, but the scene has "
                              f"{len(radius)} disks", "give disk indices 0 ... N-1 of this scene")
         return bond_properties(radius[self.pairs[:, 0]], radius[self.pairs[:, 1]], self.beta,
-                               self.hydrate, self.thickness, self.calibration, self.rolling_length)
+                               self.hydrate, self.thickness, self.calibration, self.rolling_length,
+                               self.thickness_factor)
 
     def power_laws(self):
         """Every property the bond law reads (KERNEL_PROPERTIES) as c Rbar^p: a (9, 2) array
@@ -267,7 +275,7 @@ class Bonds:
         state and thickness per scene each is a power of the common radius alone, so the
         device derives them from the two radii instead of reading them per bond."""
         one, two, three = (bond_properties(r, r, self.beta, self.hydrate, self.thickness, self.calibration,
-                                           self.rolling_length) for r in (1.0, 2.0, 3.0))
+                                           self.rolling_length, self.thickness_factor) for r in (1.0, 2.0, 3.0))
         laws = []
         for name in KERNEL_PROPERTIES:
             c, doubled, tripled = (float(getattr(props, name)[0]) for props in (one, two, three))

@@ -60,7 +60,7 @@ class Bond(Stage):
             found = key[where] == pairs[:, 0] * len(r) + pairs[:, 1]
             initial = {name: np.where(found, values[where], 0.0) for name, values in initial.items()}
         bonds = Bonds(pairs=pairs, beta=beta, hydrate=c.hydrate, rolling_length=c.rolling_length,
-                      formation=c.bond_formation, **initial)
+                      formation=c.bond_formation, thickness_factor=c.bond_thickness_factor, **initial)
         scene = sim.scene_now(bonds=bonds)
         scene.contact = c.contact  # the shearing friction from here on
         nxt = Simulation(scene, device=pipeline.device, threads=pipeline.threads)
