@@ -90,9 +90,9 @@ class Walls:
 
     A disk of radius r touching wall w meets it through the scene's contact law, with
     ``stiffness[w]`` as the normal law's stiffness (the linear law:
-    ``stiffness[w] * (r - (n . x - position))`` [N/m] along n; the Hertz-type law: k_h
-    [N/m^1.5]; None: the default of the scene's normal law, 3e8 N/m or 6e10 N/m^1.5, taken
-    when a Simulation is made) and, with ``friction[w] > 0``,
+    ``stiffness[w] * (r - (n . x - position))`` [N/m] along n; another normal law: its own
+    stiffness parameter, in its unit; None: the default of the scene's normal law, taken
+    when a Simulation is made, 3e8 N/m meanwhile) and, with ``friction[w] > 0``,
     the tangential law of the contact's shear stiffness capped at ``friction[w] * F_n``. Each wall is either driven at a
     speed along its normal [m/s] or servo-controlled toward a target stress [Pa] over its
     length, the gap between two opposite walls (``length_walls``) or a fixed length [m].
@@ -106,9 +106,11 @@ class Walls:
         self.normal = normal / lengths[:, None]
         count = len(self.normal)
         self.position = _finite_array("walls.position", _broadcast("walls.position", position, count), ())
-        self.stiffness = None if stiffness is None else np.array(
-            [_positive("walls.stiffness", s, "N/m or N/m^1.5, the normal law's")
-             for s in _broadcast("walls.stiffness", stiffness, count).astype(float)])
+        # None: the normal law's default, taken by Simulation (with_stiffness); 3e8 N/m till then
+        self._stiffness = np.array([_positive("walls.stiffness", s, "N/m, or the normal law's unit")
+                                   for s in _broadcast("walls.stiffness", 3.0e8 if stiffness is None else stiffness,
+                                                       count).astype(float)])
+        self.stiffness_default = stiffness is None
         self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
                                   for f in _broadcast("walls.friction", friction, count).astype(float)])
         self.velocity = np.zeros(count)
@@ -139,9 +141,19 @@ class Walls:
         walls.length_walls[:] = [[2, 3], [2, 3], [0, 1], [0, 1]]
         return walls
 
+    @property
+    def stiffness(self):
+        """Each wall's normal-law stiffness (N/m for the linear law)."""
+        return self._stiffness
+
+    @stiffness.setter
+    def stiffness(self, value):  # a stiffness set is given: no longer the law's default
+        self._stiffness = np.asarray(value, dtype=float)
+        self.stiffness_default = False
+
     def with_stiffness(self, stiffness):
         """A copy whose stiffness left at None is ``stiffness`` (the normal law's default)."""
-        if self.stiffness is not None:
+        if not self.stiffness_default:
             return self
         walls = copy.copy(self)
         walls.stiffness = np.full(self.count, float(stiffness))

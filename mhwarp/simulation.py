@@ -68,7 +68,7 @@ class Simulation:
                  graph_steps=50, neighbor_capacity=12, cell_capacity=8, use_graph=True, max_initial_overlap=0.5,
                  specialize=True, output_dir=None, writers=None, seed=None, parameters=None, half_pairs=None,
                  threads=None, _model_state=None):
-        if scene.walls is not None and getattr(scene.walls, "stiffness", 0) is None:
+        if scene.walls is not None and getattr(scene.walls, "stiffness_default", False):
             # walls of no given stiffness: the normal law's default (the scene itself is left as it is)
             scene = copy.copy(scene)
             scene.walls = scene.walls.with_stiffness(scene.contact.wall_stiffness_parameter.default)

@@ -161,7 +161,7 @@ def test_walls_of_no_given_stiffness_take_the_normal_laws_default(tmp_path):
         scene.walls = mhwarp.Walls.box(0.0, 0.02, 0.0, 0.02)
         out = tmp_path / law.normal.model
         sim = mhwarp.Simulation(scene, dt=1e-8, device="cpu", output_dir=out, writers=[ResultsWriter(Periodic(10))])
-        assert scene.walls.stiffness is None  # the scene given is left as it was
+        assert scene.walls.stiffness_default  # the scene given is left as it was
         np.testing.assert_array_equal(sim.scene.walls.stiffness, [stiffness] * 4)
         sim.run(10)
         sim.close()

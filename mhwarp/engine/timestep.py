@@ -127,6 +127,6 @@ def critical_time_step(scene):
 
 def walls_stiffness(scene):
     """The walls' stiffness, the normal law's default where none was given (Walls(stiffness=None))."""
-    if scene.walls.stiffness is not None:
+    if not getattr(scene.walls, "stiffness_default", False):
         return scene.walls.stiffness
     return np.full(scene.walls.count, scene.contact.wall_stiffness_parameter.default)
