@@ -250,8 +250,7 @@ class RollingResistance(SubModel):
         return self.stiffness_factor(law) * rbar**2
 
     def energy(self, moment, rbar, law):
-        """Elastic energy [J/m] of spring moments ``moment`` [N m/m]: M^2 / (2 k_r) (0 without a
-        spring: k_roll = 0 when unset under K'_s = 0)."""
+        """Elastic energy [J/m] of spring moments ``moment`` [N m/m]: M^2 / (2 k_r) (0 if k_r = 0)."""
         if self.stiffness_factor(law) == 0.0:
             return np.zeros_like(np.asarray(moment, dtype=float))
         return 0.5 * np.square(moment) / self.stiffness_at(rbar, law)
@@ -344,8 +343,7 @@ class ContactLaw:
 
     @property
     def wall_stiffness_parameter(self):
-        """The normal sub-model's Parameter a wall's stiffness stands in for (its unit and
-        default: a wall's stiffness left at None takes that default)."""
+        """The normal sub-model's Parameter a wall's stiffness stands for (unit, default)."""
         return next(p for p in self.normal.PARAMETERS if p.wall == "stiffness")
 
     def wall_stiffness_bounds(self, stiffness, radius):
