@@ -83,8 +83,8 @@ def keep_finished(out, kept, first_seed=None):
             partial = kept / f"{name}.partial"
             shutil.rmtree(partial, ignore_errors=True)
             partial.mkdir(parents=True)
-            for name in ("results.h5", "summary.json"):
-                shutil.copy(run / name, partial / name)
+            for file in ("results.h5", "summary.json"):
+                shutil.copy(run / file, partial / file)
             shutil.rmtree(kept / name, ignore_errors=True)
             partial.rename(kept / name)
     # the alternative's tables from every run kept so far (a campaign command may have run only some)
