@@ -144,10 +144,16 @@ def paired(base, alt, key):
     return out
 
 
-def verdict(row):
-    """yes / no, or what the runs cannot tell (a strength fit needs several pressures)."""
+def verdict(row, runs):
+    """yes / no, or what the runs cannot tell: a strength fit needs several pressures, the
+    residuals' coincidence several saturations, the dilation's rise an unbonded group."""
+    number = row["finding"].split()[0]
     if "nan" in row["measured"]:
         return "not measured (one pressure: no Mohr-Coulomb fit)"
+    if number == "3" and len({float(s) for s in runs["S_Hb"]}) < 2:
+        return "not measured (one saturation: nothing to coincide with)"
+    if number == "4" and not np.any(runs["S_Hb"] == 0):
+        return "not measured (no unbonded group to compare with)"
     return "yes" if row["reproduced"] else "no"
 
 
@@ -173,7 +179,7 @@ def report(args):
         seeds = sorted({int(s) for s in runs["seed"]})
         meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds,
                                       "note": borrowed.strip()}
-        entry = {"rows": rows}
+        entry = {"rows": rows, "verdicts": [verdict(r, runs) for r in rows]}
         if name != "defaults":
             base = found["defaults"][0]
             entry["paired"] = {}
@@ -194,7 +200,7 @@ def report(args):
         seeds = ", ".join(map(str, info["seeds"]))
         lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.{borrowed_of(info)}", "",
                   "| finding | measured | reproduced |", "|---|---|---|"]
-        lines += [f"| {r['finding']} | {r['measured']} | {verdict(r)} |" for r in entry["rows"]]
+        lines += [f"| {r['finding']} | {r['measured']} | {v} |" for r, v in zip(entry["rows"], entry["verdicts"])]
         if "paired" in entry:
             lines += ["", "Change from the defaults, specimen by specimen (mean +- SE over seeds):", "",
                       "| S_Hb @ sigma3 [MPa] | " + " | ".join(KEYS) + " |", "|---|" + "---|" * len(KEYS)]
