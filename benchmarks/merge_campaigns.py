@@ -25,6 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from mhwarp.biaxial.settings import BY_NAME
 from mhwarp.campaign import run_name, write_summary
 
 # settings that name the run rather than the physics shared by the campaign
@@ -44,6 +45,14 @@ def same(a, b):
         return bool(np.array_equal(np.asarray(a), np.asarray(b)))
     except (TypeError, ValueError):
         return a == b
+
+
+def setting(physics, key):
+    """A run's ``key``, or the setting's default where the run's results file predates the
+    setting (a file written before a setting existed ran with what its default does now)."""
+    if key in physics:
+        return physics[key]
+    return BY_NAME[key].default if key in BY_NAME else None
 
 
 def finished(folder):
@@ -84,9 +93,9 @@ def main(argv=None):
             if shared is None:
                 shared, first = physics, run
             for key in sorted(set(shared) | set(physics)):
-                if not same(shared.get(key), physics.get(key)):
-                    raise SystemExit(f"{run}: {key} = {physics.get(key)!r}, but {first} ran with "
-                                     f"{shared.get(key)!r}: merge campaigns of the same settings only")
+                if not same(setting(shared, key), setting(physics, key)):
+                    raise SystemExit(f"{run}: {key} = {setting(physics, key)!r}, but {first} ran with "
+                                     f"{setting(shared, key)!r}: merge campaigns of the same settings only")
             key = (float(p["bonding_saturation"]), float(p["confining_stress"]), int(p["seed"]))
             if key in runs:
                 raise SystemExit(f"{run} and {runs[key][0]} are both S_Hb {key[0]:g}, sigma3 {key[1]:g} Pa, "
