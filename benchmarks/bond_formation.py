@@ -14,6 +14,7 @@ by mode at 0.1 % and 0.2 % axial strain and at the end of a short shear.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -25,7 +26,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, device_name, write_results  # noqa: E402
 
 from mhwarp.biaxial import STAGES, Pipeline  # noqa: E402
-from mhwarp.physics.bonds import Bonds  # noqa: E402
 from mhwarp.biaxial.schema import load_scene  # noqa: E402
 from mhwarp.simulation import Simulation  # noqa: E402
 
@@ -43,9 +43,8 @@ def takeover(sim):
         k = key.get((int(a), int(b)))
         if k is not None:
             fn[e], fs[e] = contacts.normal_force[k], contacts.shear_force[k]
-    new = Bonds(pairs=bonds.pairs, beta=bonds.beta, hydrate=bonds.hydrate, thickness=bonds.thickness,
-                calibration=bonds.calibration, rolling_length=bonds.rolling_length, initial_normal_force=fn,
-                initial_shear_force=fs, formation="takeover")
+    new = dataclasses.replace(bonds, initial_normal_force=fn, initial_shear_force=fs, formation="takeover",
+                              rest_length=None)  # (the takeover rest lengths come from the forces)
     nxt = Simulation(sim.scene_now(bonds=new), device=sim.device)
     nxt.carry_contacts_from(sim)
     return nxt, fn

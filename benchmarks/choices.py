@@ -34,6 +34,10 @@ from common import RESULTS, commit  # noqa: E402
 from findings import rows_of  # noqa: E402
 from merge_campaigns import summarize_in_place  # noqa: E402
 
+from mhwarp.biaxial.settings import BY_NAME  # noqa: E402
+
+DEFAULT_SEED = BY_NAME["seed"].default
+
 # name -> (scene lines, what it changes). The paper is silent or ambiguous on each.
 ALTERNATIVES = {
     "defaults": ("", "the defaults (parallel, stress-free bonds; ell = B; alpha = 0.7)"),
@@ -57,18 +61,32 @@ def keep_folder(args):
     return Path(args.results) / f"choices-{args.particles}"
 
 
-def kept_name(run_name, first_seed):
-    """A run's name among the kept ones: the campaign's, with the seed where --first-seed gave it."""
-    return run_name if first_seed is None else f"{run_name}_seed{first_seed}"
+def stem_and_seed(name, seed):
+    """'S24_p1MPa_seed20261215' -> ('S24_p1MPa', 20261215); a name without a seed is of ``seed``."""
+    stem, _, own = name.partition("_seed")
+    return stem, int(own) if own else seed
 
 
-def bring_back(kept, out, first_seed=None):
-    """Finished runs kept in the repository into the campaign folder (where --resume keeps them)."""
-    suffix = "" if first_seed is None else f"_seed{first_seed}"
-    for run in sorted(kept.glob("S*")):
-        if suffix and not run.name.endswith(suffix) or not suffix and "_seed" in run.name:
+def kept_name(stem, seed):
+    """A run's name among the kept ones: the scene's default seed's runs by their campaign
+    names (S24_p1MPa), every other seed's with it (S24_p1MPa_seed20261215), whichever
+    --seeds and --first-seed ran them, so that one specimen is kept once."""
+    return stem if seed == DEFAULT_SEED else f"{stem}_seed{seed}"
+
+
+def runs_in(folder):
+    """Run folders (a copy cut short, <name>.partial, is not one)."""
+    return [run for run in sorted(folder.glob("S*")) if not run.name.endswith(".partial")]
+
+
+def bring_back(kept, out, seeds):
+    """Finished runs kept in the repository into the campaign folder of ``seeds`` (where
+    --resume keeps them), under the names the campaign gives them (with the seed if several)."""
+    for run in runs_in(kept):
+        stem, seed = stem_and_seed(run.name, DEFAULT_SEED)
+        if seed not in seeds:
             continue  # a run of other seeds
-        target = out / run.name.removesuffix(suffix) if suffix else out / run.name
+        target = out / (f"{stem}_seed{seed}" if len(seeds) > 1 else stem)
         if (run / "summary.json").exists() and not (target / "summary.json").exists():
             target.mkdir(parents=True, exist_ok=True)
             shutil.copy(run / "results.h5", target / "results.h5.partial")
@@ -76,9 +94,9 @@ def bring_back(kept, out, first_seed=None):
             shutil.copy(run / "summary.json", target / "summary.json")
 
 
-def keep_finished(out, kept, first_seed=None):
-    for run in sorted(out.glob("S*")):
-        name = kept_name(run.name, first_seed)
+def keep_finished(out, kept, first_seed):
+    for run in runs_in(out):
+        name = kept_name(*stem_and_seed(run.name, first_seed))
         if (run / "summary.json").exists() and not (kept / name / "summary.json").exists():
             partial = kept / f"{name}.partial"
             shutil.rmtree(partial, ignore_errors=True)
@@ -96,15 +114,16 @@ def run(args):
     for name in args.run:
         if name not in ALTERNATIVES:
             raise SystemExit(f"--run: no alternative {name!r} (have: {', '.join(ALTERNATIVES)})")
-        first = args.first_seed
-        out = Path(args.out) / f"n{args.particles}" / (name if first is None else f"{name}-seed{first}")
+        first = DEFAULT_SEED if args.first_seed is None else args.first_seed
+        seeds = list(range(first, first + args.seeds))
+        out = Path(args.out) / f"n{args.particles}" / (name if first == DEFAULT_SEED else f"{name}-seed{first}")
         kept = keep_folder(args) / name
         out.mkdir(parents=True, exist_ok=True)
         kept.mkdir(parents=True, exist_ok=True)
         if not args.batched:  # a batch runs whole in one call (--resume is for one process a run)
-            bring_back(kept, out, first)
+            bring_back(kept, out, seeds)
         scene = out.parent / f"{out.name}.toml"
-        seed = "" if first is None else f"seed = {first}\n"
+        seed = f"seed = {first}\n"
         scene.write_text("[run]\noutput_vtk = false\n" + seed + ALTERNATIVES[name][0])
         command = [mhwarp, "campaign", str(scene), "--overwrite" if args.batched else "--resume", "--output",
                    str(out), "--particles", str(args.particles), "--seeds", str(args.seeds), "--device", args.device,
@@ -144,12 +163,13 @@ def paired(base, alt, key):
     return out
 
 
-def verdict(row, runs):
-    """yes / no, or what the runs cannot tell: a strength fit needs several pressures, the
-    residuals' coincidence several saturations, the dilation's rise an unbonded group."""
+def verdict(row, runs, fitted):
+    """yes / no, or what the runs cannot tell: a strength trend needs two groups fitted over
+    several pressures, the residuals' coincidence several saturations, the dilation's rise an
+    unbonded group."""
     number = row["finding"].split()[0]
-    if "nan" in row["measured"]:
-        return "not measured (one pressure: no Mohr-Coulomb fit)"
+    if number in ("5", "6") and fitted < 2:
+        return "not measured (fewer than two S_Hb groups at several pressures: no Mohr-Coulomb trend)"
     if number == "3" and len({float(s) for s in runs["S_Hb"]}) < 2:
         return "not measured (one saturation: nothing to coincide with)"
     if number == "4" and not np.any(runs["S_Hb"] == 0):
@@ -175,11 +195,12 @@ def report(args):
             unbonded = base_runs[(base_runs["S_Hb"] == 0) & np.isin(base_runs["sigma3"], runs["sigma3"])]
             runs = np.concatenate([unbonded, runs])
             borrowed = " S_Hb = 0 from the defaults (no bonds: a change of the bonds does not act there)."
+        strength = strength[np.isfinite(strength["friction_angle"])]  # groups of one pressure are not fitted
         rows = rows_of(runs, strength)
         seeds = sorted({int(s) for s in runs["seed"]})
         meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds,
                                       "note": borrowed.strip()}
-        entry = {"rows": rows, "verdicts": [verdict(r, runs) for r in rows]}
+        entry = {"rows": rows, "verdicts": [verdict(r, runs, len(strength)) for r in rows]}
         if name != "defaults":
             base = found["defaults"][0]
             entry["paired"] = {}
@@ -224,7 +245,8 @@ def main(argv=None):
     parser.add_argument("--particles", type=int, default=1500)
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--first-seed", type=int, default=None,
-                        help="the first seed (default the scene's); its runs are kept as <run>_seed<N>")
+                        help="the first seed (default the scene's); runs of other seeds than the scene's are kept as "
+                        "<run>_seed<N>")
     parser.add_argument("--pressures", nargs="+", default=["5e5", "1e6", "2e6"])
     parser.add_argument("--saturations", nargs="+", default=["0", "0.15", "0.24", "0.41"])
     parser.add_argument("--workers", type=int, default=2)
@@ -236,8 +258,6 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if not args.run and not args.report:
         parser.error("give --run ALTERNATIVE... or --report")
-    if args.first_seed is not None and args.seeds != 1:
-        raise SystemExit("--first-seed goes with --seeds 1 (one seed a call: its runs are kept as <run>_seed<N>)")
     if args.run:
         run(args)
     if args.report:

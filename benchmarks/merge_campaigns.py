@@ -35,9 +35,17 @@ OUTPUT_ONLY = {"output_vtk", "record_every_strain", "checkpoint_every_strain", "
 
 
 def parameters(path):
+    """Every setting a run's results.h5 names: the ``json`` attribute of /parameters (text
+    settings such as bond_formation live only there and in the attributes), else the
+    attributes and datasets of older files."""
     with h5py.File(path, "r") as f:
-        return {key: (value[()].decode() if isinstance(value[()], bytes) else value[()])
-                for key, value in f["parameters"].items()}
+        group = f["parameters"]
+        if "json" in group.attrs:  # (its "summary" is the run's, not a setting)
+            return {k: v for k, v in json.loads(group.attrs["json"]).items() if k != "summary"}
+        found = {key: value for key, value in group.attrs.items() if key != "units"}
+        found.update({key: (value[()].decode() if isinstance(value[()], bytes) else value[()])
+                      for key, value in group.items()})
+        return found
 
 
 def same(a, b):
@@ -82,6 +90,8 @@ def main(argv=None):
     parser.add_argument("--output", required=True)
     args = parser.parse_args(argv)
     out = Path(args.output)
+    if any(out.resolve() == Path(c).resolve() for c in args.campaigns):
+        raise SystemExit(f"--output {out}: one of the campaigns merged (it is written afresh): name a new folder")
     runs, shared = {}, None
     for folder in map(Path, args.campaigns):
         found = finished(folder)

@@ -37,9 +37,12 @@ def one(python, tree, size, bonded, steps, scratch):
     command = [python, str(Path(tree) / "benchmarks" / "throughput.py"), "--device", "cpu", "--sizes", str(size),
                "--no-baseline", "--out", str(scratch), "--name", name] + (["--bonded"] if bonded else [])
     command += ["--steps", str(steps)] if steps else []
-    subprocess.run(command, check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
-    row = json.loads((Path(scratch) / f"{name}.json").read_text())["rows"][0]
-    return row["particle_steps_per_s"]
+    result = Path(scratch) / f"{name}.json"
+    result.unlink(missing_ok=True)  # (never the rate of the tree before)
+    done = subprocess.run(command, capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if done.returncode != 0 or not result.exists():
+        raise SystemExit(f"{tree}: throughput.py failed (rc {done.returncode}):\n{done.stderr[-2000:]}")
+    return json.loads(result.read_text())["rows"][0]["particle_steps_per_s"]
 
 
 def main(argv=None):

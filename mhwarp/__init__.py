@@ -7,7 +7,7 @@ positive. See README.md and docs in the repository.
 from .physics.bonds import CEMENT, Bonds, Calibration, beta_for_saturation, bond_properties, envelope
 from .errors import NonFiniteStateError, SceneError, StabilityError
 from .physics.hydrate import HydrateState
-from .physics.laws import ContactLaw, CoulombTangential, HertzNormal, LinearNormal, RollingResistance
+from .physics.laws import ContactLaw, CoulombTangential, LinearNormal, RollingResistance
 from .scene import LinearContact, Scene, Walls
 from .io.triggers import AnyOf, Increment, OnEvent, Periodic
 from .io.writers import CheckpointWriter, ResultsWriter, VTKWriter, Writer, standard_writers
@@ -15,8 +15,7 @@ from .simulation import Simulation
 from .engine.timestep import critical_time_step
 from .version import __version__
 
-__all__ = ["Scene", "LinearContact", "ContactLaw", "LinearNormal", "HertzNormal", "CoulombTangential",
-           "RollingResistance",
+__all__ = ["Scene", "LinearContact", "ContactLaw", "LinearNormal", "CoulombTangential", "RollingResistance",
            "Walls", "standard_writers", "Writer", "VTKWriter", "ResultsWriter", "CheckpointWriter", "Periodic",
            "OnEvent", "Increment", "AnyOf", "Simulation", "critical_time_step", "Bonds",
            "Calibration", "CEMENT", "HydrateState", "beta_for_saturation", "bond_properties",

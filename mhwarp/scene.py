@@ -107,10 +107,10 @@ class Walls:
         count = len(self.normal)
         self.position = _finite_array("walls.position", _broadcast("walls.position", position, count), ())
         # None: the normal law's default, taken by Simulation (with_stiffness); 3e8 N/m till then
-        self._stiffness = np.array([_positive("walls.stiffness", s, "N/m, or the normal law's unit")
-                                   for s in _broadcast("walls.stiffness", 3.0e8 if stiffness is None else stiffness,
-                                                       count).astype(float)])
+        self._stiffness = self._checked_stiffness(3.0e8 if stiffness is None else stiffness, count)
         self.stiffness_default = stiffness is None
+        # a default is not edited in place (Simulation would replace the edit): set walls.stiffness instead
+        self._stiffness.flags.writeable = not self.stiffness_default
         self.friction = np.array([_positive("walls.friction", f, "(dimensionless)", allow_zero=True)
                                   for f in _broadcast("walls.friction", friction, count).astype(float)])
         self.velocity = np.zeros(count)
@@ -148,8 +148,13 @@ class Walls:
 
     @stiffness.setter
     def stiffness(self, value):  # a stiffness set is given: no longer the law's default
-        self._stiffness = np.asarray(value, dtype=float)
+        self._stiffness = self._checked_stiffness(value, self.count)
         self.stiffness_default = False
+
+    @staticmethod
+    def _checked_stiffness(value, count):
+        return np.array([_positive("walls.stiffness", s, "N/m, or the normal law's unit")
+                         for s in _broadcast("walls.stiffness", value, count).astype(float)])
 
     def with_stiffness(self, stiffness):
         """A copy whose stiffness left at None is ``stiffness`` (the normal law's default)."""

@@ -642,6 +642,28 @@ def test_bond_gap_tolerance_bonds_near_pairs(small_run, tmp_path):
     assert report["beta"] < summary["bonding"]["beta"]  # the same hydrate over more bonds
 
 
+def test_the_bond_stage_makes_bonds_of_the_scene_thickness_factor(small_run, tmp_path):
+    """bonds.bond_thickness_factor reaches the bonds the stage makes (the same pairs, the
+    stiffnesses over the factor) and the results' parameters."""
+    import dataclasses
+
+    from mhwarp.arguments import scene_parameters
+    from mhwarp.biaxial.stages import STAGE_TYPES
+
+    config, out, summary = small_run
+    sim = mhwarp.Simulation.from_checkpoint(out / "checkpoints" / "consolidate.h5")
+    made = {}
+    for factor in (1.0, 4.0):
+        pipeline = Pipeline(dataclasses.replace(config, bond_thickness_factor=factor), tmp_path / f"f{factor:g}",
+                            device=str(sim.device), log=None)
+        made[factor] = STAGE_TYPES["bond"].run(pipeline, sim)
+    one, four = (made[f].model.bond_properties for f in (1.0, 4.0))
+    np.testing.assert_array_equal(made[4.0].bond_state().pairs, made[1.0].bond_state().pairs)
+    np.testing.assert_allclose(four.normal_stiffness, one.normal_stiffness / 4.0, rtol=1e-14)
+    np.testing.assert_array_equal(four.compressive_strength, one.compressive_strength)
+    assert scene_parameters(made[4.0].scene)["bond_thickness_factor"] == 4.0
+
+
 def test_scene_file_reference_is_made_from_the_settings():
     """docs/scene-file.md carries the tables the settings table makes (regenerate with
     `python -m mhwarp.biaxial.schema --markdown`), and the default scene reads back as the

@@ -138,8 +138,11 @@ def test_the_thickness_factor_scales_the_bond_stiffnesses_alone():
     assert config_from_toml("[bonds]\nbond_thickness_factor = 4.0\n").bond_thickness_factor == 4.0
     with pytest.raises(mhwarp.SceneError, match="bonds.bond_thickness_factor"):
         config_from_toml("[bonds]\nbond_thickness_factor = 0.0\n")
-    with pytest.raises(ValueError, match="thickness factor"):
-        Bonds(pairs=pairs, beta=0.7, thickness_factor=-1.0).properties(radius)
+    for bad in (-1.0, 0.0, float("nan"), "4"):
+        with pytest.raises(ValueError, match="thickness_factor"):
+            Bonds(pairs=pairs, beta=0.7, thickness_factor=bad)
+    with pytest.raises(ValueError, match="give one of them"):
+        Bonds(pairs=pairs, beta=0.7, thickness=1e-4, thickness_factor=4.0)
 
 
 def test_a_checkpoint_keeps_the_thickness_factor(tmp_path):

@@ -172,3 +172,22 @@ def test_walls_of_no_given_stiffness_take_the_normal_laws_default(tmp_path):
     with pytest.raises(ValueError, match="normal model 'hertz' cannot become 'linear'") as refused:
         mhwarp.Simulation(hertz, dt=1e-8, device="cpu").set_contact(mhwarp.LinearContact())
     assert "\n" not in str(refused.value)
+
+
+def test_a_default_wall_stiffness_is_replaced_whole_or_not_at_all():
+    """The placeholder of walls of no given stiffness cannot be edited in place (the
+    Simulation would overwrite the edit with the law's default); set whole, it is a given
+    stiffness, checked as the constructor checks it."""
+    walls = mhwarp.Walls.box(0.0, 0.02, 0.0, 0.02)
+    with pytest.raises(ValueError, match="read-only"):
+        walls.stiffness[0] = 5.0e8
+    walls.stiffness = 5.0e8
+    assert not walls.stiffness_default
+    np.testing.assert_array_equal(walls.stiffness, [5.0e8] * 4)
+    walls.stiffness[1] = 6.0e8  # a given stiffness is the user's to edit
+    scene = mhwarp.Scene(position=[[0.01, 0.01]], radius=[R], density=RHO)
+    scene.walls = walls
+    np.testing.assert_array_equal(mhwarp.Simulation(scene, dt=1e-8, device="cpu").scene.walls.stiffness,
+                                  [5.0e8, 6.0e8, 5.0e8, 5.0e8])
+    with pytest.raises(mhwarp.SceneError, match="walls.stiffness"):
+        walls.stiffness = [1.0, -1.0, 1.0, 1.0]

@@ -116,6 +116,18 @@ class BondProperties:
     rolling_exponent: np.ndarray      # m
 
 
+def check_thickness_factor(factor, thickness=None):
+    """One-line refusals of a thickness factor that is not a positive number, or that is given
+    beside a thickness it would not act on."""
+    if isinstance(factor, bool) or not isinstance(factor, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(factor) and factor > 0.0):
+        raise ValueError(f"bond thickness_factor = {factor!r}: give a positive number (t = factor A_b / B; 1 by "
+                         "default)")
+    if thickness is not None and factor != 1.0:
+        raise ValueError(f"bond thickness = {thickness} m and thickness_factor = {factor}: give one of them (the "
+                         "factor scales the default thickness A_b / B)")
+
+
 def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=None,
                     calibration: Calibration = CEMENT, rolling_length: str = "width",
                     thickness_factor: float = 1.0) -> BondProperties:
@@ -135,8 +147,7 @@ def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=N
         raise ValueError(f"beta = {beta:g} must lie in (0, 2]")
     rbar = 2.0 * r1 * r2 / (r1 + r2)
     width = beta * rbar
-    if not (math.isfinite(thickness_factor) and thickness_factor > 0.0):
-        raise ValueError(f"bond thickness factor = {thickness_factor} must be a positive number")
+    check_thickness_factor(thickness_factor, thickness)
     if thickness is None:
         t = thickness_factor * (rbar**2 * bond_area_factor(beta) / width)
     else:
@@ -212,6 +223,7 @@ class Bonds:
     thickness_factor: float = 1.0
 
     def __post_init__(self):
+        check_thickness_factor(self.thickness_factor, self.thickness)
         if self.formation not in BOND_FORMATIONS:
             raise ValueError(f"Bonds.formation = {self.formation!r}: use one of {BOND_FORMATIONS}")
         pairs = np.asarray(self.pairs, dtype=np.int64).reshape(-1, 2)
