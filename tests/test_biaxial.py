@@ -315,6 +315,13 @@ def test_scene_file_errors_name_the_field():
         config_from_toml("[specimen]\ndiameter_min = -0.006\n")
     with pytest.raises(SceneError, match=r"specimen.generation_friction.*outside \[0, 10\]"):
         config_from_toml("[specimen]\ngeneration_friction = -0.2\n")
+    with pytest.raises(SceneError, match="shear.record_every_strain.*not below final_axial_strain"):
+        config_from_toml("[shear]\nfinal_axial_strain = 0.004\nrecord_every_strain = 0.004\n")
+    with pytest.raises(SceneError, match="shear.shear_ramp_strain.*not below final_axial_strain"):
+        config_from_toml("[shear]\nfinal_axial_strain = 0.002\n")
+    # a short shear (--final-strain 0.004) keeps the default frame and checkpoint intervals: none
+    # but the stage's own at its end
+    assert config_from_toml("[shear]\nfinal_axial_strain = 0.004\n").checkpoint_every_strain == 0.01
     config = config_from_toml(DEFAULT_SCENE)
     assert config.particle_count == 6000 and config.bonding_saturation == 0.24
 

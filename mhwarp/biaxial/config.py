@@ -118,10 +118,10 @@ class _Checks:
             self._fail("shear_ramp_strain", f"{self.shear_ramp_strain!r} is not below final_axial_strain = "
                        f"{self.final_axial_strain}", "give the axial strain over which the walls reach their speed, "
                        f"e.g. {0.1 * self.final_axial_strain:g} (a tenth of the final strain)")
-        for name in ("record_every_strain", "frame_every_strain", "checkpoint_every_strain"):
-            if getattr(self, name) >= self.final_axial_strain:
-                self._fail(name, f"{getattr(self, name)} is not below final_axial_strain = {self.final_axial_strain}",
-                           "give an interval smaller than the final strain")
+        # (frames and checkpoints at or past the end: the stage's own at its end only)
+        if self.record_every_strain >= self.final_axial_strain:
+            self._fail("record_every_strain", f"{self.record_every_strain} is not below final_axial_strain = "
+                       f"{self.final_axial_strain}", "give an interval smaller than the final strain")
         check_stage_list(self.stages)
         if self.particle_count > MAX_DISKS:
             self._fail("particle_count", f"{self.particle_count:,} disks exceed the {MAX_DISKS:,} that the int32 "

@@ -167,9 +167,9 @@ SETTINGS = (
     S("record_every_strain", "shear", "float", 0.001, "strain", "axial strain between records of the "
       "observables, below the final strain", **STRAIN_STEP),
     S("checkpoint_every_strain", "shear", "float", 0.01, "strain", "axial strain between shear checkpoints (and "
-      "rewrites of `results.h5`), below the final strain", **STRAIN_STEP),
-    S("frame_every_strain", "shear", "float", 0.005, "strain", "axial strain between VTK frames, below the final "
-      "strain", **STRAIN_STEP),
+      "rewrites of `results.h5`); at or above the final strain, none but the stage's own at its end", **STRAIN_STEP),
+    S("frame_every_strain", "shear", "float", 0.005, "strain", "axial strain between VTK frames; at or above "
+      "the final strain, none but the stage's own at its end", **STRAIN_STEP),
     # [run]
     S("stages", "run", "list", ["generate", "consolidate", "bond", "shear"], "", "the loading stages to run, in "
       "order (mhwarp.biaxial.stages), each after the stages it needs: a prefix of generate, consolidate, bond, "
