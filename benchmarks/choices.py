@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, commit  # noqa: E402
-from findings import rows_of  # noqa: E402
+from findings import provenance_lines, rows_of, run_records  # noqa: E402
 from merge_campaigns import summarize_in_place  # noqa: E402
 
 from mhwarp.biaxial.settings import BY_NAME  # noqa: E402
@@ -200,11 +200,16 @@ def report(args):
             runs = np.concatenate([unbonded, runs])
             borrowed = " S_Hb = 0 from the defaults (no bonds: a change of the bonds does not act there)."
         strength = strength[np.isfinite(strength["friction_angle"])]  # groups of one pressure are not fitted
-        rows = rows_of(runs, strength)
-        seeds = sorted({int(s) for s in runs["seed"]})
-        meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(runs)), "seeds": seeds,
+        records = run_records(root / name, own)
+        if borrowed:
+            records.update(run_records(root / "defaults", runs[:len(runs) - len(own)]))
+        rows = rows_of(runs, strength, records=records)
+        seeds = sorted({int(s) for s in own["seed"]})
+        meta["alternatives"][name] = {"change": ALTERNATIVES[name][1], "runs": int(len(own)), "seeds": seeds,
                                       "note": borrowed.strip()}
-        entry = {"rows": rows, "verdicts": [verdict(r, runs, len(strength)) for r in rows]}
+        entry = {"rows": rows, "verdicts": [verdict(r, runs, len(strength)) for r in rows],
+                 "runs": {n: c for n, c in run_records(root / name, own).items()}}
+        entry["provenance"] = provenance_lines(own, entry["runs"])
         if name != "defaults":
             base = found["defaults"][0]
             entry["paired"] = {}
@@ -219,11 +224,15 @@ def report(args):
     out.write_text(json.dumps({"meta": meta, "table": table}, indent=1, default=str))
     lines = [f"# Modelling choices against the paper's findings ({args.particles} disks)", "",
              f"`python benchmarks/choices.py --report --particles {args.particles}`; report commit {meta['commit']}; "
-             "each alternative's runs (commit, seed, machine) in its folder's summary.json files.", ""]
+             "each alternative's runs (seed, commit, date, device; +dirty: uncommitted changes beside the commit) "
+             "below its tables, from their results.h5. Runs of one seed are the same specimen up to the change "
+             "whatever the commit: the engine's reference runs are bitwise equal across these commits "
+             "(benchmarks/bits.py).", ""]
     for name, entry in table.items():
         info = meta["alternatives"][name]
         seeds = ", ".join(map(str, info["seeds"]))
-        lines += [f"## {name}: {info['change']}", "", f"{info['runs']} runs, seeds {seeds}.{borrowed_of(info)}", "",
+        lines += [f"## {name}: {info['change']}", "",
+                  f"{info['runs']} runs of its own, seeds {seeds}.{borrowed_of(info)}", "",
                   "| finding | measured | reproduced |", "|---|---|---|"]
         lines += [f"| {r['finding']} | {r['measured']} | {v} |" for r, v in zip(entry["rows"], entry["verdicts"])]
         if "paired" in entry:
@@ -237,7 +246,7 @@ def report(args):
                     cells.append("-" if c is None else f"{c['mean'] * scale:+.3f}" +
                                  (f" +- {c['se'] * scale:.3f}" if c["se"] is not None else " (one)"))
                 lines.append(f"| {group} | " + " | ".join(cells) + " |")
-            lines.append("")
+        lines += ["", "Its runs:", ""] + entry["provenance"] + [""]
     (Path(args.results) / f"choices-{args.particles}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -67,7 +67,43 @@ def text(s, scale=1.0, spec=".2f", unit=""):
            f"{s['max'] * scale:{spec}}] (n {s['n']})"
 
 
-def rows_of(runs, strength, rolling=None):
+def run_records(folder, runs):
+    """Per run of ``runs`` (its folder under ``folder``): where and when it ran (the
+    provenance of its results.h5) and the share of its bonds broken by the peak (the
+    intact-bond record nearest the peak's strain). Runs without a results.h5 are left out."""
+    records = {}
+    for r in runs:
+        name = r["name"].decode() if isinstance(r["name"], bytes) else str(r["name"])
+        path = Path(folder) / name / "results.h5"
+        if not path.exists():
+            continue
+        with h5py.File(path, "r") as f:
+            prov = {k: str(v) for k, v in f["provenance"].attrs.items()} if "provenance" in f else {}
+            obs = f["observables"]
+            broken = float("nan")
+            if r["bonds"] > 0 and "intact_bonds" in obs:
+                strain = obs["axial_strain/value"][()]
+                at = int(np.argmin(np.abs(strain - r["axial_strain_at_peak"])))
+                broken = 1.0 - float(obs["intact_bonds/value"][at]) / float(r["bonds"])
+        records[name] = {"commit": prov.get("git_commit", "?")[:7] + ("+dirty" if prov.get("git_dirty") == "True"
+                                                                       else ""),
+                         "date": prov.get("date", "?")[:10], "device": prov.get("device", "?"),
+                         "host": prov.get("host", "?"), "broken_at_peak": broken}
+    return records
+
+
+def provenance_lines(runs, records):
+    """A table of every run: seed, commit (+dirty: uncommitted changes beside it), date, device."""
+    lines = ["| run | seed | commit | date | device | host |", "|---|---|---|---|---|---|"]
+    for r in runs:
+        name = r["name"].decode() if isinstance(r["name"], bytes) else str(r["name"])
+        c = records.get(name)
+        if c:
+            lines.append(f"| {name} | {int(r['seed'])} | {c['commit']} | {c['date']} | {c['device']} | {c['host']} |")
+    return lines
+
+
+def rows_of(runs, strength, rolling=None, records=None):
     saturations = sorted({float(s) for s in runs["S_Hb"]})
     pressures = sorted({float(p) for p in runs["sigma3"]})
     bonded = [s for s in saturations if s > 0]
@@ -77,16 +113,30 @@ def rows_of(runs, strength, rolling=None):
         pick = runs[(runs["S_Hb"] == key[0]) & (runs["sigma3"] == key[1])]
         soft[key] = spread((pick["peak_q"] - pick["q_at_15"]) / pick["peak_q"])
     ok = all(soft[(s, p)]["min"] > 0.10 for s in bonded for p in pressures if (s, p) in soft)
+    unbonded = [f"{p / 1e6:g} MPa: {text(soft[(0.0, p)], 100, '.0f', ' %')}" for p in pressures if (0.0, p) in soft]
     rows.append({"finding": "1 strain softening at S_H > 26 % (every bonded specimen)",
                  "measured": "; ".join(f"S_Hb {s:.2f} at {p / 1e6:g} MPa: {text(soft[(s, p)], 100, '.0f', ' %')}"
-                                       for s in bonded for p in pressures if (s, p) in soft),
+                                       for s in bonded for p in pressures if (s, p) in soft) +
+                 (". Unbonded: " + "; ".join(unbonded) if unbonded else ""),
                  "criterion": "(peak - q at 15 %) / peak > 10 % in every bonded run", "reproduced": bool(ok)})
     peak = groups(runs, "axial_strain_at_peak")
     high = [s for s in bonded if s >= 0.24]
     ok = bool(high) and all(peak[(s, p)]["mean"] >= 0.025 for s in high for p in pressures if (s, p) in peak)
+    broken = ""
+    if records:
+        at_peak = {}
+        for key in {(float(s), float(p)) for s, p in zip(runs["S_Hb"], runs["sigma3"]) if s > 0}:
+            pick = runs[(runs["S_Hb"] == key[0]) & (runs["sigma3"] == key[1])]
+            values = [records[n]["broken_at_peak"] for n in (x.decode() if isinstance(x, bytes) else str(x)
+                                                             for x in pick["name"]) if n in records]
+            if values:
+                at_peak[key] = spread(np.asarray(values))
+        broken = ". Bonds broken by the peak: " + "; ".join(
+            f"S_Hb {s:.2f} at {p / 1e6:g} MPa: {text(at_peak[(s, p)], 100, '.0f', ' %')}"
+            for s in bonded for p in pressures if (s, p) in at_peak)
     rows.append({"finding": "2 at higher S_H the peak is mobilised past about 3 % axial strain",
                  "measured": "; ".join(f"S_Hb {s:.2f} at {p / 1e6:g} MPa: {text(peak[(s, p)], 100, '.1f', ' %')}"
-                                       for s in saturations for p in pressures if (s, p) in peak),
+                                       for s in saturations for p in pressures if (s, p) in peak) + broken,
                  "criterion": "mean strain at the peak >= 2.5 % for S_Hb >= 0.24 at every pressure",
                  "reproduced": ok})
     q15 = groups(runs, "q_10_to_15")
@@ -169,19 +219,23 @@ def main(argv=None):
     args = parser.parse_args(argv)
     runs, strength, meta = load(args.campaign)
     rolling = load(args.rolling) if args.rolling else None
-    rows = rows_of(runs, strength, rolling)
+    records = run_records(args.campaign, runs)
+    rows = rows_of(runs, strength, rolling, records)
     seeds = sorted({int(s) for s in runs["seed"]})
     info = {"campaign": str(args.campaign), "rolling": args.rolling, "machine": args.machine, "commit": commit(),
             "seeds": seeds, "particles": None, "runs": int(len(runs))}
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{args.name}.json").write_text(json.dumps({"meta": info, "rows": rows}, indent=1, default=str))
+    (out / f"{args.name}.json").write_text(json.dumps({"meta": info, "rows": rows, "runs": records}, indent=1,
+                                                      default=str))
     lines = [f"# The paper's findings against {args.campaign}", "",
              f"Machine: {args.machine or 'not given'}; report commit {info['commit']}; {len(runs)} runs, seeds "
              f"{', '.join(map(str, seeds))}.", "", "| finding | measured (mean +- std [min, max] over seeds) | "
              "criterion | reproduced |", "|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['finding']} | {r['measured']} | {r['criterion']} | {'yes' if r['reproduced'] else 'no'} |")
+    lines += ["", "Every run (from its results.h5; +dirty: it ran with uncommitted changes beside that commit):", ""]
+    lines += provenance_lines(runs, records)
     (out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
