@@ -90,8 +90,18 @@ def main(argv=None):
     parser.add_argument("--output", required=True)
     args = parser.parse_args(argv)
     out = Path(args.output)
-    if any(out.resolve() == Path(c).resolve() for c in args.campaigns):
-        raise SystemExit(f"--output {out}: one of the campaigns merged (it is written afresh): name a new folder")
+    for c in map(Path, args.campaigns):
+        if not c.is_dir():
+            raise SystemExit(f"{c}: not a folder (give campaign folders, each holding run folders)")
+        if out.resolve() == c.resolve() or out.resolve() in c.resolve().parents or c.resolve() in out.resolve().parents:
+            raise SystemExit(f"--output {out}: it is, holds or lies in the campaign {c} (the output is written "
+                             "afresh): name a new folder")
+        if (c / "summary.json").exists():
+            raise SystemExit(f"{c}: a run folder, not a campaign: give the folder that holds it")
+    if len({Path(c).resolve() for c in args.campaigns}) != len(args.campaigns):
+        raise SystemExit("a campaign folder is given twice: give each once")
+    if out.exists() and any(out.iterdir()) and not (out / "sources.json").exists():
+        raise SystemExit(f"--output {out}: a folder that is not an earlier merge holds files: name a new or empty one")
     runs, shared = {}, None
     for folder in map(Path, args.campaigns):
         found = finished(folder)

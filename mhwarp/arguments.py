@@ -85,3 +85,11 @@ def check_arguments(scene, **arguments):
         raise SceneError("seed", f"{str(seed)[:40]!r} is not an integer >= 0", "give an int >= 0 or None")
     if a["parameters"] is not None and not isinstance(a["parameters"], dict):
         raise SceneError("parameters", f"is a {type(a['parameters']).__name__}, not a dict", "give a dict or None")
+    if scene.walls is not None:  # each wall's stiffness in the range of the normal law's parameter it stands for
+        parameter = scene.contact.wall_stiffness_parameter
+        for w, stiffness in enumerate(scene.walls.stiffness):
+            try:
+                parameter.check(stiffness)
+            except SceneError as refused:
+                raise SceneError(f"walls.stiffness[{w}]", refused.problem,
+                                 f"give a stiffness of the {parameter.key} range, in {parameter.unit}") from None

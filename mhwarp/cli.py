@@ -95,6 +95,9 @@ def cmd_run(args):
     print(f"done in {time.perf_counter() - started:.1f} s: peak q = {r.get('peak_q', float('nan')) / 1e6:.3f} MPa "
           f"at {r.get('axial_strain_at_peak', float('nan')):.2%} axial strain, residual q = "
           f"{r.get('residual_q', float('nan')) / 1e6:.3f} MPa; results in {args.output}/results.h5", file=sys.stderr)
+    if r.get("peak_is_last_record"):
+        print("mhwarp run: q was still rising at the final strain: the peak is not reached (peak q and its strain "
+              "are a lower bound; shear further with a larger --final-strain)", file=sys.stderr)
     print(f"mhwarp run: one specimen (seed {config.seed}); specimens of one scene scatter by several per cent "
           "(docs/numerics.md): `mhwarp campaign --seeds K` gives the spread", file=sys.stderr)
     for warning in summary.get("warnings", []):

@@ -8,6 +8,7 @@ class SceneError(ValueError):
         self.field = field
         if len(problem) > 400:  # a message names the value, it does not echo megabytes of it
             problem = problem[:400] + f"... ({len(problem)} characters)"
+        self.problem, self.fix = problem, fix
         super().__init__(f"scene field '{field}': {problem}. Fix: {fix}")
 
 

@@ -346,6 +346,9 @@ def test_summary_of_a_known_curve():
     assert r["peak_q"] == pytest.approx(3e6) and r["axial_strain_at_peak"] == pytest.approx(0.03)
     assert r["max_dilatancy"] == pytest.approx(0.19, rel=1e-6)
     assert r["residual_q"] == pytest.approx(1e6 * (3 - (0.1425 - 0.03) / 0.12), rel=1e-3)
+    assert not r["peak_is_last_record"]
+    rising = {k: v[:10] for k, v in records.items()}  # cut before the peak: q still rising at the end
+    assert summarize_run(rising)["peak_is_last_record"]
 
 
 @pytest.mark.slow

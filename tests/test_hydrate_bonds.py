@@ -138,10 +138,15 @@ def test_the_thickness_factor_scales_the_bond_stiffnesses_alone():
     assert config_from_toml("[bonds]\nbond_thickness_factor = 4.0\n").bond_thickness_factor == 4.0
     with pytest.raises(mhwarp.SceneError, match="bonds.bond_thickness_factor"):
         config_from_toml("[bonds]\nbond_thickness_factor = 0.0\n")
-    for bad in (-1.0, 0.0, float("nan"), "4"):
-        with pytest.raises(ValueError, match="thickness_factor"):
+    for bad in (-1.0, 0.0, 1e-300, 101.0, float("nan"), "4"):
+        with pytest.raises(mhwarp.SceneError, match="Bonds.thickness_factor"):
             Bonds(pairs=pairs, beta=0.7, thickness_factor=bad)
-    with pytest.raises(ValueError, match="give one of them"):
+    with pytest.raises(mhwarp.SceneError, match="bonds.bond_thickness_factor.*stiffer"):
+        config_from_toml("[bonds]\nbond_thickness_factor = 1e-300\n")
+    for bad in (float("nan"), -1e-3, 0.0, "x", [1e-4, -1e-4]):
+        with pytest.raises(mhwarp.SceneError, match="Bonds.thickness"):
+            Bonds(pairs=pairs[:2], beta=0.7, thickness=bad)
+    with pytest.raises(mhwarp.SceneError, match="give one of them"):
         Bonds(pairs=pairs, beta=0.7, thickness=1e-4, thickness_factor=4.0)
 
 

@@ -29,7 +29,9 @@ def summarize_run(records):
             "residual_q": float(q[late].mean()), "max_dilatancy": float(-min(slopes)) if slopes else float("nan"),
             "final_volumetric_strain": float(eps_v[-1]), "final_axial_strain": float(eps_a[-1]),
             "softening": float((q[peak] - q[late].mean()) / q[peak]) if q[peak] > 0 else 0.0,
-            "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1] for m in BREAK_MODES))}
+            "broken_bonds_final": float(sum(records.get(f"broken_{m}", [0])[-1] for m in BREAK_MODES)),
+            # q still rising at the end: the "peak" is the last record, a lower bound of the specimen's
+            "peak_is_last_record": bool(peak == len(q) - 1)}
 
 
 BREAK_MODES = BREAK_MODE_NAMES[1:]  # the modes a bond breaks in

@@ -114,14 +114,15 @@ class _Checks:
         if self.bonding_saturation + self.pore_filling_saturation >= 1.0:
             self._fail("pore_filling_saturation", f"S_Hp = {self.pore_filling_saturation} with S_Hb = "
                        f"{self.bonding_saturation} gives S_H >= 1", "keep S_Hb + S_Hp < 1")
-        if self.shear_ramp_strain >= self.final_axial_strain:
-            self._fail("shear_ramp_strain", f"{self.shear_ramp_strain!r} is not below final_axial_strain = "
-                       f"{self.final_axial_strain}", "give the axial strain over which the walls reach their speed, "
-                       f"e.g. {0.1 * self.final_axial_strain:g} (a tenth of the final strain)")
-        # (frames and checkpoints at or past the end: the stage's own at its end only)
-        if self.record_every_strain >= self.final_axial_strain:
-            self._fail("record_every_strain", f"{self.record_every_strain} is not below final_axial_strain = "
-                       f"{self.final_axial_strain}", "give an interval smaller than the final strain")
+        # the ramp and the record interval below the final strain, told together (frames and checkpoints at or
+        # past the end: the stage's own at its end only)
+        short = [n for n in ("shear_ramp_strain", "record_every_strain") if getattr(self, n) >= self.final_axial_strain]
+        if short:
+            final = self.final_axial_strain
+            self._fail(short[0], " and ".join(f"{n} = {getattr(self, n)!r}" for n in short) +
+                       f" {'is' if len(short) == 1 else 'are'} not below final_axial_strain = {final} (the scene's, "
+                       "or --final-strain)", "write in the scene's [shear] " +
+                       ", ".join(f"{n} = {0.1 * final:g}" for n in short) + " (a tenth of the final strain)")
         check_stage_list(self.stages)
         if self.particle_count > MAX_DISKS:
             self._fail("particle_count", f"{self.particle_count:,} disks exceed the {MAX_DISKS:,} that the int32 "

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from ..physics.bonds import THICKNESS_FACTOR_RANGE
 from ..physics.laws import contact_settings
 
 
@@ -145,7 +146,9 @@ SETTINGS = (
       "bond width `B` or the common radius `Rbar`", choices=("width", "common_radius")),
     S("bond_thickness_factor", "bonds", "float", 1.0, "1", "the bond thickness `t` as a multiple of `A_b / B` "
       "(the mean thickness of the bond area); the bond stiffnesses `K_n = B E / t` scale with its inverse",
-      low=0.0, high=100.0, low_open=True),
+      low=THICKNESS_FACTOR_RANGE[0], high=THICKNESS_FACTOR_RANGE[1],
+      low_reason="below 0.01 the bonds are over 100 times stiffer than at `t = A_b / B` (the stable step ~ sqrt(f))",
+      high_reason="above 100 the bonds carry next to nothing"),
     S("bond_gap_tolerance", "bonds", "float", 0.0, "m", "pairs whose gap is at most this are bonded too (0: the "
       "touching contacts only; at most half the smallest diameter)", low=0.0, high=1.0),
     S("bond_formation", "bonds", "str", "parallel", "", "`parallel`: stress-free bonds acting beside their "

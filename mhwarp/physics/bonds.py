@@ -12,7 +12,6 @@ Units: m, N/m, N m/m, Pa (2D quantities per metre of thickness).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,16 +115,30 @@ class BondProperties:
     rolling_exponent: np.ndarray      # m
 
 
+# bonds_thickness_factor f: K_n ~ 1 / f, so the stable step ~ sqrt(f); past these the bonds are a hundred times
+# stiffer or softer than at t = A_b / B (a step 10 times smaller, or bonds that carry next to nothing)
+THICKNESS_FACTOR_RANGE = (0.01, 100.0)
+
+
 def check_thickness_factor(factor, thickness=None):
-    """One-line refusals of a thickness factor that is not a positive number, or that is given
-    beside a thickness it would not act on."""
+    """One-line refusals of a thickness factor outside THICKNESS_FACTOR_RANGE or not a
+    number, of a thickness that is not a positive length, and of both given at once."""
+    low, high = THICKNESS_FACTOR_RANGE
     if isinstance(factor, bool) or not isinstance(factor, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(factor) and factor > 0.0):
-        raise ValueError(f"bond thickness_factor = {factor!r}: give a positive number (t = factor A_b / B; 1 by "
-                         "default)")
-    if thickness is not None and factor != 1.0:
-        raise ValueError(f"bond thickness = {thickness} m and thickness_factor = {factor}: give one of them (the "
-                         "factor scales the default thickness A_b / B)")
+            or not low <= factor <= high:
+        raise SceneError("Bonds.thickness_factor", f"{factor!r} is not a number in [{low:g}, {high:g}]",
+                         "give t as a multiple of A_b / B (1 by default; the bond stiffnesses scale with its inverse)")
+    if thickness is None:
+        return
+    t = np.asarray(thickness, dtype=object)
+    numeric = all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                  for v in t.reshape(-1))
+    if not numeric or not np.all(np.isfinite(t.astype(float))) or np.any(t.astype(float) <= 0.0):
+        raise SceneError("Bonds.thickness", f"{str(thickness)[:60]} is not a finite length > 0",
+                         "give the bond thickness t in m (one, or one per pair), or None for thickness_factor A_b / B")
+    if factor != 1.0:
+        raise SceneError("Bonds.thickness", f"{str(thickness)[:60]} m is given with thickness_factor = {factor}",
+                         "give one of them (the factor scales the default thickness A_b / B)")
 
 
 def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=None,
