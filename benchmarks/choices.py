@@ -198,6 +198,8 @@ def report(args):
             # a change of the bonds does not act on a specimen without bonds: its S_Hb = 0 runs are the defaults'
             unbonded = base_runs[(base_runs["S_Hb"] == 0) & np.isin(base_runs["sigma3"], runs["sigma3"])]
             runs = np.concatenate([unbonded, runs])
+            base_strength = found["defaults"][1]
+            strength = np.concatenate([base_strength[base_strength["S_Hb"] == 0], strength])
             borrowed = " S_Hb = 0 from the defaults (no bonds: a change of the bonds does not act there)."
         strength = strength[np.isfinite(strength["friction_angle"])]  # groups of one pressure are not fitted
         records = run_records(root / name, own)
