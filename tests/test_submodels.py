@@ -189,5 +189,8 @@ def test_a_default_wall_stiffness_is_replaced_whole_or_not_at_all():
     scene.walls = walls
     np.testing.assert_array_equal(mhwarp.Simulation(scene, dt=1e-8, device="cpu").scene.walls.stiffness,
                                   [5.0e8, 6.0e8, 5.0e8, 5.0e8])
+    walls.stiffness[2] = -5.0e8  # an edit in place that no setter sees: the Simulation names the wall
+    with pytest.raises(mhwarp.SceneError, match=r"walls.stiffness\[2\]"):
+        mhwarp.Simulation(scene, dt=1e-8, device="cpu")
     with pytest.raises(mhwarp.SceneError, match="walls.stiffness"):
         walls.stiffness = [1.0, -1.0, 1.0, 1.0]

@@ -164,9 +164,7 @@ def bond_properties(radius_1, radius_2, beta, hydrate: HydrateState, thickness=N
     if thickness is None:
         t = thickness_factor * (rbar**2 * bond_area_factor(beta) / width)
     else:
-        t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), rbar.shape).copy()
-        if np.any(t <= 0.0):
-            raise ValueError(f"bond thickness = {thickness} m must be positive")
+        t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), rbar.shape).copy()  # (checked above)
     kn = width * hydrate.young_modulus / t
     if rolling_length == "width":
         ell = width
